@@ -1,0 +1,23 @@
+"""KeyPose Motion Graph: new motion from key poses marked on existing actions."""
+
+bl_info = {
+    "name": "KeyPose Motion Graph",
+    "author": "KeyPose Motion Graph developers",
+    "version": (0, 1, 0),
+    "blender": (3, 4, 0),
+    "location": "3D Viewport > Sidebar > KeyPose",
+    "description": "Build a motion graph from actions and key-pose markers, pick poses on a 2D map, generate new actions",
+    "category": "Animation",
+}
+
+_MODULES = ()
+
+
+def register():
+    from . import registration
+    registration.register()
+
+
+def unregister():
+    from . import registration
+    registration.unregister()

@@ -1,0 +1,248 @@
+"""Minimal, strict BVH reader (bpy-free) into the core's arrays.
+
+Used by the core tests, the benchmarks and anywhere a BVH must be read
+without Blender.  It follows Blender's importer conventions so that the two
+agree: Y-up files are turned Z-up the way ``io_anim_bvh`` does it
+(x, y, z) -> (x, -z, y), the unit scale is applied to every length, position
+channels give the joint's full local position (``loc = channel - offset``),
+rotation channels compose in file order (intrinsic).  End sites are not
+joints.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .database import Clip, Skeleton
+
+# Y-up file -> Blender Z-up, the default axis conversion of Blender's importer.
+Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+class BVHError(ValueError):
+    """A BVH file that cannot be read; the message names the file and line."""
+
+
+def _tokens(text: str):
+    for line_no, line in enumerate(text.splitlines(), 1):
+        for tok in line.split():
+            yield line_no, tok
+
+
+def read_bvh(path, *, scale: float = 1.0, y_up: bool = True):
+    """Read a BVH file.  Returns ``(skeleton, clip, channels)``: the skeleton
+    (rest offsets in file units times ``scale``, with the axis conversion in
+    ``skeleton.world_matrix``), one clip, and the per-joint channel names."""
+    path = os.fspath(path)
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            text = fh.read()
+    except OSError as exc:
+        raise BVHError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    name = os.path.splitext(os.path.basename(path))[0]
+    try:
+        return _parse(text, name, scale, y_up)
+    except BVHError as exc:
+        raise BVHError(f"{path}: {exc}") from None
+
+
+def _parse(text, name, scale, y_up):
+    toks = list(_tokens(text))
+    pos = 0
+
+    def take(expected=None):
+        nonlocal pos
+        if pos >= len(toks):
+            raise BVHError("unexpected end of file" + (f" (expected {expected!r})" if expected else ""))
+        line, tok = toks[pos]
+        pos += 1
+        if expected is not None and tok.upper() != expected.upper():
+            raise BVHError(f"line {line}: expected {expected!r}, found {tok!r}")
+        return line, tok
+
+    def number():
+        line, tok = take()
+        try:
+            value = float(tok)
+        except ValueError:
+            raise BVHError(f"line {line}: expected a number, found {tok!r}") from None
+        if not np.isfinite(value):
+            raise BVHError(f"line {line}: value {tok!r} is not finite")
+        return value
+
+    names, parents, offsets, channels = [], [], [], []
+    take("HIERARCHY")
+
+    def joint(parent):
+        # after ROOT/JOINT keyword
+        _, jname = take()
+        if jname in names:
+            raise BVHError(f"joint name {jname!r} appears twice")
+        index = len(names)
+        names.append(jname)
+        parents.append(parent)
+        take("{")
+        take("OFFSET")
+        offsets.append([number(), number(), number()])
+        take("CHANNELS")
+        line, count = take()
+        if not count.isdigit():
+            raise BVHError(f"line {line}: channel count {count!r} is not a number")
+        chans = [take()[1] for _ in range(int(count))]
+        for c in chans:
+            if c.lower() not in {"xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation"}:
+                raise BVHError(f"line {line}: unknown channel {c!r}")
+        channels.append(chans)
+        while True:
+            line, tok = take()
+            key = tok.upper()
+            if key == "JOINT":
+                joint(index)
+            elif key == "END":
+                take("Site")
+                take("{")
+                take("OFFSET")
+                number(), number(), number()
+                take("}")
+            elif key == "}":
+                return
+            else:
+                raise BVHError(f"line {line}: unexpected {tok!r} in joint {jname!r}")
+
+    take("ROOT")
+    joint(-1)
+    while pos < len(toks) and toks[pos][1].upper() == "ROOT":
+        raise BVHError(f"line {toks[pos][0]}: several ROOT joints are not supported")
+    take("MOTION")
+    take("Frames:")
+    line, tok = take()
+    if not tok.isdigit() or int(tok) < 1:
+        raise BVHError(f"line {line}: frame count {tok!r} must be a positive integer")
+    n_frames = int(tok)
+    take("Frame")
+    take("Time:")
+    frame_time = number()
+    if frame_time <= 0:
+        raise BVHError("frame time must be positive")
+    n_channels = sum(len(c) for c in channels)
+    values = toks[pos:]
+    if len(values) < n_frames * n_channels:
+        have = len(values) // max(n_channels, 1)
+        raise BVHError(f"motion data is truncated: header says {n_frames} frames, "
+                       f"found {have} complete frames")
+    try:
+        data = np.array([float(t) for _, t in values[: n_frames * n_channels]], dtype=np.float64)
+    except ValueError:
+        raise BVHError("motion data contains a value that is not a number") from None
+    if not np.all(np.isfinite(data)):
+        raise BVHError("motion data contains NaN or infinite values")
+    data = data.reshape(n_frames, n_channels)
+
+    n_joints = len(names)
+    offsets = np.asarray(offsets) * scale
+    rotations = np.tile([0.0, 0.0, 0.0, 1.0], (n_frames, n_joints, 1))
+    translations = np.zeros((n_frames, n_joints, 3))
+    column = 0
+    for j, chans in enumerate(channels):
+        rot_axes = ""
+        rot_cols = []
+        for c in chans:
+            axis = "XYZ".index(c[0].upper())
+            if c.lower().endswith("position"):
+                translations[:, j, axis] = data[:, column] * scale - offsets[j, axis]
+            else:
+                rot_axes += c[0].upper()
+                rot_cols.append(column)
+            column += 1
+        if rot_axes:
+            if len(set(rot_axes)) != len(rot_axes):
+                raise BVHError(f"joint {names[j]!r} repeats a rotation axis")
+            rotations[:, j] = Rotation.from_euler(rot_axes, data[:, rot_cols], degrees=True).as_quat()
+
+    world = np.eye(4)
+    if y_up:
+        world[:3, :3] = Y_UP_TO_Z_UP
+    skeleton = Skeleton(names=names, parents=parents, offsets=offsets, world_matrix=world)
+    clip = Clip(name=name, rotations=rotations, translations=translations, fps=1.0 / frame_time)
+    return skeleton, clip, channels
+
+
+def load_bvh_folder(paths, *, scale: float = 1.0, y_up: bool = True):
+    """Read several BVH files of one skeleton.  Returns ``(skeleton, clips)``.
+    Files whose hierarchy differs from the first one are refused with the
+    names of the differing joints."""
+    skeleton = None
+    clips = []
+    for path in paths:
+        skel, clip, _ = read_bvh(path, scale=scale, y_up=y_up)
+        if skeleton is None:
+            skeleton = skel
+        else:
+            check_same_skeleton(skeleton, skel, os.fspath(path))
+        clips.append(clip)
+    if skeleton is None:
+        raise BVHError("no BVH files given")
+    return skeleton, clips
+
+
+def check_same_skeleton(reference: Skeleton, other: Skeleton, where: str = "") -> None:
+    """Raise BVHError naming the joints that differ between two hierarchies."""
+    missing = [n for n in reference.names if n not in other.names]
+    extra = [n for n in other.names if n not in reference.names]
+    if missing or extra or list(reference.names) != list(other.names):
+        parts = []
+        if missing:
+            parts.append("missing " + ", ".join(missing))
+        if extra:
+            parts.append("extra " + ", ".join(extra))
+        if not parts:
+            parts.append("same joints in a different order")
+        raise BVHError(f"{where}: skeleton differs from the first file ({'; '.join(parts)})")
+    moved = [n for n, p, q in zip(reference.names, reference.parents, other.parents) if p != q]
+    if moved:
+        raise BVHError(f"{where}: skeleton differs from the first file (different parent for {', '.join(moved)})")
+
+
+def load_motion_set(folder, keyposes_json=None, *, scale: float = 0.01, y_up: bool = True):
+    """A folder of BVH files (sorted by name) plus an optional key-pose JSON
+    ``{file name: [{"frame": 0-based BVH frame, "type": name}, ...]}`` as a
+    MotionDatabase.  The default scale turns centimetres into metres."""
+    import json
+
+    from .database import KeyPose, MotionDatabase
+
+    folder = os.fspath(folder)
+    if not os.path.isdir(folder):
+        raise BVHError(f"{folder}: not a folder")
+    files = sorted(f for f in os.listdir(folder) if f.lower().endswith(".bvh"))
+    if not files:
+        raise BVHError(f"{folder}: no .bvh files in this folder")
+    skeleton, clips = load_bvh_folder([os.path.join(folder, f) for f in files], scale=scale, y_up=y_up)
+    key_poses = []
+    if keyposes_json is not None:
+        try:
+            with open(keyposes_json, encoding="utf-8") as fh:
+                table = json.load(fh)
+        except (OSError, ValueError) as exc:
+            raise BVHError(f"{keyposes_json}: cannot read key poses ({exc})") from None
+        index = {f: i for i, f in enumerate(files)}
+        for fname in sorted(table):
+            if fname not in index:
+                raise BVHError(f"{keyposes_json}: key poses for {fname!r}, which is not in {folder}")
+            counters: dict[str, int] = {}
+            for entry in table[fname]:
+                kind = str(entry["type"])
+                n = counters.get(kind, 0)
+                counters[kind] = n + 1
+                key_poses.append(KeyPose(clip=index[fname], frame=int(entry["frame"]), type=kind,
+                                         label=f"{kind}.{n:03d}" if n else kind))
+    # labels unique over the whole set, the way Blender names markers
+    seen: dict[str, int] = {}
+    unique = []
+    for kp in key_poses:
+        n = seen.get(kp.type, 0)
+        seen[kp.type] = n + 1
+        unique.append(KeyPose(kp.clip, kp.frame, kp.type, kp.type if n == 0 else f"{kp.type}.{n:03d}"))
+    return MotionDatabase(skeleton, clips, unique, up_axis="Z" if y_up else "Y")

@@ -1,0 +1,283 @@
+"""Motion database on plain arrays: skeleton, clips, key poses, forward kinematics.
+
+Transform convention (the one Blender uses for pose bones, so data read from
+a scene round-trips exactly): the pose matrix of joint ``j`` is
+
+    P_j = P_parent @ T(offset_j) @ R(rest_j) @ T(loc_j) @ R(q_j)
+
+with ``offset_j``/``rest_j`` the rest transform relative to the parent and
+``loc_j``/``q_j`` the animated local location and rotation.  A BVH file is the
+special case ``rest_j = identity`` and ``loc_j = channel - offset_j``.
+World positions are ``world_matrix @ P_j`` (the armature object transform,
+or the axis/unit conversion of a BVH file).
+
+Quaternions are in scipy order (x, y, z, w) throughout the core.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+AXES = {"X": 0, "Y": 1, "Z": 2}
+
+# Joint weights for the posture distance.  Kovar et al. weight joints by how
+# much they matter visually; for fighting the end effectors and the segments
+# that carry them decide whether two poses "read" the same, so they count
+# double, the head 1.5x, everything else (spine, hips, shoulders) once.
+_HEAVY = ("hand", "wrist", "foot", "ankle", "toe", "lowerarm", "forearm",
+          "lowerleg", "shin", "calf", "elbow", "knee")
+_MEDIUM = ("head",)
+
+
+def default_joint_weights(names) -> np.ndarray:
+    """Per-joint weights from joint names (see the comment above)."""
+    weights = np.ones(len(names))
+    for j, name in enumerate(names):
+        key = re.sub(r"[^a-z]", "", name.lower())
+        if any(h in key for h in _HEAVY):
+            weights[j] = 2.0
+        elif any(m in key for m in _MEDIUM):
+            weights[j] = 1.5
+    return weights
+
+
+_SUFFIX = re.compile(r"^(.*?)[._\-\s]+\d+$")
+
+
+def key_pose_type(name: str) -> str:
+    """The key-pose type of a marker name: the name without Blender's numeric
+    suffix (``punch.003`` -> ``punch``, ``kick_2`` -> ``kick``).  Surrounding
+    whitespace is dropped; the case is kept.  A name that is only digits (or
+    empty) has no type and gives ``""``."""
+    text = (name or "").strip()
+    match = _SUFFIX.match(text)
+    if match and match.group(1).strip():
+        text = match.group(1).strip()
+    if not text or text.isdigit():
+        return ""
+    return text
+
+
+def _as_quat_array(q, shape_prefix) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != tuple(shape_prefix) + (4,):
+        raise ValueError(f"expected quaternions of shape {tuple(shape_prefix) + (4,)}, got {q.shape}")
+    norms = np.linalg.norm(q, axis=-1, keepdims=True)
+    if not np.all(np.isfinite(q)) or np.any(norms < 1e-12):
+        raise ValueError("quaternions must be finite and non-zero")
+    return q / norms
+
+
+@dataclass
+class Skeleton:
+    """Joint hierarchy.  ``parents[j] < j`` (parents come first), -1 for roots."""
+
+    names: tuple
+    parents: np.ndarray
+    offsets: np.ndarray
+    rest_rotations: np.ndarray | None = None
+    world_matrix: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    def __post_init__(self):
+        self.names = tuple(self.names)
+        n = len(self.names)
+        self.parents = np.asarray(self.parents, dtype=np.int64).reshape(n)
+        self.offsets = np.asarray(self.offsets, dtype=np.float64).reshape(n, 3)
+        if self.rest_rotations is None:
+            self.rest_rotations = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+        self.rest_rotations = _as_quat_array(self.rest_rotations, (n,))
+        self.world_matrix = np.asarray(self.world_matrix, dtype=np.float64).reshape(4, 4)
+        if n == 0:
+            raise ValueError("a skeleton needs at least one joint")
+        if len(set(self.names)) != n:
+            raise ValueError("joint names must be unique")
+        for j, p in enumerate(self.parents):
+            if p >= j or p < -1:
+                raise ValueError(f"joint {self.names[j]!r}: parent index {p} must be -1 or come before it")
+        if not np.all(np.isfinite(self.offsets)) or not np.all(np.isfinite(self.world_matrix)):
+            raise ValueError("skeleton offsets and world matrix must be finite")
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise KeyError(f"no joint named {name!r}; joints are: {', '.join(self.names)}") from None
+
+
+@dataclass
+class Clip:
+    """One action/BVH take: ``rotations`` (F, J, 4) and ``translations`` (F, J, 3)
+    are the animated local channels; row 0 is source frame ``first_frame``."""
+
+    name: str
+    rotations: np.ndarray
+    translations: np.ndarray | None = None
+    fps: float = 30.0
+    first_frame: int = 0
+
+    def __post_init__(self):
+        rot = np.asarray(self.rotations, dtype=np.float64)
+        if rot.ndim != 3 or rot.shape[-1] != 4:
+            raise ValueError(f"clip {self.name!r}: rotations must be (frames, joints, 4), got {rot.shape}")
+        self.rotations = _as_quat_array(rot, rot.shape[:2])
+        if self.translations is None:
+            self.translations = np.zeros(rot.shape[:2] + (3,))
+        self.translations = np.asarray(self.translations, dtype=np.float64)
+        if self.translations.shape != rot.shape[:2] + (3,):
+            raise ValueError(f"clip {self.name!r}: translations must be {rot.shape[:2] + (3,)}")
+        if not np.all(np.isfinite(self.translations)):
+            raise ValueError(f"clip {self.name!r}: translations must be finite")
+        if rot.shape[0] < 1:
+            raise ValueError(f"clip {self.name!r} has no frames")
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"clip {self.name!r}: fps must be positive")
+
+    @property
+    def n_frames(self) -> int:
+        return self.rotations.shape[0]
+
+
+@dataclass(frozen=True)
+class KeyPose:
+    """A marked posture: row ``frame`` of clip ``clip`` (index into the database)."""
+
+    clip: int
+    frame: int
+    type: str
+    label: str = ""
+
+
+def forward_kinematics(skeleton: Skeleton, rotations, translations=None, *, return_rotations=False):
+    """World joint positions (F, J, 3) for all frames at once.
+
+    The loop is over joints (a few dozen), every step is vectorised over
+    frames.  With ``return_rotations`` also returns the world rotation
+    matrices (F, J, 3, 3) of the pose (before ``world_matrix``)."""
+    rotations = np.asarray(rotations, dtype=np.float64)
+    n_frames, n_joints = rotations.shape[:2]
+    if n_joints != skeleton.n_joints:
+        raise ValueError(f"pose has {n_joints} joints, skeleton has {skeleton.n_joints}")
+    local = Rotation.from_quat(rotations.reshape(-1, 4)).as_matrix().reshape(n_frames, n_joints, 3, 3)
+    rest = Rotation.from_quat(skeleton.rest_rotations).as_matrix()
+    if translations is None:
+        translations = np.zeros((n_frames, n_joints, 3))
+    world_rot = np.empty((n_frames, n_joints, 3, 3))
+    world_pos = np.empty((n_frames, n_joints, 3))
+    for j, p in enumerate(skeleton.parents):
+        head = skeleton.offsets[j] + translations[:, j] @ rest[j].T
+        rot = rest[j] @ local[:, j]
+        if p < 0:
+            world_pos[:, j] = head
+            world_rot[:, j] = rot
+        else:
+            world_pos[:, j] = world_pos[:, p] + np.einsum("fab,fb->fa", world_rot[:, p], head)
+            world_rot[:, j] = world_rot[:, p] @ rot
+    m = skeleton.world_matrix
+    world_pos = world_pos @ m[:3, :3].T + m[:3, 3]
+    if return_rotations:
+        return world_pos, world_rot
+    return world_pos
+
+
+class MotionDatabase:
+    """Skeleton + clips + key poses, with cached world positions.
+
+    ``up_axis`` is the vertical axis of the positions (Blender: ``"Z"``); the
+    two others span the floor.  ``root`` is the joint that carries the travel
+    (for a BVH with a ``joint_Root`` above ``Hips`` it is ``Hips``); by default
+    the first joint below the top of the hierarchy that has several children."""
+
+    def __init__(self, skeleton: Skeleton, clips, key_poses=(), *, up_axis: str = "Z",
+                 root: int | None = None, joint_weights=None):
+        self.skeleton = skeleton
+        self.clips = list(clips)
+        if not self.clips:
+            raise ValueError("the motion database needs at least one clip")
+        for clip in self.clips:
+            if clip.rotations.shape[1] != skeleton.n_joints:
+                raise ValueError(f"clip {clip.name!r} has {clip.rotations.shape[1]} joints, "
+                                 f"skeleton has {skeleton.n_joints}")
+        up_axis = up_axis.upper()
+        if up_axis not in AXES:
+            raise ValueError(f"up_axis must be X, Y or Z, not {up_axis!r}")
+        self.up_axis = up_axis
+        self.up = AXES[up_axis]
+        self.floor = tuple(a for a in range(3) if a != self.up)
+        self.key_poses = list(key_poses)
+        for kp in self.key_poses:
+            if not 0 <= kp.clip < len(self.clips):
+                raise ValueError(f"key pose {kp.label or kp.type!r}: clip index {kp.clip} out of range")
+            if not 0 <= kp.frame < self.clips[kp.clip].n_frames:
+                raise ValueError(f"key pose {kp.label or kp.type!r}: frame {kp.frame} outside clip "
+                                 f"{self.clips[kp.clip].name!r} (0..{self.clips[kp.clip].n_frames - 1})")
+        self.root = self._detect_root() if root is None else int(root)
+        if joint_weights is None:
+            joint_weights = default_joint_weights(skeleton.names)
+        self.joint_weights = np.asarray(joint_weights, dtype=np.float64).reshape(skeleton.n_joints)
+        if np.any(self.joint_weights < 0) or self.joint_weights.sum() <= 0:
+            raise ValueError("joint weights must be non-negative with a positive sum")
+        self._positions: dict[int, np.ndarray] = {}
+
+    def _detect_root(self) -> int:
+        # The pelvis: walk down the single-child chain from the first root to
+        # the first joint that branches.  A static "joint_Root"/"root" bone
+        # above the hips is skipped; the synthesis bakes such ancestors into
+        # the root's world transform.
+        parents = self.skeleton.parents
+        j = 0
+        while True:
+            children = np.flatnonzero(parents == j)
+            if len(children) != 1:
+                return j
+            j = int(children[0])
+
+    # -- sizes and indexing -------------------------------------------------
+    @property
+    def n_frames(self) -> int:
+        return int(sum(c.n_frames for c in self.clips))
+
+    @property
+    def clip_offsets(self) -> np.ndarray:
+        """(C + 1,) start of each clip in the concatenated frame index."""
+        return np.concatenate([[0], np.cumsum([c.n_frames for c in self.clips])]).astype(np.int64)
+
+    @property
+    def types(self) -> list[str]:
+        return sorted({kp.type for kp in self.key_poses})
+
+    def key_pose_global_frames(self) -> np.ndarray:
+        offsets = self.clip_offsets
+        return np.array([offsets[kp.clip] + kp.frame for kp in self.key_poses], dtype=np.int64)
+
+    # -- poses ----------------------------------------------------------------
+    def positions(self, clip: int) -> np.ndarray:
+        """World joint positions of one clip, (F, J, 3), cached."""
+        if clip not in self._positions:
+            c = self.clips[clip]
+            self._positions[clip] = forward_kinematics(self.skeleton, c.rotations, c.translations)
+        return self._positions[clip]
+
+    def all_positions(self) -> np.ndarray:
+        """World joint positions of every frame, clips concatenated, (N, J, 3)."""
+        return np.concatenate([self.positions(c) for c in range(len(self.clips))], axis=0)
+
+    def key_pose_positions(self) -> np.ndarray:
+        """(K, J, 3) joint positions of the key poses."""
+        if not self.key_poses:
+            return np.zeros((0, self.skeleton.n_joints, 3))
+        return np.stack([self.positions(kp.clip)[kp.frame] for kp in self.key_poses])
+
+    def estimate_bytes(self, window: int = 1) -> int:
+        """Rough memory the core needs for this database (positions and the
+        per-block work of the windowed distance), for refusing oversized input
+        before allocating it."""
+        n = self.n_frames
+        joints = self.skeleton.n_joints
+        return int(n * joints * (3 * 8 + 4 * 8 + 3 * 8) + n * 3 * joints * 4 * 4)
