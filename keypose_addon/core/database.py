@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .alignment import floor_axes
+
 AXES = {"X": 0, "Y": 1, "Z": 2}
 
 # Joint weights for the posture distance.  Kovar et al. weight joints by how
@@ -209,7 +211,7 @@ class MotionDatabase:
             raise ValueError(f"up_axis must be X, Y or Z, not {up_axis!r}")
         self.up_axis = up_axis
         self.up = AXES[up_axis]
-        self.floor = tuple(a for a in range(3) if a != self.up)
+        self.floor = floor_axes(self.up)
         self.key_poses = list(key_poses)
         for kp in self.key_poses:
             if not 0 <= kp.clip < len(self.clips):
