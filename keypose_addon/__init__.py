@@ -10,7 +10,6 @@ bl_info = {
     "category": "Animation",
 }
 
-_MODULES = ()
 
 
 def register():

@@ -1,14 +1,13 @@
-"""Registers the add-on's classes in dependency order.
+"""Registers the add-on's modules in dependency order.
 
 Kept apart from ``__init__`` so that importing the package (for example the
 bpy-free core in plain pytest) never imports bpy."""
-import bpy
-
-_classes = ()
 
 
 def _modules():
-    return []
+    # Order matters: properties first (operators and panels read them).
+    from . import properties
+    return [properties]
 
 
 def register():

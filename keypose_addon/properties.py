@@ -1,0 +1,95 @@
+"""Settings and selections, stored per scene so they are saved with the .blend.
+
+``scene.keypose`` holds everything the panel and the operators share.  Key
+poses are referred to by marker name (stable across save/reload); the
+sequence list is the chosen path: item 0 is the start, the last item the end,
+the items between are visited in order.
+"""
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
+                       FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
+
+
+def _is_armature(_self, obj):
+    return obj.type == 'ARMATURE'
+
+
+class KEYPOSE_PG_action_item(bpy.types.PropertyGroup):
+    """One source action of the armature, with an include toggle."""
+    action: PointerProperty(type=bpy.types.Action, name="Action")
+    include: BoolProperty(name="Include", default=True,
+                          description="Use this action as source motion for the motion graph")
+
+
+class KEYPOSE_PG_pose_ref(bpy.types.PropertyGroup):
+    """A chosen key pose (by marker name) with an optional frame count for the
+    segment that ends at it."""
+    marker: StringProperty(name="Key pose", description="Name of the timeline marker of the key pose")
+    frames: IntProperty(name="Frames", default=0, min=0, soft_max=600,
+                        description="Reach this key pose after exactly this many frames (0: as fast as possible)")
+
+
+class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
+    armature: PointerProperty(type=bpy.types.Object, name="Armature", poll=_is_armature,
+                              description="Armature whose actions are the source motion")
+    actions: CollectionProperty(type=KEYPOSE_PG_action_item)
+    action_index: IntProperty(default=0)
+
+    # motion graph
+    window: IntProperty(name="Transition Window", default=10, min=2, max=60,
+                        description="Frames compared (and blended) at a transition")
+    auto_threshold: BoolProperty(name="Automatic Threshold", default=True,
+                                 description="Derive the transition threshold from the data")
+    threshold: FloatProperty(name="Threshold", default=0.05, min=0.0, soft_max=5.0, precision=4,
+                             description="Largest windowed posture distance accepted for a transition")
+
+    # generation
+    avoid_unspecified: BoolProperty(name="Avoid Unrequested Motion", default=True,
+                                    description="Prefer paths that pass no key poses of types you did not ask for")
+    blend_frames: IntProperty(name="Blend Frames", default=0, min=0, max=60,
+                              description="Frames blended at each transition (0: the transition window)")
+    output_mode: EnumProperty(name="Output", default='ACTIVE', items=(
+        ('ACTIVE', "Active Action", "Assign the generated action as the armature's active action"),
+        ('NLA', "NLA Strip", "Add the generated action as a new NLA strip at the current frame"),
+    ))
+    sequence: CollectionProperty(type=KEYPOSE_PG_pose_ref)
+    sequence_index: IntProperty(default=0)
+    pick_mode: EnumProperty(name="Pick", default='START', items=(
+        ('START', "Start", "A click sets the start pose"),
+        ('END', "End", "A click sets the end pose"),
+        ('APPEND', "Append", "A click appends a pose to the sequence"),
+    ))
+
+    # latent map
+    map_type: StringProperty(name="Map", default="",
+                             description="Key-pose type shown on the map (empty: all types)")
+    map_size: IntProperty(name="Map Size", default=512, min=256, max=1024)
+    key_pose_index: IntProperty(name="Key Pose", default=0)
+    hover_marker: StringProperty(default="", options={'SKIP_SAVE'})
+
+    # detail
+    mark_type: StringProperty(name="Type", default="punch",
+                              description="Type of the key pose marked by Mark Key Pose")
+    target_object: PointerProperty(type=bpy.types.Object, name="Target",
+                                   description="Empty whose position is the body-part target (none: 3D cursor)")
+    target_bone: StringProperty(name="Body Part", default="",
+                                description="Bone that should reach the target")
+    detail_count: IntProperty(name="Count", default=6, min=1, max=16)
+    show_ghosts: BoolProperty(name="Show Ghosts", default=True)
+
+    # last result (JSON of the core report; also stored on the generated action)
+    last_report: StringProperty(default="")
+
+
+classes = (KEYPOSE_PG_action_item, KEYPOSE_PG_pose_ref, KEYPOSE_PG_settings)
+_register, _unregister = bpy.utils.register_classes_factory(classes)
+
+
+def register():
+    _register()
+    bpy.types.Scene.keypose = PointerProperty(type=KEYPOSE_PG_settings)
+
+
+def unregister():
+    del bpy.types.Scene.keypose
+    _unregister()
