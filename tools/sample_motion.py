@@ -441,22 +441,26 @@ class _TakeBuilder:
         new = {"l": np.array([mid_new[0] + hw, mid_new[1] - hd, ANKLE_Z]),
                "r": np.array([mid_new[0] - hw, mid_new[1] + hd, ANKLE_Z])}
         old = {"l": self.lead.copy(), "r": self.rear.copy()}
-        lift = r.uniform(0.04, 0.08)
+        lift = r.uniform(0.05, 0.09)
         pel0 = ch.value["pelvis"].copy()
-        ta = t0 + self._dur(8)
+        ta = t0 + self._dur(9)
         tb = ta + self._dur(8)
-        tm = round(0.5 * (t0 + tb))
+        # the key pose is the first foot in mid-swing (the second one only
+        # follows): forward lifts the lead foot, backward the rear foot
+        tm = round(0.5 * (t0 + ta))
         for foot, start, end in ((first, t0, ta), (second, ta, tb)):
             swing = 0.5 * (old[foot] + new[foot]) + [0.0, 0.0, lift]
             ch.set(start, **{f"foot_{foot}": old[foot]})      # planted until its turn
-            ch.set(0.5 * (start + end), **{f"foot_{foot}": swing, f"foot_{foot}_pitch": 0.12})
+            ch.set(tm if foot == first else 0.5 * (start + end),
+                   **{f"foot_{foot}": swing, f"foot_{foot}_pitch": 0.12})
             ch.set(end, **{f"foot_{foot}": new[foot], f"foot_{foot}_pitch": 0.0})
         self.lead[:] = new["l"]
         self.rear[:] = new["r"]
         v = self._stance_values(self.lead, self.rear)
         pel_end = np.array(v["pelvis"])
-        pel_mid = 0.5 * (pel0 + pel_end) - [0.0, 0.0, r.uniform(0.0, 0.015)]
-        ch.set(tm, pelvis=pel_mid, lean=s.lean + 0.04 * direction)
+        ch.set(tm, pelvis=pel0 + 0.35 * (pel_end - pel0) - [0.0, 0.0, r.uniform(0.0, 0.015)],
+               lean=s.lean + 0.05 * direction)
+        ch.set(ta, pelvis=pel0 + 0.7 * (pel_end - pel0))
         self._mark(tm, "forward" if direction > 0 else "backward")
         ch.set(tb + 2, pelvis=pel_end, lean=s.lean)
         self.t = tb + 2

@@ -8,6 +8,7 @@ a foot, feet are on the floor in stance).
 Self-contained on purpose: only bpy, the file is opened here (the add-on is
 not needed).  Regenerate the file with tools/make_sample_blend.py."""
 import math
+import os
 import pathlib
 import re
 
@@ -16,7 +17,8 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-BLEND = ROOT / "sample_blends" / "fighter.blend"
+# KEYPOSE_SAMPLE_BLEND checks another file (e.g. a freshly regenerated one)
+BLEND = pathlib.Path(os.environ.get("KEYPOSE_SAMPLE_BLEND", ROOT / "sample_blends" / "fighter.blend"))
 TYPES = ("stance", "forward", "backward", "punch", "kick", "guard")
 HANDS = ("hand.L", "hand.R")
 FEET = ("toe.L", "toe.R", "foot.L", "foot.R")
