@@ -1,0 +1,139 @@
+"""Quality measures of a synthesized motion, in metres and metres per second.
+
+* pop detector: the largest per-frame displacement of any joint;
+* transition jumps: the same measure on the frames a transition touches,
+  compared with the source data's own frame-to-frame motion (its 99th
+  percentile and maximum), so "no worse than the mocap itself" is testable;
+* foot skate: horizontal speed of the foot joints (found by name: foot, toe,
+  ankle) while they are near the floor, i.e. lower than the lowest height
+  that joint reaches in the clip plus a margin.
+
+All functions take world positions (F, J, 3) as produced by
+``forward_kinematics`` and the vertical axis ``up``.
+"""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from .alignment import floor_axes
+
+FOOT_KEYS = ("foot", "toe", "ankle")
+# Height above the joint's lowest point in the clip that still counts as
+# "planted": a few centimetres absorbs mocap jitter and heel/toe roll.
+CONTACT_MARGIN_M = 0.03
+
+
+def foot_joints(names) -> list:
+    """Indices of the joints whose names say foot / toe / ankle."""
+    out = []
+    for j, name in enumerate(names):
+        key = re.sub(r"[^a-z]", "", str(name).lower())
+        if any(k in key for k in FOOT_KEYS):
+            out.append(j)
+    return out
+
+
+def frame_jumps(positions) -> np.ndarray:
+    """(F-1,) largest joint displacement between consecutive frames."""
+    p = np.asarray(positions, dtype=np.float64)
+    if len(p) < 2:
+        return np.zeros(0)
+    return np.linalg.norm(np.diff(p, axis=0), axis=-1).max(axis=1)
+
+
+def max_joint_jump(positions) -> float:
+    """Largest per-frame displacement of any joint (the pop detector's measure)."""
+    j = frame_jumps(positions)
+    return float(j.max()) if len(j) else 0.0
+
+
+def detect_pops(positions, limit) -> np.ndarray:
+    """Frames ``t`` where some joint moves more than ``limit`` metres from
+    frame t to t+1."""
+    return np.flatnonzero(frame_jumps(positions) > float(limit))
+
+
+def transition_jump_mask(transition_frames) -> np.ndarray:
+    """(F-1,) steps that touch a transition frame (entering, inside, leaving)."""
+    m = np.asarray(transition_frames, dtype=bool)
+    if len(m) < 2:
+        return np.zeros(0, dtype=bool)
+    return m[:-1] | m[1:]
+
+
+def transition_jumps(positions, transition_frames):
+    """(mean, max) of the per-frame largest joint displacement over the steps
+    touching transition frames; (0, 0) when there are none."""
+    jumps = frame_jumps(positions)
+    mask = transition_jump_mask(transition_frames)
+    if not mask.any():
+        return 0.0, 0.0
+    sel = jumps[mask]
+    return float(sel.mean()), float(sel.max())
+
+
+def foot_skate(positions, feet, up: int = 2, fps: float = 30.0, margin: float = CONTACT_MARGIN_M):
+    """Mean horizontal speed (m/s) of the foot joints while planted.
+
+    A step t -> t+1 of foot joint j counts when the joint is below
+    ``min height of j in this clip + margin`` on both frames.  Returns
+    ``(mean speed, number of planted steps)``."""
+    p = np.asarray(positions, dtype=np.float64)
+    feet = list(feet)
+    if len(p) < 2 or not feet:
+        return 0.0, 0
+    a, b = floor_axes(up)
+    f = p[:, feet]
+    height = f[..., up]
+    low = height <= height.min(axis=0, keepdims=True) + margin
+    planted = low[:-1] & low[1:]
+    step = np.hypot(np.diff(f[..., a], axis=0), np.diff(f[..., b], axis=0)) * float(fps)
+    n = int(planted.sum())
+    return (float(step[planted].mean()) if n else 0.0), n
+
+
+def source_stats(db) -> dict:
+    """Frame-to-frame statistics of the source clips (cached on the database):
+    per-frame largest joint displacement (p99, max, mean) and foot skate."""
+    cached = getattr(db, "_quality_source_stats", None)
+    if cached is not None:
+        return cached
+    jumps = []
+    feet = foot_joints(db.skeleton.names)
+    skate_sum, skate_n = 0.0, 0
+    for c, clip in enumerate(db.clips):
+        p = db.positions(c)
+        jumps.append(frame_jumps(p))
+        s, n = foot_skate(p, feet, db.up, clip.fps)
+        skate_sum += s * n
+        skate_n += n
+    allj = np.concatenate(jumps) if jumps else np.zeros(0)
+    stats = {
+        "source_jump_p99_m": float(np.percentile(allj, 99)) if len(allj) else 0.0,
+        "source_jump_max_m": float(allj.max()) if len(allj) else 0.0,
+        "source_jump_mean_m": float(allj.mean()) if len(allj) else 0.0,
+        "source_foot_skate_m_s": skate_sum / skate_n if skate_n else 0.0,
+    }
+    try:
+        db._quality_source_stats = stats
+    except AttributeError:  # pragma: no cover
+        pass
+    return stats
+
+
+def motion_quality(db, positions, transition_frames, fps: float) -> dict:
+    """All measures of one result, JSON-safe, with the source references."""
+    feet = foot_joints(db.skeleton.names)
+    mean_t, max_t = transition_jumps(positions, transition_frames)
+    skate, planted = foot_skate(positions, feet, db.up, fps)
+    out = {
+        "max_joint_jump_m": max_joint_jump(positions),
+        "transition_jump_mean_m": mean_t,
+        "transition_jump_max_m": max_t,
+        "foot_skate_m_s": skate,
+        "planted_foot_steps": planted,
+    }
+    out.update(source_stats(db))
+    return out

@@ -1,0 +1,474 @@
+"""Key-pose path search on the motion graph.
+
+A query asks for motion that starts exactly at key pose A and ends exactly
+at key pose B.  A's clip edge is played from A's row to the end of that edge
+(the first node where the motion may branch), B's clip edge from its start
+to B's row inclusive; in between is a walk in the graph from the node after
+A's edge to the node before B's edge, found with ``scipy.sparse.csgraph``.
+When A and B lie on the same clip edge with A not after B the direct piece
+``A .. B`` is the answer (every other route replays those rows anyway).
+
+Cost of an edge (``avoid_unspecified=True``, the default)::
+
+    weight(e) = length(e) + PENALTY * unspecified(e)
+    PENALTY   = sum of all edge lengths of the graph + 1
+
+``unspecified(e)`` counts the key poses whose type is neither A's nor B's
+type and whose source rows the edge plays.  A transition edge counts the
+key poses on BOTH source windows it blends (rows ``A[i .. i+k-1]`` and
+``B[j-k+1 .. j]``): a blended frame shows a mixture of both, so either may
+be visible.  The partial start and end edges are counted the same way.
+
+Dijkstra returns a simple path, whose length is at most the sum of all edge
+lengths, so a PENALTY above that sum makes the search lexicographic: the
+path with the fewest unspecified key poses wins, and among those the one
+with the shortest playback time.  With ``avoid_unspecified=False`` the
+weight is the length alone: the shortest-time path of Kovar et al.
+
+Timing (``frames=N``): the segment must last exactly N frames, A is its first
+frame and B its last (consecutive segments of a sequence share their key-pose
+frame).  We pick the walk whose natural length is closest to N (after the
+fewest unspecified key poses when avoiding), by a dynamic programme over
+(length, node) states, vectorised over the edges for each length (so the
+cost is ``O(L_max * E)`` numpy work with ``L_max`` bounded below), which is
+exact -- unlike k-shortest paths, it needs no guess of how many paths to
+enumerate before one of length ~N shows up, and walks may repeat cycles to
+fill time.  The synthesis then retimes that walk to exactly N frames.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
+
+from .graph import CLIP_EDGE, TRANSITION_EDGE
+
+# Largest (length x node) table of the timing DP, in cells (int64 each).
+MAX_TIMING_CELLS = 30_000_000
+
+
+class PathError(ValueError):
+    """A path query that cannot be answered; the message tells the user what to do."""
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One played piece of a path.
+
+    ``kind == "clip"``: rows ``start .. end-1`` of clip ``clip``.
+    ``kind == "transition"``: a blend of rows ``start .. end-1`` of ``clip``
+    (outgoing) with rows ``to_start .. to_end-1`` of ``to_clip`` (incoming),
+    ``align = (theta, x0, z0)`` maps the incoming clip onto the outgoing one.
+    """
+
+    kind: str
+    clip: int
+    start: int
+    end: int
+    edge: int = -1
+    to_clip: int = -1
+    to_start: int = -1
+    to_end: int = -1
+    align: tuple = (0.0, 0.0, 0.0)
+
+    @property
+    def is_transition(self) -> bool:
+        return self.kind == "transition"
+
+    @property
+    def length(self) -> int:
+        return self.end - self.start
+
+
+@dataclass
+class PathResult:
+    start: int                      # key-pose index of A
+    end: int                        # key-pose index of B
+    edges: list                     # graph edges in play order (first/last played partially)
+    segments: list                  # list[Segment] in play order
+    frames: int                     # natural length: rows played, A and B included
+    key_poses_passed: list          # [(key-pose index, type)] in play order, A and B included
+    unspecified_types: list         # sorted types passed that are neither A's nor B's
+    transitions: int
+    target_frames: int | None = None   # frames=N request (the synthesis retimes to it)
+    avoid_unspecified: bool = True
+    unspecified_key_poses: int = 0  # number of passed key poses of unspecified type
+    penalty: float = 0.0            # PENALTY used (0 without avoidance)
+    cost: float = 0.0               # total weight of the chosen path
+    info: dict = field(default_factory=dict)
+
+    @property
+    def output_frames(self) -> int:
+        """Frames of this segment in the synthesized motion (after retiming)."""
+        return int(self.target_frames) if self.target_frames else int(self.frames)
+
+
+# ---------------------------------------------------------------------------
+# per-graph index: which key poses each edge plays (cached on the graph)
+class _Index:
+    def __init__(self, graph, db):
+        self.n_kp = len(db.key_poses)
+        offsets = db.clip_offsets
+        self.offsets = offsets
+        kp_clip = np.array([kp.clip for kp in db.key_poses], dtype=np.int64)
+        kp_frame = np.array([kp.frame for kp in db.key_poses], dtype=np.int64)
+        self.kp_global = offsets[kp_clip] + kp_frame if self.n_kp else np.zeros(0, np.int64)
+        self.order = np.argsort(self.kp_global, kind="stable")
+        self.sorted_global = self.kp_global[self.order]
+        self.types = [kp.type for kp in db.key_poses]
+        self.labels = [kp.label or kp.type for kp in db.key_poses]
+        k = int(graph.window)
+        E = graph.n_edges
+        kind = np.asarray(graph.edge_kind)
+        ga0 = offsets[graph.edge_clip] + graph.edge_start
+        ga1 = offsets[graph.edge_clip] + graph.edge_end
+        is_tr = kind == TRANSITION_EDGE
+        to_clip = np.where(is_tr, graph.edge_to_clip, 0)
+        gb1 = np.where(is_tr, offsets[to_clip] + graph.edge_to_frame + 1, 0)
+        gb0 = np.where(is_tr, gb1 - k, 0)
+        # edge x key-pose incidence as CSR, built from interval lookups
+        rows, cols = [], []
+        for lo, hi in ((ga0, ga1), (gb0, gb1)):
+            a = np.searchsorted(self.sorted_global, lo, side="left")
+            b = np.searchsorted(self.sorted_global, hi, side="left")
+            cnt = np.maximum(b - a, 0)
+            if cnt.sum():
+                e_rep = np.repeat(np.arange(E), cnt)
+                starts = np.repeat(a - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
+                pos = np.arange(cnt.sum()) + starts
+                rows.append(e_rep)
+                cols.append(self.order[pos])
+        if rows:
+            r = np.concatenate(rows)
+            c = np.concatenate(cols)
+        else:
+            r = c = np.zeros(0, np.int64)
+        self.incidence = sparse.csr_matrix((np.ones(len(r)), (r, c)), shape=(E, max(self.n_kp, 1)))
+        self.incidence.data[:] = 1.0  # duplicates (both windows) count once
+        self.total_length = float(np.sum(graph.edge_length)) if E else 0.0
+        self.max_length = int(np.max(graph.edge_length)) if E else 0
+
+    def key_poses_in_rows(self, clip, start, end):
+        """Key-pose indices on rows start..end-1 of a clip, in row order."""
+        lo = self.offsets[clip] + start
+        hi = self.offsets[clip] + end
+        a = np.searchsorted(self.sorted_global, lo, side="left")
+        b = np.searchsorted(self.sorted_global, hi, side="left")
+        return [int(i) for i in self.order[a:b]]
+
+
+def _index(graph, db) -> _Index:
+    cache = getattr(graph, "_search_index", None)
+    if cache is not None and cache[0] is db:
+        return cache[1]
+    idx = _Index(graph, db)
+    try:
+        graph._search_index = (db, idx)
+    except AttributeError:  # pragma: no cover - slotted graph types
+        pass
+    return idx
+
+
+# ---------------------------------------------------------------------------
+def _resolve(db, key, what="key pose") -> int:
+    n = len(db.key_poses)
+    if isinstance(key, str):
+        for i, kp in enumerate(db.key_poses):
+            if (kp.label or kp.type) == key:
+                return i
+        for i, kp in enumerate(db.key_poses):  # a bare type means its first key pose
+            if kp.type == key:
+                return i
+        known = ", ".join(sorted({kp.label or kp.type for kp in db.key_poses})[:12])
+        raise PathError(f"unknown {what} {key!r}; mark it on the timeline first "
+                        f"(known key poses: {known}{', ...' if n > 12 else ''})")
+    try:
+        i = int(key)
+    except (TypeError, ValueError):
+        raise PathError(f"{what} must be a key-pose index or name, not {key!r}") from None
+    if i != key and not isinstance(key, (np.integer,)):
+        raise PathError(f"{what} must be a key-pose index or name, not {key!r}")
+    if not 0 <= i < n:
+        raise PathError(f"unknown {what}: index {i} is out of range (the database has {n} key poses"
+                        f"{'' if n else '; mark key poses with timeline markers first'})")
+    return i
+
+
+def _check_on_graph(graph, db, k):
+    if int(graph.key_pose_edge[k]) < 0:
+        label = db.key_poses[k].label or db.key_poses[k].type
+        raise PathError(f"key pose {label!r} is not on the graph after pruning; raise the threshold "
+                        f"or pick another")
+
+
+def _unspecified_mask(idx: _Index, types) -> np.ndarray:
+    return np.array([t not in types for t in idx.types], dtype=np.float64)
+
+
+class _Query:
+    """Everything a single A -> B query needs (weights, partial edges)."""
+
+    def __init__(self, graph, db, a, b, avoid):
+        self.graph, self.db, self.a, self.b, self.avoid = graph, db, a, b, avoid
+        self.idx = idx = _index(graph, db)
+        kpa, kpb = db.key_poses[a], db.key_poses[b]
+        self.types = {kpa.type, kpb.type}
+        mask = _unspecified_mask(idx, self.types)
+        self.mask = mask
+        self.count = np.rint(idx.incidence @ mask[: idx.incidence.shape[1]] if idx.n_kp else
+                             np.zeros(graph.n_edges)).astype(np.int64)
+        self.penalty = idx.total_length + 1.0 if avoid else 0.0
+        self.weight = graph.edge_length.astype(np.float64) + self.penalty * self.count
+        self.ea = int(graph.key_pose_edge[a])
+        self.eb = int(graph.key_pose_edge[b])
+        self.src = int(graph.edge_dst[self.ea])     # walk starts after A's edge
+        self.dst = int(graph.edge_src[self.eb])     # walk ends before B's edge
+        # partial start / end edges (rows)
+        self.head = (int(graph.edge_clip[self.ea]), kpa.frame, int(graph.edge_end[self.ea]))
+        self.tail = (int(graph.edge_clip[self.eb]), int(graph.edge_start[self.eb]), kpb.frame + 1)
+        self.head_count = self._rows_count(*self.head)
+        self.tail_count = self._rows_count(*self.tail)
+        self.direct = None
+        if self.ea == self.eb and kpa.frame <= kpb.frame:
+            rows = (kpa.clip, kpa.frame, kpb.frame + 1)
+            self.direct = (rows, self._rows_count(*rows))
+
+    def _rows_count(self, clip, start, end):
+        return int(sum(self.mask[i] for i in self.idx.key_poses_in_rows(clip, start, end)))
+
+    def ends_length(self):
+        return (self.head[2] - self.head[1]) + (self.tail[2] - self.tail[1])
+
+
+def _dedup(graph, weight):
+    """Lightest edge per (src, dst): returns (csr weights, sorted keys, edge ids)."""
+    n = graph.n_nodes
+    order = np.lexsort((weight, graph.edge_dst, graph.edge_src))
+    src, dst = graph.edge_src[order], graph.edge_dst[order]
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = (src[1:] != src[:-1]) | (dst[1:] != dst[:-1])
+    keep = order[first]
+    mat = sparse.csr_matrix((weight[keep], (graph.edge_src[keep], graph.edge_dst[keep])), shape=(n, n))
+    keys = graph.edge_src[keep].astype(np.int64) * n + graph.edge_dst[keep]
+    return mat, keys, keep  # keys are sorted (lexsort by src, dst)
+
+
+def _shortest_walk(q: _Query):
+    """Edges of the lightest walk src -> dst (list), its weight; None if unreachable."""
+    graph = q.graph
+    if q.src == q.dst:
+        return [], 0.0
+    mat, keys, keep = _dedup(graph, q.weight)
+    dist, pred = csgraph.dijkstra(mat, directed=True, indices=q.src, return_predecessors=True)
+    if not np.isfinite(dist[q.dst]):
+        return None
+    nodes = [q.dst]
+    while nodes[-1] != q.src:
+        nodes.append(int(pred[nodes[-1]]))
+    nodes.reverse()
+    pair = np.asarray(nodes[:-1], dtype=np.int64) * graph.n_nodes + np.asarray(nodes[1:], dtype=np.int64)
+    edges = keep[np.searchsorted(keys, pair)]
+    return [int(e) for e in edges], float(dist[q.dst])
+
+
+def _timed_walk(q: _Query, target: int, base_edges, base_len: int):
+    """Walk src -> dst whose length is closest to ``target`` (fewest unspecified
+    key poses first when avoiding).  ``base_*``: the untimed optimum.
+    Returns (edges, length)."""
+    graph = q.graph
+    if target <= base_len:
+        # Every walk with the optimal count is at least base_len long (and
+        # without avoidance every walk is): nothing gets closer from above.
+        return base_edges, base_len
+    # Anything longer than target + (target - base_len) is farther away than the base.
+    lmax = 2 * target - base_len
+    n, E = graph.n_nodes, graph.n_edges
+    if (lmax + 1) * n > MAX_TIMING_CELLS:
+        raise PathError(f"a timed segment of {target} frames is too long for this graph "
+                        f"({n} nodes); ask for fewer frames or add key poses in between")
+    big = np.iinfo(np.int64).max // 4
+    stride = E + 1
+    key = np.full((lmax + 1, n), big, dtype=np.int64)   # count * stride + incoming edge
+    key[0, q.src] = E                                   # count 0, "start" marker
+    length = graph.edge_length.astype(np.int64)
+    src, dst = graph.edge_src.astype(np.int64), graph.edge_dst.astype(np.int64)
+    count = q.count if q.avoid else np.zeros(E, dtype=np.int64)
+    ids = np.arange(E, dtype=np.int64)
+    by_len = np.argsort(length, kind="stable")
+    sorted_len = length[by_len]
+    for L in range(1, lmax + 1):
+        m = np.searchsorted(sorted_len, L, side="right")
+        if m == 0:
+            continue
+        e = by_len[:m]
+        prev = key[L - length[e], src[e]]
+        ok = prev < big
+        if not ok.any():
+            continue
+        e = e[ok]
+        cand = (prev[ok] // stride + count[e]) * stride + ids[e]
+        np.minimum.at(key[L], dst[e], cand)
+    col = key[:, q.dst]
+    reach = np.flatnonzero(col < big)
+    if len(reach) == 0:  # pragma: no cover - base walk exists
+        return base_edges, base_len
+    cnt = col[reach] // stride
+    score = np.lexsort((reach, np.abs(reach - target), cnt if q.avoid else np.zeros_like(cnt)))
+    L = int(reach[score[0]])
+    edges, v = [], q.dst
+    while True:
+        e = int(key[L, v] % stride)
+        if e == E:
+            break
+        edges.append(e)
+        L -= int(length[e])
+        v = int(src[e])
+    edges.reverse()
+    return edges, int(sum(int(length[e]) for e in edges))
+
+
+def _segments_for(graph, q: _Query, walk_edges, direct):
+    """Played pieces (Segment list) and the edge list for a solved query."""
+    segs = []
+    k = int(graph.window)
+    if direct:
+        c, s, e = q.direct[0]
+        return [Segment("clip", c, s, e, edge=q.ea)], [q.ea]
+    c, s, e = q.head
+    if e > s:
+        segs.append(Segment("clip", c, s, e, edge=q.ea))
+    for ed in walk_edges:
+        if int(graph.edge_kind[ed]) == CLIP_EDGE:
+            segs.append(Segment("clip", int(graph.edge_clip[ed]), int(graph.edge_start[ed]),
+                                int(graph.edge_end[ed]), edge=ed))
+        else:
+            j = int(graph.edge_to_frame[ed])
+            segs.append(Segment("transition", int(graph.edge_clip[ed]), int(graph.edge_start[ed]),
+                                int(graph.edge_start[ed]) + k, edge=ed,
+                                to_clip=int(graph.edge_to_clip[ed]), to_start=j - k + 1, to_end=j + 1,
+                                align=tuple(float(x) for x in graph.edge_align[ed])))
+    c, s, e = q.tail
+    segs.append(Segment("clip", c, s, e, edge=q.eb))
+    # merge consecutive pieces of the same clip (node boundaries are invisible)
+    merged = []
+    for sg in segs:
+        if (merged and sg.kind == "clip" and merged[-1].kind == "clip"
+                and merged[-1].clip == sg.clip and merged[-1].end == sg.start):
+            last = merged.pop()
+            sg = Segment("clip", sg.clip, last.start, sg.end, edge=last.edge)
+        merged.append(sg)
+    return merged, [q.ea] + list(walk_edges) + [q.eb]
+
+
+def _passed(idx: _Index, segments):
+    """Key poses on the played rows, in play order (transitions: both windows,
+    ordered by blended frame), without repeats of the same occurrence."""
+    out = []
+    for sg in segments:
+        if sg.kind == "clip":
+            out.extend(idx.key_poses_in_rows(sg.clip, sg.start, sg.end))
+        else:
+            a = [(idx.kp_global[i] - idx.offsets[sg.clip] - sg.start, i)
+                 for i in idx.key_poses_in_rows(sg.clip, sg.start, sg.end)]
+            b = [(idx.kp_global[i] - idx.offsets[sg.to_clip] - sg.to_start, i)
+                 for i in idx.key_poses_in_rows(sg.to_clip, sg.to_start, sg.to_end)]
+            out.extend(i for _, i in sorted(a + b))
+    # a clip piece after a transition may start on a row the blend already showed
+    dedup = []
+    for i in out:
+        if not dedup or dedup[-1] != i:
+            dedup.append(i)
+    return dedup
+
+
+def _make_result(graph, db, q: _Query, walk_edges, direct, target):
+    idx = q.idx
+    segs, edges = _segments_for(graph, q, walk_edges, direct)
+    frames = int(sum(s.length for s in segs))
+    passed = _passed(idx, segs)
+    types = [idx.types[i] for i in passed]
+    unspec_kp = [i for i in passed if idx.types[i] not in q.types]
+    unspec = sorted({idx.types[i] for i in unspec_kp})
+    n_tr = sum(1 for s in segs if s.kind == "transition")
+    cost = frames + q.penalty * len(unspec_kp)
+    return PathResult(start=q.a, end=q.b, edges=edges, segments=segs, frames=frames,
+                      key_poses_passed=list(zip(passed, types)), unspecified_types=unspec,
+                      transitions=n_tr, target_frames=target, avoid_unspecified=q.avoid,
+                      unspecified_key_poses=len(unspec_kp), penalty=q.penalty, cost=float(cost),
+                      info={"direct": bool(direct)})
+
+
+def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None) -> PathResult:
+    """Path from key pose ``start`` to key pose ``end`` (indices into
+    ``db.key_poses`` or their labels).  See the module docstring for the cost
+    and for ``frames`` (exact segment length, A and B included)."""
+    if len(graph.key_pose_edge) != len(db.key_poses):
+        raise PathError("the motion graph was built for different key poses; rebuild the graph")
+    a = _resolve(db, start, "start key pose")
+    b = _resolve(db, end, "end key pose")
+    _check_on_graph(graph, db, a)
+    _check_on_graph(graph, db, b)
+    target = None
+    if frames is not None:
+        try:
+            target = int(frames)
+        except (TypeError, ValueError):
+            raise PathError(f"frames must be a whole number of frames, not {frames!r}") from None
+        if target != frames or target < 2:
+            raise PathError(f"frames must be a whole number >= 2 (the first frame is the start key "
+                            f"pose, the last the end key pose), not {frames!r}")
+    q = _Query(graph, db, a, b, bool(avoid_unspecified))
+    walk = _shortest_walk(q)
+    ends = q.ends_length()
+    candidates = []   # (count, closeness, length, kind, payload)
+    if walk is not None:
+        edges, _ = walk
+        wl = int(sum(int(graph.edge_length[e]) for e in edges))
+        wc = int(sum(int(q.count[e]) for e in edges)) + q.head_count + q.tail_count
+        candidates.append(("walk", edges, wl + ends, wc))
+    if q.direct is not None:
+        (c, s, e), dc = q.direct
+        candidates.append(("direct", None, e - s, dc))
+    if not candidates:
+        la = db.key_poses[a].label or db.key_poses[a].type
+        lb = db.key_poses[b].label or db.key_poses[b].type
+        raise PathError(f"key pose {lb!r} cannot be reached from {la!r} in the motion graph; "
+                        f"raise the threshold (more transitions) or pick other key poses")
+
+    def score(cand, goal):
+        kind, _, length, cnt = cand
+        return ((cnt if q.avoid else 0), abs(length - goal) if goal else length, length,
+                0 if kind == "direct" else 1)
+
+    if target is None:
+        best = min(candidates, key=lambda c: score(c, None))
+    else:
+        if walk is not None:
+            edges, wl = _timed_walk(q, target - ends, candidates[0][1],
+                                    candidates[0][2] - ends)
+            wc = int(sum(int(q.count[e]) for e in edges)) + q.head_count + q.tail_count
+            candidates[0] = ("walk", edges, wl + ends, wc)
+        best = min(candidates, key=lambda c: score(c, target))
+    kind, edges, _, _ = best
+    return _make_result(graph, db, q, edges if kind == "walk" else [], kind == "direct", target)
+
+
+def plan_sequence(graph, db, key_poses, *, avoid_unspecified=True, frames=None) -> list:
+    """Solve A -> B -> C ... segment by segment.  ``frames``: None, one int for
+    every segment, or a list with one entry (int or None) per segment."""
+    seq = list(key_poses) if key_poses is not None else []
+    if len(seq) < 2:
+        raise PathError("pick at least two key poses (a start and an end)"
+                        if seq else "the key-pose sequence is empty; pick a start and an end key pose")
+    n_seg = len(seq) - 1
+    if frames is None or isinstance(frames, (int, np.integer)):
+        per = [frames] * n_seg
+    else:
+        per = list(frames)
+        if len(per) != n_seg:
+            raise PathError(f"frames has {len(per)} entries but the sequence has {n_seg} segments "
+                            f"({len(seq)} key poses)")
+    return [find_path(graph, db, seq[i], seq[i + 1], avoid_unspecified=avoid_unspecified,
+                      frames=per[i]) for i in range(n_seg)]

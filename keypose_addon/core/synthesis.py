@@ -1,0 +1,331 @@
+"""Motion synthesis: play the segments of one or more paths, blend transitions.
+
+Clip pieces replay the original frames.  A transition piece blends the
+outgoing rows ``A[i .. i+k-1]`` with the incoming rows ``B[j-k+1 .. j]``
+(the incoming clip first moved by the edge's 2D alignment) with Kovar's ease
+
+    alpha(p) = 2((p+1)/k)^3 - 3((p+1)/k)^2 + 1,   p = 0 .. k-1,
+
+alpha weighing the outgoing clip: joint rotations by slerp (geodesic, via
+scipy Rotation), the root's world position (height included) linearly and
+its world orientation by slerp, other local translations linearly.
+
+Root handling.  ``db.root`` is the pelvis.  Its ancestors (e.g. a static
+``joint_Root`` above ``Hips``) are baked into the root's world transform
+(forward kinematics down to the root, ``skeleton.world_matrix`` included);
+alignment and blending act on that world transform, and the output keeps the
+ancestors at rest (identity rotation, zero location) with the root's local
+channels solved so that forward kinematics of the output reproduces the
+intended world transform.
+
+Placement.  The first frame stays where key pose A is in the source.  Every
+transition composes its alignment onto the running placement, so each piece
+continues where the previous one left off -- across the segments of a
+sequence too (segment i+1 starts on segment i's last frame, the shared key
+pose, which is written once).
+
+Timing.  A path with ``target_frames = N`` is resampled to exactly N frames
+by a uniform (linear) time warp ``t(n) = n (M-1)/(N-1)``: monotone, smooth,
+endpoints exact; rotations by slerp between the neighbouring frames,
+translations linearly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .alignment import floor_rotation_matrix, floor_axes
+from .database import forward_kinematics
+from .quality import motion_quality
+
+
+@dataclass
+class Motion:
+    rotations: np.ndarray           # (F, J, 4) local, xyzw
+    translations: np.ndarray        # (F, J, 3) local
+    fps: float
+    report: dict = field(default_factory=dict)
+    transition_frames: np.ndarray | None = None   # (F,) bool: frame is a blended frame
+    key_pose_frames: list = field(default_factory=list)  # output frame of each requested key pose
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.rotations.shape[0])
+
+
+def ease(k: int) -> np.ndarray:
+    """Kovar's blend weights alpha(p) of the outgoing clip, p = 0 .. k-1."""
+    x = (np.arange(k) + 1.0) / k
+    return 2.0 * x ** 3 - 3.0 * x ** 2 + 1.0
+
+
+def blend_weights(window: int, blend: int) -> np.ndarray:
+    """Weights of the outgoing clip over a transition of ``window`` frames
+    when blending over ``blend`` <= window of them (centred; before it the
+    outgoing clip alone, after it the incoming one)."""
+    blend = int(min(max(blend, 1), window))
+    lead = (window - blend) // 2
+    w = np.zeros(window)
+    w[:lead] = 1.0
+    w[lead:lead + blend] = ease(blend)
+    return w
+
+
+def slerp(qa, qb, t):
+    """Geodesic interpolation between quaternion arrays (..., 4) xyzw,
+    ``t`` broadcast over the leading axes (0 gives qa, 1 gives qb)."""
+    qa = np.asarray(qa, dtype=np.float64)
+    qb = np.asarray(qb, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    shape = np.broadcast_shapes(qa.shape, qb.shape, t.shape + (4,))
+    qa = np.broadcast_to(qa, shape).reshape(-1, 4)
+    qb = np.broadcast_to(qb, shape).reshape(-1, 4)
+    t = np.broadcast_to(t[..., None], shape[:-1] + (1,)).reshape(-1, 1)
+    ra, rb = Rotation.from_quat(qa), Rotation.from_quat(qb)
+    rel = (ra.inv() * rb).as_rotvec()
+    return (ra * Rotation.from_rotvec(rel * t)).as_quat().reshape(shape)
+
+
+# ---------------------------------------------------------------------------
+class _Frames:
+    """A run of output frames: local channels plus the root's world transform."""
+
+    def __init__(self, rot, trans, root_rot, root_pos):
+        self.rot = rot            # (n, J, 4)
+        self.trans = trans        # (n, J, 3)
+        self.root_rot = root_rot  # (n, 4) world orientation of the root (pure rotation)
+        self.root_pos = root_pos  # (n, 3) world position of the root
+
+    def __len__(self):
+        return len(self.rot)
+
+    @staticmethod
+    def concat(parts):
+        return _Frames(*(np.concatenate([getattr(p, a) for p in parts]) for a in
+                         ("rot", "trans", "root_rot", "root_pos")))
+
+
+class _Rig:
+    """Skeleton facts the synthesis needs, computed once per database."""
+
+    def __init__(self, db):
+        sk = db.skeleton
+        self.db = db
+        self.root = int(db.root)
+        chain = []
+        j = int(sk.parents[self.root])
+        while j >= 0:
+            chain.append(j)
+            j = int(sk.parents[j])
+        self.ancestors = chain[::-1]
+        w = sk.world_matrix
+        det = np.linalg.det(w[:3, :3])
+        self.scale = float(np.cbrt(det)) if det > 0 else 1.0
+        self.world_rot = w[:3, :3] / self.scale          # assumed uniform scale
+        rest = Rotation.from_quat(sk.rest_rotations).as_matrix()
+        # G = W @ P_parent(at rest) @ T(offset_root) @ R(rest_root)
+        g = w.copy()
+        for a in self.ancestors + [self.root]:
+            m = np.eye(4)
+            m[:3, :3] = rest[a]
+            m[:3, 3] = sk.offsets[a]
+            g = g @ m
+        self.g_inv = np.linalg.inv(g)
+        self._cache = {}
+
+    def clip_frames(self, clip: int, start: int, end: int) -> _Frames:
+        """Rows start..end-1 of a clip with the root's world transform."""
+        key = clip
+        if key not in self._cache:
+            c = self.db.clips[clip]
+            pos, rot = forward_kinematics(self.db.skeleton, c.rotations, c.translations,
+                                          return_rotations=True)
+            root_rot = Rotation.from_matrix(self.world_rot @ rot[:, self.root]).as_quat()
+            self._cache[key] = (root_rot, pos[:, self.root].copy())
+        rr, rp = self._cache[key]
+        c = self.db.clips[clip]
+        return _Frames(c.rotations[start:end].copy(), c.translations[start:end].copy(),
+                       rr[start:end].copy(), rp[start:end].copy())
+
+    def solve_root(self, frames: _Frames):
+        """Write the root's local channels from its world transform, ancestors at rest."""
+        rot, trans = frames.rot.copy(), frames.trans.copy()
+        rw = Rotation.from_quat(frames.root_rot).as_matrix()           # (n,3,3)
+        # T(loc) R(q) = G^-1 X, X = [scale * Rw | root_pos]; W's uniform scale cancels
+        local_rot = np.einsum("ab,nbc->nac", self.g_inv[:3, :3] * self.scale, rw)
+        loc = frames.root_pos @ self.g_inv[:3, :3].T + self.g_inv[:3, 3]
+        rot[:, self.root] = Rotation.from_matrix(local_rot).as_quat()
+        trans[:, self.root] = loc
+        for a in self.ancestors:
+            rot[:, a] = (0.0, 0.0, 0.0, 1.0)
+            trans[:, a] = 0.0
+        return rot, trans
+
+
+class _Placement:
+    """2D rigid transform: rotation about ``up`` and a floor translation."""
+
+    def __init__(self, up, matrix=None, offset=None):
+        self.up = up
+        self.m = np.eye(3) if matrix is None else matrix
+        self.t = np.zeros(3) if offset is None else offset
+
+    @classmethod
+    def from_align(cls, up, theta, x0, z0):
+        a, b = floor_axes(up)
+        t = np.zeros(3)
+        t[a], t[b] = x0, z0
+        return cls(up, floor_rotation_matrix(theta, up), t)
+
+    def compose(self, other):
+        """self after other: p -> self(other(p))."""
+        return _Placement(self.up, self.m @ other.m, self.m @ other.t + self.t)
+
+    def apply(self, frames: _Frames) -> _Frames:
+        rr = (Rotation.from_matrix(self.m) * Rotation.from_quat(frames.root_rot)).as_quat()
+        return _Frames(frames.rot, frames.trans, rr, frames.root_pos @ self.m.T + self.t)
+
+
+def _blend(out: _Frames, inc: _Frames, alpha) -> _Frames:
+    w_in = 1.0 - np.asarray(alpha, dtype=np.float64)
+    rot = slerp(out.rot, inc.rot, w_in[:, None])
+    trans = out.trans + (inc.trans - out.trans) * w_in[:, None, None]
+    root_rot = slerp(out.root_rot, inc.root_rot, w_in)
+    root_pos = out.root_pos + (inc.root_pos - out.root_pos) * w_in[:, None]
+    return _Frames(rot, trans, root_rot, root_pos)
+
+
+def _retime(frames: _Frames, n_out: int):
+    """Uniform time warp of a run of M frames to n_out frames, endpoints exact.
+    Returns (frames, source times)."""
+    m = len(frames)
+    if n_out == m:
+        return frames, np.arange(m, dtype=np.float64)
+    t = np.linspace(0.0, m - 1.0, n_out)
+    i0 = np.clip(np.floor(t).astype(np.int64), 0, max(m - 2, 0))
+    i1 = np.minimum(i0 + 1, m - 1)
+    u = t - i0
+    u[-1] = 1.0 if m > 1 else 0.0
+    rot = slerp(frames.rot[i0], frames.rot[i1], u[:, None])
+    trans = frames.trans[i0] + (frames.trans[i1] - frames.trans[i0]) * u[:, None, None]
+    root_rot = slerp(frames.root_rot[i0], frames.root_rot[i1], u)
+    root_pos = frames.root_pos[i0] + (frames.root_pos[i1] - frames.root_pos[i0]) * u[:, None]
+    out = _Frames(rot, trans, root_rot, root_pos)
+    # exact endpoints
+    for dst, src in ((0, 0), (n_out - 1, m - 1)):
+        for a in ("rot", "trans", "root_rot", "root_pos"):
+            getattr(out, a)[dst] = getattr(frames, a)[src]
+    return out, t
+
+
+def _continuous_quats(q):
+    """Flip quaternion signs so consecutive frames lie in the same hemisphere
+    (Blender interpolates quaternion F-curves per component)."""
+    if len(q) < 2:
+        return q
+    dots = np.einsum("fjc,fjc->fj", q[1:], q[:-1])
+    flips = np.concatenate([np.ones((1,) + q.shape[1:2]), np.where(dots < 0, -1.0, 1.0)])
+    return q * np.cumprod(flips, axis=0)[..., None]
+
+
+def _label(db, k):
+    kp = db.key_poses[k]
+    return kp.label or kp.type
+
+
+def synthesize(db, graph, paths, *, blend=None) -> Motion:
+    """One motion from one PathResult or a list of consecutive ones (each
+    starting at the previous one's end key pose).  ``blend``: frames of each
+    transition blend, default ``graph.window`` (at most the window)."""
+    if not isinstance(paths, (list, tuple)):
+        paths = [paths]
+    paths = list(paths)
+    if not paths:
+        raise ValueError("nothing to synthesize: no path given")
+    for p, q in zip(paths[:-1], paths[1:]):
+        if p.end != q.start:
+            raise ValueError(f"paths do not chain: a segment ends at {_label(db, p.end)!r} but the next "
+                             f"starts at {_label(db, q.start)!r}")
+    k = int(graph.window)
+    blend_k = k if blend is None else int(blend)
+    if blend_k < 1:
+        raise ValueError(f"blend must be at least 1 frame, not {blend}")
+    blend_k = min(blend_k, k)
+    alpha = blend_weights(k, blend_k)
+    rig = _Rig(db)
+    up = db.up
+    place = _Placement(up)
+    runs, masks = [], []
+    key_pose_frames = [0]
+    seg_report, passed = [], []
+    fps = float(db.clips[paths[0].segments[0].clip].fps)
+    total = 0
+    for n_path, path in enumerate(paths):
+        parts, mask = [], []
+        for sg in path.segments:
+            if sg.kind == "clip":
+                parts.append(place.apply(rig.clip_frames(sg.clip, sg.start, sg.end)))
+                mask.append(np.zeros(sg.length, dtype=bool))
+                seg_report.append({"clip": db.clips[sg.clip].name, "start": sg.start, "end": sg.end,
+                                   "transition": False})
+            else:
+                out = place.apply(rig.clip_frames(sg.clip, sg.start, sg.end))
+                place = place.compose(_Placement.from_align(up, *sg.align))
+                inc = place.apply(rig.clip_frames(sg.to_clip, sg.to_start, sg.to_end))
+                parts.append(_blend(out, inc, alpha))
+                mask.append((alpha > 0.0) & (alpha < 1.0) if blend_k > 1 else np.zeros(k, bool))
+                seg_report.append({"clip": db.clips[sg.clip].name, "start": sg.start, "end": sg.end,
+                                   "transition": True, "to_clip": db.clips[sg.to_clip].name,
+                                   "to_start": sg.to_start, "to_end": sg.to_end})
+        run = _Frames.concat(parts)
+        m = np.concatenate(mask)
+        if blend_k == 1:   # a hard cut: the cut itself is the transition "frame"
+            m = np.zeros(len(run), bool)
+            pos = 0
+            for sg, part in zip(path.segments, parts):
+                if sg.kind == "transition":
+                    m[pos + (k - 1) // 2: pos + (k - 1) // 2 + 2] = True
+                pos += len(part)
+        n_out = path.output_frames
+        run, times = _retime(run, n_out)
+        if n_out != len(m):
+            lo = np.floor(times).astype(int)
+            m = m[lo] | m[np.minimum(lo + 1, len(m) - 1)]
+        if n_path > 0:   # the shared key pose is already the last frame written
+            run = _Frames(run.rot[1:], run.trans[1:], run.root_rot[1:], run.root_pos[1:])
+            m = m[1:]
+        runs.append(run)
+        masks.append(m)
+        total += len(run)
+        key_pose_frames.append(total - 1)
+        kp_list = [(int(i), t) for i, t in path.key_poses_passed]
+        if passed and kp_list and passed[-1][0] == kp_list[0][0]:
+            kp_list = kp_list[1:]
+        passed.extend(kp_list)
+    frames = _Frames.concat(runs)
+    rotations, translations = rig.solve_root(frames)
+    rotations = _continuous_quats(rotations)
+    transition_frames = np.concatenate(masks)
+    positions = forward_kinematics(db.skeleton, rotations, translations)
+    requested = {db.key_poses[p.start].type for p in paths} | {db.key_poses[paths[-1].end].type}
+    unspecified = sorted(set().union(*[set(p.unspecified_types) for p in paths]))
+    report = {
+        "from": _label(db, paths[0].start),
+        "to": _label(db, paths[-1].end),
+        "via": [_label(db, p.end) for p in paths[:-1]],
+        "frames": int(len(frames)),
+        "fps": fps,
+        "segments": seg_report,
+        "key_poses_passed": [{"index": i, "label": _label(db, i), "type": t} for i, t in passed],
+        "unspecified_types": unspecified,
+        "transitions": int(sum(p.transitions for p in paths)),
+        "avoid_unspecified": bool(all(p.avoid_unspecified for p in paths)),
+        "blend_frames": int(blend_k),
+        "natural_frames": int(sum(p.frames for p in paths) - (len(paths) - 1)),
+        "requested_types": sorted(requested),
+    }
+    report.update(motion_quality(db, positions, transition_frames, fps))
+    return Motion(rotations=rotations, translations=translations, fps=fps, report=report,
+                  transition_frames=transition_frames, key_pose_frames=key_pose_frames)
