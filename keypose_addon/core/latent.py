@@ -1,0 +1,625 @@
+"""The 2D latent map of key poses, picking on it, and the two detail queries.
+
+Map: the key poses are embedded in 2D by metric MDS (SMACOF, scikit-learn)
+on the paper's posture distance between single-frame point clouds.  The
+posture distance ``D`` (alignment.py) is a weighted sum of SQUARED joint
+distances after the best floor-plane alignment, so we embed ``sqrt(D)``:
+
+* ``sqrt(D)`` is a metric.  The aligning transforms (rotation about the
+  vertical plus a floor translation) act isometrically on the weighted
+  point-cloud space, and the minimum over such a group of a Euclidean norm is
+  a (pseudo)metric on the orbits, triangle inequality included.  Metric MDS
+  fits Euclidean map distances to the dissimilarities, so it should be fed
+  a metric.
+* ``D`` itself squares every distance: the few largest pairs (a kick against
+  a crouch) dominate the stress and the neighbourhoods a user picks from
+  are squashed together.  On the fight set ``sqrt(D)`` gives Kruskal
+  stress-1 0.12 against 0.18 for ``D`` and a better leave-one-out
+  type vote on the map (0.61 against 0.55 over all 8 types).
+
+The SMACOF run is deterministic: it starts from classical (Torgerson) MDS,
+runs once (``n_init=1``) with a fixed ``random_state``, and the result is
+rotated onto its principal axes with fixed signs, so the same data always
+gives the same picture.  Coordinates are normalised to the image: ``(u, v)``
+in ``[0, 1]^2`` with ``u`` left to right and ``v`` TOP TO BOTTOM (rows of
+the image returned by raster.render_map; the glue flips Blender's
+bottom-up mouse y), aspect ratio preserved, inside a margin.
+
+Detail queries (the paper's Figs. 3 and 4):
+
+* ``nearby_postures``: the frames of the whole database nearest to a key
+  pose in the same posture distance, one per neighbourhood in time.
+* ``postures_for_target``: postures that put a joint at a target position
+  given in the character's own frame (see ``character_frames``).
+"""
+from __future__ import annotations
+
+import inspect
+import re
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import eigh
+from scipy.spatial import cKDTree
+
+from .alignment import pairwise_posture_distance
+from .raster import result_colours
+
+# SMACOF budget: the full 300 iterations up to this many points, then the
+# iteration count shrinks with n^2 so a 2,000 pose map stays within seconds
+# (every iteration costs ~n^2; classical MDS is already a good start).
+_FULL_ITER_POINTS = 400
+_MAX_ITER = 300
+_MIN_ITER = 30
+_EPS = 1e-6          # scikit-learn >= 1.7 convergence tolerance (relative stress change)
+_BLOCK = 4096        # frames per block in the all-frames queries
+
+
+# ---------------------------------------------------------------------------
+# distances
+# ---------------------------------------------------------------------------
+def distance_weights(db) -> np.ndarray:
+    """``db.joint_weights`` with the ancestors of the root (pelvis) set to 0.
+
+    Joints above the pelvis do not move with the character: a BVH
+    ``joint_Root`` stays at the world origin while ``Hips`` travel.  Left in
+    the point cloud such a joint measures where the character stands, not
+    its posture (the floor alignment cannot remove it, it moves the whole
+    cloud rigidly): on the fight set two identical walk-back strides 1.3 m
+    apart came out 1.3 apart in sqrt(D) and the map strung every clip out
+    along its travel.  Excluding them lifts the leave-one-out type vote
+    from 0.67 to 0.90 in posture space."""
+    w = np.array(db.joint_weights, dtype=np.float64)
+    parents = db.skeleton.parents
+    j = int(parents[int(db.root)])
+    while j >= 0:
+        w[j] = 0.0
+        j = int(parents[j])
+    if w.sum() <= 0.0:          # degenerate skeleton (root is the only weighted joint)
+        return np.array(db.joint_weights, dtype=np.float64)
+    return w
+
+
+def key_pose_distances(db, indices=None) -> np.ndarray:
+    """Posture distance ``D`` (squared, paper's formula) between key poses,
+    ``(K, K)``, symmetric with a zero diagonal.  ``indices`` selects key poses
+    (default all)."""
+    clouds = db.key_pose_positions()
+    if indices is not None:
+        clouds = clouds[np.asarray(indices, dtype=np.int64)]
+    d = pairwise_posture_distance(clouds, clouds, distance_weights(db), up=db.up)
+    d = 0.5 * (d + d.T)           # the closed form is symmetric up to rounding
+    np.fill_diagonal(d, 0.0)
+    return d
+
+
+def kruskal_stress(dissimilarities, coords) -> float:
+    """Kruskal's stress-1: sqrt(sum (d_ij - |x_i - x_j|)^2 / sum d_ij^2) over
+    pairs.  0 is a perfect fit; ~0.1 fair, ~0.2 poor (Kruskal 1964)."""
+    delta = np.asarray(dissimilarities, dtype=np.float64)
+    x = np.asarray(coords, dtype=np.float64)
+    if len(x) < 2:
+        return 0.0
+    sq = np.einsum("ij,ij->i", x, x)
+    dist = np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2.0 * x @ x.T, 0.0))
+    denom = float((delta ** 2).sum())
+    if denom <= 0.0:
+        return 0.0
+    return float(np.sqrt(((dist - delta) ** 2).sum() / denom))
+
+
+# ---------------------------------------------------------------------------
+# MDS
+# ---------------------------------------------------------------------------
+def classical_mds(delta, n_components: int = 2) -> np.ndarray:
+    """Torgerson MDS of a dissimilarity matrix: the top eigenvectors of the
+    double-centred ``-delta^2 / 2``.  Signs fixed so the largest-magnitude
+    coordinate of each axis is positive (eigen solvers may flip them)."""
+    delta = np.asarray(delta, dtype=np.float64)
+    n = len(delta)
+    sq = delta ** 2
+    row = sq.mean(axis=1)
+    b = -0.5 * (sq - row[:, None] - row[None, :] + row.mean())
+    k = min(n_components, n)
+    vals, vecs = eigh(b, subset_by_index=[n - k, n - 1])
+    order = np.argsort(vals)[::-1]
+    vals, vecs = np.maximum(vals[order], 0.0), vecs[:, order]
+    x = vecs * np.sqrt(vals)
+    if k < n_components:
+        x = np.hstack([x, np.zeros((n, n_components - k))])
+    return _fix_signs(x)
+
+
+def _fix_signs(x):
+    idx = np.argmax(np.abs(x), axis=0)
+    signs = np.sign(x[idx, np.arange(x.shape[1])])
+    signs[signs == 0] = 1.0
+    return x * signs
+
+
+def _principal_axes(x):
+    """Rotate a 2D configuration onto its principal axes (widest first) so the
+    picture is landscape and does not depend on the solver's rotation."""
+    x = x - x.mean(axis=0)
+    if len(x) < 2:
+        return x
+    _, vecs = np.linalg.eigh(x.T @ x)
+    return _fix_signs(x @ vecs[:, ::-1])
+
+
+def _sklearn_version():
+    import sklearn
+
+    nums = re.findall(r"\d+", sklearn.__version__)[:2]
+    return tuple(int(n) for n in nums) + (0,) * (2 - len(nums))
+
+
+def _mds_estimator(n: int, seed: int, max_iter: int):
+    """``sklearn.manifold.MDS`` configured for precomputed dissimilarities,
+    metric SMACOF, one deterministic run, across the scikit-learn versions we
+    meet: 1.2 (Debian's Blender 3.4) to 1.7+ (wheels for Blender 4.x/5.x)."""
+    from sklearn.manifold import MDS
+
+    params = inspect.signature(MDS).parameters
+    kwargs = dict(n_components=2, n_init=1, max_iter=int(max_iter), random_state=int(seed))
+    if "metric_mds" in params:           # newer API: metric= names the dissimilarity
+        kwargs.update(metric="precomputed", metric_mds=True)
+    else:
+        kwargs.update(metric=True, dissimilarity="precomputed")
+    if "normalized_stress" in params:
+        # 1.2 raises for True with metric MDS and warns when left unset; we
+        # compute Kruskal stress-1 ourselves either way.
+        kwargs["normalized_stress"] = False
+    # The convergence test changed in 1.7: before, the raw stress change
+    # divided by sqrt(sum of squared distances) (~n for our unit-RMS input);
+    # since, divided by half the sum of squared distances (~n^2/2).  Scale eps
+    # so both stop at the same relative improvement.
+    eps = _EPS if _sklearn_version() >= (1, 7) else _EPS * max(n, 2) / 2.0
+    kwargs["eps"] = eps
+    return MDS(**kwargs)
+
+
+def smacof_map(delta, *, seed: int = 0, max_iter: int | None = None):
+    """Metric MDS of a dissimilarity matrix, classical-MDS start.
+    Returns ``(coords (n, 2), stress_1, n_iter)``; coords in the units of
+    ``delta``, centred, on principal axes."""
+    delta = np.asarray(delta, dtype=np.float64)
+    n = len(delta)
+    if n == 1:
+        return np.zeros((1, 2)), 0.0, 0
+    off = delta[~np.eye(n, dtype=bool)]
+    scale = float(np.sqrt(np.mean(off ** 2))) if off.size else 0.0
+    if not np.isfinite(scale) or scale <= 0.0:
+        # every pose identical: one spot
+        return np.zeros((n, 2)), 0.0, 0
+    unit = delta / scale
+    init = classical_mds(unit)
+    if n <= 3:
+        # classical MDS is exact for 2 or 3 points (a metric on 3 points is
+        # always Euclidean in the plane)
+        x = init
+        iters = 0
+    else:
+        if max_iter is None:
+            max_iter = _MAX_ITER if n <= _FULL_ITER_POINTS else max(
+                _MIN_ITER, int(_MAX_ITER * (_FULL_ITER_POINTS / n) ** 2))
+        mds = _mds_estimator(n, seed, max_iter)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            x = mds.fit_transform(unit, init=init)
+        iters = int(getattr(mds, "n_iter_", max_iter))
+    x = _principal_axes(x) * scale
+    return x, kruskal_stress(delta, x), iters
+
+
+@dataclass
+class LatentMap:
+    """Key poses placed in the unit square of the map image.
+
+    ``coords[i]`` is ``(u, v)`` of key pose ``key_poses[i]`` (index into
+    ``db.key_poses``), ``u`` left->right, ``v`` top->bottom, both in
+    ``[margin, 1 - margin]``; ``types[i]`` its type.  ``stress`` is Kruskal
+    stress-1 of the embedding against ``distances`` (``sqrt`` of the
+    posture distance, the dissimilarities MDS fitted).  ``scale`` converts
+    map units back to distance units (``|du, dv| * scale``)."""
+
+    coords: np.ndarray
+    key_poses: np.ndarray
+    types: list
+    stress: float
+    distances: np.ndarray
+    scale: float = 1.0
+    margin: float = 0.08
+    n_iter: int = 0
+    map_types: tuple | None = None
+    _tree: cKDTree = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        self.coords = np.asarray(self.coords, dtype=np.float64).reshape(-1, 2)
+        self.key_poses = np.asarray(self.key_poses, dtype=np.int64).reshape(-1)
+        self._tree = cKDTree(self.coords) if len(self.coords) else None
+
+    def __len__(self):
+        return len(self.key_poses)
+
+    def nearest(self, u, v, *, max_distance=None, return_distance=False):
+        """Key-pose index (into ``db.key_poses``) of the point nearest to
+        ``(u, v)``, or -1 if the map is empty or no point is within
+        ``max_distance`` (map units, e.g. a pick radius / image size).
+        With ``return_distance`` returns ``(index, distance)``."""
+        if self._tree is None:
+            return (-1, np.inf) if return_distance else -1
+        dist, i = self._tree.query((float(u), float(v)), k=1)
+        index = int(self.key_poses[i])
+        if max_distance is not None and dist > max_distance:
+            index = -1
+        return (index, float(dist)) if return_distance else index
+
+    def nearest_k(self, u, v, k: int = 5):
+        """``(indices, distances)`` of the ``k`` points nearest to ``(u, v)``,
+        nearest first (fewer if the map has fewer points)."""
+        k = min(int(k), len(self))
+        if k <= 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        dist, i = self._tree.query((float(u), float(v)), k=k)
+        return self.key_poses[np.atleast_1d(i)], np.atleast_1d(dist).astype(np.float64)
+
+    def position(self, key_pose: int):
+        """``(u, v)`` of a key pose on this map; KeyError if it is not on it."""
+        hit = np.flatnonzero(self.key_poses == int(key_pose))
+        if not len(hit):
+            raise KeyError(f"key pose {key_pose} is not on this map")
+        return tuple(self.coords[hit[0]])
+
+    def index_of(self, key_pose: int) -> int:
+        """Row of ``coords`` holding a key pose, -1 if absent."""
+        hit = np.flatnonzero(self.key_poses == int(key_pose))
+        return int(hit[0]) if len(hit) else -1
+
+
+def _normalise(x, margin):
+    """Fit a configuration into [margin, 1 - margin]^2, aspect preserved,
+    centred.  v grows downwards; the map's second axis points up on screen."""
+    x = np.asarray(x, dtype=np.float64)
+    if len(x) == 0:
+        return x.reshape(0, 2), 1.0
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    extent = float((hi - lo).max())
+    if extent <= 0.0:
+        return np.full((len(x), 2), 0.5), 1.0
+    span = 1.0 - 2.0 * margin
+    centre = 0.5 * (lo + hi)
+    u = 0.5 + (x[:, 0] - centre[0]) / extent * span
+    v = 0.5 - (x[:, 1] - centre[1]) / extent * span
+    return np.column_stack([u, v]), extent / span
+
+
+def build_latent_map(db, *, types=None, seed: int = 0, margin: float = 0.08,
+                     max_iter: int | None = None) -> LatentMap:
+    """MDS map of the key poses of ``db``: all of them (``types=None``) or
+    those of the given types (a name or a list of names).  Deterministic for
+    a given database and ``seed``.  Raises ValueError (with a message for the
+    user) when there is nothing to map."""
+    if isinstance(types, str):
+        types = [types]
+    if types is not None:
+        types = list(types)
+        unknown = [t for t in types if t not in set(db.types)]
+        if unknown:
+            raise ValueError(f"no key poses of type {', '.join(map(repr, unknown))}; "
+                             f"types present: {', '.join(db.types) or 'none'}")
+        indices = np.array([k for k, kp in enumerate(db.key_poses) if kp.type in set(types)],
+                           dtype=np.int64)
+    else:
+        indices = np.arange(len(db.key_poses), dtype=np.int64)
+    if len(indices) == 0:
+        raise ValueError("no key poses to map: mark key poses with timeline markers named by type "
+                         "(e.g. 'punch', 'kick.001') first")
+    delta = np.sqrt(key_pose_distances(db, indices))
+    x, stress, iters = smacof_map(delta, seed=seed, max_iter=max_iter)
+    coords, scale = _normalise(x, margin)
+    return LatentMap(coords=coords, key_poses=indices,
+                     types=[db.key_poses[k].type for k in indices], stress=stress,
+                     distances=delta, scale=scale, margin=margin, n_iter=iters,
+                     map_types=None if types is None else tuple(types))
+
+
+# ---------------------------------------------------------------------------
+# frames on the graph, frame bookkeeping
+# ---------------------------------------------------------------------------
+def graph_frames(graph, db) -> np.ndarray:
+    """Global frame indices (clips concatenated) played by the KEPT clip edges
+    of a motion graph: any of them can start or end a synthesised motion."""
+    offsets = db.clip_offsets
+    keep = np.zeros(db.n_frames, dtype=bool)
+    kind = np.asarray(graph.edge_kind)
+    for e in np.flatnonzero(kind == 0):
+        c = int(graph.edge_clip[e])
+        keep[offsets[c] + int(graph.edge_start[e]): offsets[c] + int(graph.edge_end[e])] = True
+    return np.flatnonzero(keep)
+
+
+def _frame_owner(db, frames):
+    offsets = db.clip_offsets
+    clip = np.searchsorted(offsets, frames, side="right") - 1
+    return clip, frames - offsets[clip]
+
+
+def _key_pose_of_frame(db) -> dict:
+    return {int(g): k for k, g in enumerate(db.key_pose_global_frames())}
+
+
+def _candidate_frames(db, frames) -> np.ndarray:
+    if frames is None or (isinstance(frames, str) and frames == "all"):
+        return np.arange(db.n_frames, dtype=np.int64)
+    frames = np.unique(np.asarray(frames, dtype=np.int64).reshape(-1))
+    if len(frames) and (frames[0] < 0 or frames[-1] >= db.n_frames):
+        raise ValueError(f"frame indices must lie in 0..{db.n_frames - 1}")
+    return frames
+
+
+def _gather_positions(db, frames) -> np.ndarray:
+    """(len(frames), J, 3) world positions of global frames, clip by clip."""
+    clip, row = _frame_owner(db, frames)
+    out = np.empty((len(frames), db.skeleton.n_joints, 3))
+    for c in np.unique(clip):
+        sel = clip == c
+        out[sel] = db.positions(int(c))[row[sel]]
+    return out
+
+
+# ---------------------------------------------------------------------------
+# detail query 1: postures near a key pose (paper Fig. 3)
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class NearbyPosture:
+    rank: int
+    frame: int          # global frame (clips concatenated)
+    clip: int
+    row: int            # row of the clip (Clip.first_frame maps it to the action)
+    distance: float     # sqrt of the posture distance to the chosen key pose
+    key_pose: int       # index into db.key_poses if this frame is one, else -1
+    colour: tuple       # RGBA floats 0..1
+
+
+def nearby_postures(db, key_pose: int, *, count: int = 8, neighbourhood: int = 15, graph=None,
+                    include_self: bool = False) -> list:
+    """The ``count`` frames of the database (all clips, every frame) nearest
+    to key pose ``key_pose`` in posture distance, at most one per local
+    neighbourhood: two returned frames of one clip are always at least
+    ``neighbourhood`` frames apart (greedy non-maximum suppression, nearest
+    first).  The key pose's own neighbourhood is left out unless
+    ``include_self``.  With ``graph`` only frames on its kept clip edges are
+    candidates, so each result can start or end a synthesised motion."""
+    if not 0 <= int(key_pose) < len(db.key_poses):
+        raise ValueError(f"key pose {key_pose} does not exist (database has {len(db.key_poses)})")
+    neighbourhood = max(1, int(neighbourhood))
+    kp = db.key_poses[int(key_pose)]
+    cloud = db.positions(kp.clip)[kp.frame][None]
+    n = db.n_frames
+    weights = distance_weights(db)
+    dist = np.full(n, np.inf)
+    allowed = np.ones(n, dtype=bool) if graph is None else np.zeros(n, dtype=bool)
+    if graph is not None:
+        allowed[graph_frames(graph, db)] = True
+    offsets = db.clip_offsets
+    for c in range(len(db.clips)):
+        lo, hi = offsets[c], offsets[c + 1]
+        if not allowed[lo:hi].any():
+            continue
+        pos = db.positions(c)
+        for b in range(0, hi - lo, _BLOCK):
+            block = pos[b:b + _BLOCK]
+            dist[lo + b: lo + b + len(block)] = pairwise_posture_distance(
+                cloud, block, weights, up=db.up)[0]
+    dist[~allowed] = np.inf
+    clip_of = np.repeat(np.arange(len(db.clips)), np.diff(offsets))
+
+    def suppress(g):
+        c = clip_of[g]
+        lo = max(offsets[c], g - neighbourhood + 1)
+        hi = min(offsets[c + 1], g + neighbourhood)
+        dist[lo:hi] = np.inf
+
+    if not include_self:
+        suppress(offsets[kp.clip] + kp.frame)
+    kp_of = _key_pose_of_frame(db)
+    picks = []
+    while len(picks) < count:
+        g = int(np.argmin(dist))
+        if not np.isfinite(dist[g]):
+            break
+        picks.append((g, float(np.sqrt(dist[g]))))
+        suppress(g)
+    colours = result_colours(len(picks))
+    out = []
+    for r, (g, d) in enumerate(picks):
+        c = int(clip_of[g])
+        out.append(NearbyPosture(rank=r, frame=g, clip=c, row=int(g - offsets[c]), distance=d,
+                                 key_pose=kp_of.get(g, -1), colour=colours[r]))
+    return out
+
+
+# ---------------------------------------------------------------------------
+# the character's frame, detail query 2: postures for a target (paper Fig. 4)
+# ---------------------------------------------------------------------------
+_SIDE_WORDS = (("left", "right"),)
+_SIDE_LETTER = re.compile(r"(^|[._\-\s:])([lr])(?=$|[._\-\s])")
+
+
+def _side_split(name: str):
+    """('L' | 'R' | None, name with the side token replaced)."""
+    low = name.lower()
+    for left, right in _SIDE_WORDS:
+        if left in low:
+            return "L", low.replace(left, "#")
+        if right in low:
+            return "R", low.replace(right, "#")
+    m = list(_SIDE_LETTER.finditer(low))
+    if m:
+        last = m[-1]
+        side = last.group(2).upper()
+        return side, low[:last.start(2)] + "#" + low[last.end(2):]
+    return None, low
+
+
+def _lr_pairs(names):
+    """All (left, right) joint index pairs matched by name."""
+    split = [_side_split(n) for n in names]
+    right = {base: j for j, (side, base) in enumerate(split) if side == "R"}
+    return [(j, right[base]) for j, (side, base) in enumerate(split)
+            if side == "L" and base in right]
+
+
+def heading_joints(db):
+    """(left, right) joint pairs that define the root heading (the hip pair:
+    L/R children of the root, else the first L/R pair) and the upper-body
+    facing (shoulder/arm pair).  Either may be None for unnamed skeletons."""
+    names = db.skeleton.names
+    parents = db.skeleton.parents
+    pairs = _lr_pairs(names)
+    hips = [p for p in pairs if parents[p[0]] == db.root and parents[p[1]] == db.root]
+    hip = hips[0] if hips else (pairs[0] if pairs else None)
+    upper = [p for p in pairs if re.search(r"shoulder|clavicle|upperarm|arm", names[p[0]].lower())]
+    chest = upper[0] if upper else hip
+    return hip, chest
+
+
+def _floor_heading(positions, pair, up, fallback):
+    """Unit forward vectors (n, 3) in the floor plane from a left/right pair:
+    forward = lateral x up (character's left cross up = forward)."""
+    if pair is None:
+        return fallback
+    lateral = positions[:, pair[0]] - positions[:, pair[1]]
+    lateral[:, up] = 0.0
+    upv = np.zeros(3)
+    upv[up] = 1.0
+    fwd = np.cross(lateral, upv)
+    norm = np.linalg.norm(fwd, axis=1, keepdims=True)
+    bad = norm[:, 0] < 1e-9
+    fwd = fwd / np.where(norm < 1e-9, 1.0, norm)
+    if fallback is not None and bad.any():
+        fwd[bad] = fallback[bad]
+    return fwd
+
+
+def character_frames(db, positions):
+    """The character's own frame for each posture of ``positions`` (n, J, 3):
+    ``origin`` (n, 3) = the root (pelvis) projected on the floor (vertical
+    component 0), ``forward`` (n, 3) = the root heading in the floor plane
+    (perpendicular to the left->right hip line, pointing where the pelvis
+    faces), ``left`` = up x forward, ``up`` = the axis ``db.up``.  A point's
+    character coordinates are ``(forward, left, up)`` metres: e.g. a fist
+    0.6 m in front at chest height is about ``(0.6, 0, 1.3)``."""
+    positions = np.asarray(positions, dtype=np.float64)
+    up = db.up
+    hip, _ = heading_joints(db)
+    fallback = np.zeros((len(positions), 3))
+    fallback[:, db.floor[0]] = 1.0
+    forward = _floor_heading(positions, hip, up, fallback)
+    upv = np.zeros(3)
+    upv[up] = 1.0
+    left = np.cross(upv, forward)
+    origin = positions[:, db.root].copy()
+    origin[:, up] = 0.0
+    return origin, forward, left, upv
+
+
+def to_character_frame(db, positions, points):
+    """Points (n, 3) (one per posture) in the character frame of each posture
+    of ``positions`` (n, J, 3): columns (forward, left, up)."""
+    origin, forward, left, upv = character_frames(db, positions)
+    rel = np.asarray(points, dtype=np.float64) - origin
+    return np.column_stack([np.einsum("ij,ij->i", rel, forward),
+                            np.einsum("ij,ij->i", rel, left), rel @ upv])
+
+
+@dataclass(frozen=True)
+class TargetMatch:
+    rank: int
+    frame: int             # global frame
+    clip: int
+    row: int
+    key_pose: int          # index into db.key_poses, or -1
+    error: float           # ranking cost (metres; see postures_for_target)
+    distance: float        # |joint - target| in metres
+    position: tuple        # the joint in the character frame (forward, left, up)
+    facing_error: float    # degrees between the upper-body facing and ``facing`` (0 if unused)
+    colour: tuple          # RGBA floats 0..1, same as render_map's highlight
+
+
+def _joint_index(db, joint) -> int:
+    if isinstance(joint, str):
+        return db.skeleton.index(joint)
+    j = int(joint)
+    if not 0 <= j < db.skeleton.n_joints:
+        raise ValueError(f"joint index {j} out of range 0..{db.skeleton.n_joints - 1}")
+    return j
+
+
+def postures_for_target(db, joint, target, *, facing=None, count: int = 8, frames=None,
+                        facing_weight: float = 0.5) -> list:
+    """Postures that best put ``joint`` (index or name) at ``target``, a
+    point ``(forward, left, up)`` in metres in the character's frame (see
+    ``character_frames``: origin = pelvis on the floor, forward = pelvis
+    heading, up = ``db.up``).  ``facing`` optionally asks for the upper body
+    (shoulder line) to face a direction, given in the same frame as a
+    ``(forward, left)`` or 3-vector (only its floor part counts) or an angle
+    in degrees counter-clockwise from forward; its miss adds
+    ``facing_weight * (1 - cos angle)`` metres to the cost.
+
+    Candidates: the key poses (``frames=None``), every frame (``"all"``) or
+    the given global frame indices (e.g. ``graph_frames(graph, db)``).
+    Returns up to ``count`` TargetMatch, best first, each with its own
+    colour (``raster.result_colours``; render_map draws the same colour
+    around a matched key pose when given them as ``highlights``)."""
+    j = _joint_index(db, joint)
+    target = np.asarray(target, dtype=np.float64).reshape(3)
+    if frames is None:
+        cand = db.key_pose_global_frames()
+    else:
+        cand = _candidate_frames(db, frames)
+    if len(cand) == 0:
+        return []
+    want = None
+    if facing is not None:
+        if np.ndim(facing) == 0:
+            a = np.radians(float(facing))
+            want = np.array([np.cos(a), np.sin(a)])
+        else:
+            f = np.asarray(facing, dtype=np.float64).reshape(-1)[:2]
+            if np.linalg.norm(f) < 1e-9:
+                raise ValueError("facing direction must not be zero")
+            want = f / np.linalg.norm(f)
+    kp_of = _key_pose_of_frame(db)
+    cost = np.empty(len(cand))
+    dist = np.empty(len(cand))
+    local = np.empty((len(cand), 3))
+    face_err = np.zeros(len(cand))
+    _, chest = heading_joints(db)
+    for b in range(0, len(cand), _BLOCK):
+        sl = slice(b, b + _BLOCK)
+        pos = _gather_positions(db, cand[sl])
+        origin, forward, left, upv = character_frames(db, pos)
+        rel = pos[:, j] - origin
+        loc = np.column_stack([np.einsum("ij,ij->i", rel, forward),
+                               np.einsum("ij,ij->i", rel, left), rel @ upv])
+        local[sl] = loc
+        dist[sl] = np.linalg.norm(loc - target, axis=1)
+        cost[sl] = dist[sl]
+        if want is not None:
+            face = _floor_heading(pos, chest, db.up, forward)
+            fx = np.einsum("ij,ij->i", face, forward)
+            fy = np.einsum("ij,ij->i", face, left)
+            cosang = np.clip(fx * want[0] + fy * want[1], -1.0, 1.0)
+            face_err[sl] = np.degrees(np.arccos(cosang))
+            cost[sl] += facing_weight * (1.0 - cosang)
+    order = np.argsort(cost, kind="stable")[:count]
+    colours = result_colours(len(order))
+    clip, row = _frame_owner(db, cand[order])
+    return [TargetMatch(rank=r, frame=int(cand[i]), clip=int(clip[r]), row=int(row[r]),
+                        key_pose=kp_of.get(int(cand[i]), -1), error=float(cost[i]),
+                        distance=float(dist[i]), position=tuple(float(x) for x in local[i]),
+                        facing_error=float(face_err[i]), colour=colours[r])
+            for r, i in enumerate(order)]
