@@ -297,6 +297,11 @@ def main():
     counts = add_markers(scene, placed)
     bpy.context.view_layer.objects.active = arm
     out = os.path.abspath(args.output)
+    committed = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "sample_blends", "fighter.blend"))
+    if out == committed and bpy.app.version[:2] != (3, 4):
+        print(f"WARNING: writing the committed sample with Blender {bpy.app.version_string}; "
+              "Blender 3.4 (the GUI test) cannot open files from newer versions. "
+              "Use Debian's /usr/bin/blender (3.4.1) for the committed file.")
     os.makedirs(os.path.dirname(out), exist_ok=True)
     bpy.ops.wm.save_as_mainfile(filepath=out, compress=True, check_existing=False)
     print(f"wrote {out}: {len(sk.names)} bones, {len(takes)} actions, frames "
