@@ -303,6 +303,7 @@ def main():
               "Blender 3.4 (the GUI test) cannot open files from newer versions. "
               "Use Debian's /usr/bin/blender (3.4.1) for the committed file.")
     os.makedirs(os.path.dirname(out), exist_ok=True)
+    bpy.context.preferences.filepaths.save_version = 0      # no fighter.blend1 backup next to it
     bpy.ops.wm.save_as_mainfile(filepath=out, compress=True, check_existing=False)
     print(f"wrote {out}: {len(sk.names)} bones, {len(takes)} actions, frames "
           f"{scene.frame_start}-{scene.frame_end}, {n_keys} keys, markers {counts}, {os.path.getsize(out) / 1e6:.2f} MB")
