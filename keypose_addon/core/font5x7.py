@@ -1,16 +1,18 @@
 """A 5x7 pixel bitmap font (ASCII 32..126) for labels drawn with numpy.
 
-Each glyph is 7 rows of 5 bits, most significant bit = leftmost pixel,
-written as 7 binary groups.  Lowercase letters follow the classic LCD
-character-generator style (descenders folded into the 7 rows) so mixed-case
-names like ``stance`` or ``walk-back`` stay readable at 1x.
+Each glyph is 7 rows of 5 pixels above the baseline (capitals, digits and
+ascenders use all 7), written as binary groups, leftmost pixel first;
+``g j p q y , ;`` add two descender rows below the baseline, so a text line
+is 9 pixels tall and mixed-case names like ``punch`` or ``walk-right`` read
+as they should at 1x.
 """
 from __future__ import annotations
 
 import numpy as np
 
-WIDTH, HEIGHT = 5, 7
-ADVANCE = WIDTH + 1     # one blank column between characters
+WIDTH, ASCENT, DESCENT = 5, 7, 2
+HEIGHT = ASCENT + DESCENT   # height of a text line's cell
+ADVANCE = WIDTH + 1         # one blank column between characters
 
 _TABLE = r"""
   00000 00000 00000 00000 00000 00000 00000
@@ -25,7 +27,7 @@ $ 00100 01111 10100 01110 00101 11110 00100
 ) 01000 00100 00010 00010 00010 00100 01000
 * 00000 00100 10101 01110 10101 00100 00000
 + 00000 00100 00100 11111 00100 00100 00000
-, 00000 00000 00000 00000 01100 00100 01000
+, 00000 00000 00000 00000 00000 01100 01100 00100 01000
 - 00000 00000 00000 11111 00000 00000 00000
 . 00000 00000 00000 00000 00000 01100 01100
 / 00000 00001 00010 00100 01000 10000 00000
@@ -40,7 +42,7 @@ $ 00100 01111 10100 01110 00101 11110 00100
 8 01110 10001 10001 01110 10001 10001 01110
 9 01110 10001 10001 01111 00001 00010 01100
 : 00000 01100 01100 00000 01100 01100 00000
-; 00000 01100 01100 00000 01100 00100 01000
+; 00000 01100 01100 00000 00000 01100 01100 00100 01000
 < 00010 00100 01000 10000 01000 00100 00010
 = 00000 00000 11111 00000 11111 00000 00000
 > 01000 00100 00010 00001 00010 00100 01000
@@ -84,17 +86,17 @@ c 00000 00000 01110 10000 10000 10001 01110
 d 00001 00001 01101 10011 10001 10001 01111
 e 00000 00000 01110 10001 11111 10000 01110
 f 00110 01001 01000 11100 01000 01000 01000
-g 00000 01111 10001 10001 01111 00001 01110
+g 00000 00000 01111 10001 10001 10001 01111 00001 01110
 h 10000 10000 10110 11001 10001 10001 10001
 i 00100 00000 01100 00100 00100 00100 01110
-j 00010 00000 00110 00010 00010 10010 01100
+j 00010 00000 00110 00010 00010 00010 00010 10010 01100
 k 10000 10000 10010 10100 11000 10100 10010
 l 01100 00100 00100 00100 00100 00100 01110
 m 00000 00000 11010 10101 10101 10001 10001
 n 00000 00000 10110 11001 10001 10001 10001
 o 00000 00000 01110 10001 10001 10001 01110
-p 00000 00000 11110 10001 11110 10000 10000
-q 00000 00000 01101 10011 01111 00001 00001
+p 00000 00000 11110 10001 10001 10001 11110 10000 10000
+q 00000 00000 01111 10001 10001 10001 01111 00001 00001
 r 00000 00000 10110 11001 10000 10000 10000
 s 00000 00000 01110 10000 01110 00001 11110
 t 01000 01000 11100 01000 01000 01001 00110
@@ -102,7 +104,7 @@ u 00000 00000 10001 10001 10001 10011 01101
 v 00000 00000 10001 10001 10001 01010 00100
 w 00000 00000 10001 10001 10101 10101 01010
 x 00000 00000 10001 01010 00100 01010 10001
-y 00000 00000 10001 10001 01111 00001 01110
+y 00000 00000 10001 10001 10001 10001 01111 00001 01110
 z 00000 00000 11111 00010 00100 01000 11111
 { 00010 00100 00100 01000 00100 00100 00010
 | 00100 00100 00100 00100 00100 00100 00100
@@ -117,19 +119,22 @@ def _parse():
         if not line:
             continue
         char, rows = line[0], line[2:].split()
-        if len(rows) != HEIGHT or any(len(r) != WIDTH for r in rows):
-            raise ValueError(f"bad glyph row for {char!r}")
+        if len(rows) not in (ASCENT, HEIGHT) or any(len(r) != WIDTH for r in rows):
+            raise ValueError(f"bad glyph rows for {char!r}")
+        rows += ["00000"] * (HEIGHT - len(rows))
         glyphs[char] = np.array([[c == "1" for c in r] for r in rows], dtype=bool)
     return glyphs
 
 
 GLYPHS = _parse()
 # Unknown characters (accents, symbols) print as a hollow box.
-MISSING = np.array([[1, 1, 1, 1, 1]] + [[1, 0, 0, 0, 1]] * 5 + [[1, 1, 1, 1, 1]], dtype=bool)
+MISSING = np.array([[1, 1, 1, 1, 1]] + [[1, 0, 0, 0, 1]] * 5 + [[1, 1, 1, 1, 1]] + [[0] * 5] * DESCENT,
+                   dtype=bool)
 
 
 def text_mask(text: str, scale: int = 1) -> np.ndarray:
-    """Boolean mask (7*scale, (6*n - 1)*scale) of a single-line string."""
+    """Boolean mask (9*scale, (6*n - 1)*scale) of a single-line string; the
+    baseline is under row 7*scale."""
     scale = max(1, int(scale))
     if not text:
         return np.zeros((HEIGHT * scale, 0), dtype=bool)

@@ -11,11 +11,14 @@ distances after the best floor-plane alignment, so we embed ``sqrt(D)``:
   a (pseudo)metric on the orbits, triangle inequality included.  Metric MDS
   fits Euclidean map distances to the dissimilarities, so it should be fed
   a metric.
-* ``D`` itself squares every distance: the few largest pairs (a kick against
-  a crouch) dominate the stress and the neighbourhoods a user picks from
-  are squashed together.  On the fight set ``sqrt(D)`` gives Kruskal
-  stress-1 0.12 against 0.18 for ``D`` and a better leave-one-out
-  type vote on the map (0.61 against 0.55 over all 8 types).
+* ``D`` itself squares every distance and is not a metric (on the fight
+  set 163,236 of the 1.48 M key-pose triples break the triangle
+  inequality, by up to 4.1; none do for ``sqrt(D)``).  Metric MDS on ``D``
+  spends its stress on the few largest pairs (a kick against a crouch) and
+  squashes the neighbourhoods a user picks from: the leave-one-out 5-NN
+  type vote on the map drops from 0.84 (``sqrt(D)``) to 0.79.  (Stress-1
+  values of the two are not comparable, they fit different numbers: 0.22
+  for ``sqrt(D)``, 0.14 for ``D``.)
 
 The SMACOF run is deterministic: it starts from classical (Torgerson) MDS,
 runs once (``n_init=1``) with a fixed ``random_state``, and the result is
@@ -41,6 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import eigh
+from scipy.sparse.linalg import eigsh
 from scipy.spatial import cKDTree
 
 from .alignment import pairwise_posture_distance
@@ -51,7 +55,8 @@ from .raster import result_colours
 # (every iteration costs ~n^2; classical MDS is already a good start).
 _FULL_ITER_POINTS = 400
 _MAX_ITER = 300
-_MIN_ITER = 30
+_MIN_ITER = 10
+_DENSE_EIGEN_POINTS = 300
 _EPS = 1e-6          # scikit-learn >= 1.7 convergence tolerance (relative stress change)
 _BLOCK = 4096        # frames per block in the all-frames queries
 
@@ -122,7 +127,13 @@ def classical_mds(delta, n_components: int = 2) -> np.ndarray:
     row = sq.mean(axis=1)
     b = -0.5 * (sq - row[:, None] - row[None, :] + row.mean())
     k = min(n_components, n)
-    vals, vecs = eigh(b, subset_by_index=[n - k, n - 1])
+    if n > _DENSE_EIGEN_POINTS:
+        # Lanczos for the top pair: ~100x faster than a dense solve at
+        # n = 2,000; a fixed start vector keeps it deterministic.
+        v0 = np.cos(np.arange(n) * 0.7071) + 1.5
+        vals, vecs = eigsh(b, k=k, which="LA", v0=v0, tol=1e-10)
+    else:
+        vals, vecs = eigh(b, subset_by_index=[n - k, n - 1])
     order = np.argsort(vals)[::-1]
     vals, vecs = np.maximum(vals[order], 0.0), vecs[:, order]
     x = vecs * np.sqrt(vals)

@@ -180,14 +180,17 @@ class Canvas:
             np.maximum(sub, c, out=sub)
         self.blend(int(lo[0]), int(lo[1]), cov, colour, alpha)
 
-    def splat_curves(self, points, colour, *, strength: float = 0.6):
-        """Draw many thin curves at once: ``points`` (m, n, 2) samples (about
-        half a pixel apart) are splatted bilinearly into a density image,
-        turned into coverage ``1 - exp(-strength * density)``: overlapping
-        curves build up brightness instead of being drawn one by one."""
+    def splat_curves(self, points, colour, *, strength: float = 0.6, weights=None,
+                     max_alpha: float = 1.0):
+        """Draw many thin curves at once: ``points`` (m, n, 2) samples (at most
+        about half a pixel apart) with ink ``weights`` (m*n,) are splatted
+        bilinearly into a density image, turned into coverage
+        ``max_alpha * (1 - exp(-strength * density))``: overlapping curves
+        build up brightness instead of being drawn one by one."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 2) - 0.5
         if not len(pts):
             return
+        ink = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
         x0 = np.floor(pts[:, 0]).astype(np.int64)
         y0 = np.floor(pts[:, 1]).astype(np.int64)
         fx = pts[:, 0] - x0
@@ -197,8 +200,8 @@ class Canvas:
                             (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
             xx, yy = x0 + dx, y0 + dy
             ok = (xx >= 0) & (xx < self.w) & (yy >= 0) & (yy < self.h)
-            dens += np.bincount(yy[ok] * self.w + xx[ok], weights=wgt[ok], minlength=self.w * self.h)
-        cov = 1.0 - np.exp(-strength * dens.reshape(self.h, self.w))
+            dens += np.bincount(yy[ok] * self.w + xx[ok], weights=(wgt * ink)[ok], minlength=self.w * self.h)
+        cov = max_alpha * (1.0 - np.exp(-strength * dens.reshape(self.h, self.w)))
         self.blend(0, 0, cov, colour)
 
     def text(self, x, y, text, colour=TEXT, *, scale: int = 1, anchor: str = "tl",
@@ -211,7 +214,8 @@ class Canvas:
         th, tw = mask.shape
         vx, hx = anchor[0], anchor[1]
         x0 = int(round(x - {"l": 0, "c": tw / 2, "r": tw}[hx]))
-        y0 = int(round(y - {"t": 0, "m": th / 2, "b": th}[vx]))
+        cap = font5x7.ASCENT * max(1, int(scale))      # centre / bottom on the letters, not descenders
+        y0 = int(round(y - {"t": 0, "m": cap / 2, "b": cap}[vx]))
         if halo is not None:
             pad = np.zeros((th + 2, tw + 2), dtype=bool)
             for dy in range(3):
@@ -299,8 +303,12 @@ def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequenc
     coords = np.asarray(latent_map.coords, dtype=np.float64) * size
     kps = np.asarray(latent_map.key_poses, dtype=np.int64)
     reach = _reachable_mask(reachable, n_kp)
-    r = max(3.0, size / 90.0)
+    r = max(3.5, size / 80.0)
     ow = max(1.0, r / 4.0)
+
+    legend_box = _legend_layout(cv, latent_map, types_all, coords, fs) if legend else None
+    if legend_box is not None:
+        _legend_panel(cv, legend_box)
 
     # unreachable first (under everything), then reachable in a fixed order
     order = sorted(range(len(kps)), key=lambda i: (bool(reach[kps[i]]), i))
@@ -345,50 +353,71 @@ def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequenc
                           anchor="ml", halo=OUTLINE)
             lx = box[2] + 3 * fs
 
-    if hover is not None and int(hover) in pos:
-        k = int(hover)
-        x, y = pos[k]
-        colour = type_colour(types_all, db.key_poses[k].type) if reach[k] else UNREACHABLE
-        cv.disc(x, y, r * 1.6, colour, (255, 255, 255), max(1.5, ow * 1.5))
-        kp = db.key_poses[k]
-        clip = db.clips[kp.clip]
-        tip = f"{kp.label or kp.type}  {clip.name} @{kp.frame + clip.first_frame}"
-        if not reach[k]:
-            tip += "  (unreachable)"
-        tw, th = font5x7.text_size(tip, fs)
-        tx = x + r * 2
-        if tx + tw + 6 * fs > size:
-            tx = max(2.0, x - r * 2 - tw - 6 * fs)
-        ty = y + r * 2
-        if ty + th + 6 * fs > size:
-            ty = y - r * 2 - th - 6 * fs
-        cv.fill_rect(tx, ty, tx + tw + 6 * fs, ty + th + 6 * fs, (10, 10, 10), 0.85)
-        cv.text(tx + 3 * fs, ty + 3 * fs, tip, TEXT, scale=fs)
-
     if title is None:
         kind = ", ".join(latent_map.map_types) if getattr(latent_map, "map_types", None) else "all types"
         title = f"{kind}: {len(kps)} key poses, stress {latent_map.stress:.2f}"
     if title:
         cv.text(4 * fs + 2, 4 * fs + 2, title, TEXT_DIM, scale=fs, halo=OUTLINE)
-    if legend:
-        _draw_legend(cv, latent_map, types_all, coords, fs)
+    if legend_box is not None:
+        _legend_entries(cv, legend_box, types_all, fs)
+
+    if hover is not None and int(hover) in pos:
+        k = int(hover)
+        x, y = pos[k]
+        colour = type_colour(types_all, db.key_poses[k].type) if reach[k] else UNREACHABLE
+        cv.disc(x, y, r * 1.6, colour, (255, 255, 255), max(1.5, ow * 1.5))
+        _tooltip(cv, x, y, r, _hover_lines(db, k, reach[k]), fs)
     return cv.to_rgba()
 
 
-def _draw_legend(cv, latent_map, types_all, coords, fs):
+def _hover_lines(db, k, reachable):
+    kp = db.key_poses[k]
+    clip = db.clips[kp.clip]
+    first = kp.label or kp.type or "(no type)"
+    if not reachable:
+        first += " (unreachable)"
+    return [first, f"{clip.name} @{kp.frame + clip.first_frame}"]
+
+
+def _tooltip(cv, x, y, r, lines, fs):
+    """A dark box with one or two lines next to a point, kept inside the
+    image (long lines are cut with '~')."""
+    size = cv.w
+    pad = 3 * fs
+    max_chars = max(4, (size - 2 * pad - 4) // (font5x7.ADVANCE * fs))
+    lines = [t if len(t) <= max_chars else t[:max_chars - 1] + "~" for t in lines]
+    tw = max(font5x7.text_size(t, fs)[0] for t in lines)
+    lh = (font5x7.HEIGHT + 1) * fs
+    bw, bh = tw + 2 * pad, lh * len(lines) + 2 * pad - fs
+    tx = x + r * 2
+    if tx + bw > size - 2:
+        tx = x - r * 2 - bw
+    tx = float(np.clip(tx, 2, size - 2 - bw))
+    ty = y + r * 2
+    if ty + bh > size - 2:
+        ty = y - r * 2 - bh
+    ty = float(np.clip(ty, 2, size - 2 - bh))
+    cv.fill_rect(tx, ty, tx + bw, ty + bh, (8, 8, 8), 0.9)
+    cv.rect_outline(int(tx), int(ty), int(tx + bw), int(ty + bh), (90, 90, 90))
+    for i, t in enumerate(lines):
+        cv.text(tx + pad, ty + pad + i * lh, t, TEXT if i == 0 else TEXT_DIM, scale=fs)
+
+
+def _legend_layout(cv, latent_map, types_all, coords, fs):
+    """Where the legend goes: the corner whose box covers the fewest points
+    (the title sits top left).  Returns the box and its entries."""
     counts = Counter(latent_map.types)
     present = [t for t in types_all if t in counts]
     if not present:
-        return
-    entries = [f"{t or '(no type)'} {counts[t]}" for t in present]
-    line_h = (font5x7.HEIGHT + 4) * fs
+        return None
+    entries = [(t, f"{t or '(no type)'} {counts[t]}") for t in present]
+    line_h = (font5x7.HEIGHT + 3) * fs
     dot = 3.0 * fs + 0.5
-    tw = max(font5x7.text_size(e, fs)[0] for e in entries)
+    tw = max(font5x7.text_size(e, fs)[0] for _, e in entries)
     pad = 4 * fs
     bw = pad * 2 + dot * 2 + 4 * fs + tw
-    bh = pad * 2 + line_h * len(entries) - 4 * fs
+    bh = pad * 2 + line_h * len(entries) - 3 * fs
     size = cv.w
-    # the corner with the fewest points under the box (the title sits top-left)
     top = 16 * fs
     corners = {"br": (size - bw - 4, size - bh - 4), "tr": (size - bw - 4, top),
                "bl": (4, size - bh - 4), "tl": (4, top + 8 * fs)}
@@ -400,29 +429,78 @@ def _draw_legend(cv, latent_map, types_all, coords, fs):
 
     name = min(corners, key=lambda c: (covered(*corners[c]), ["br", "tr", "bl", "tl"].index(c)))
     x0, y0 = corners[name]
-    cv.fill_rect(x0, y0, x0 + bw, y0 + bh, (18, 18, 18), 0.85)
+    return dict(x0=x0, y0=y0, bw=bw, bh=bh, pad=pad, dot=dot, line_h=line_h, entries=entries)
+
+
+def _legend_panel(cv, box):
+    # drawn UNDER the points: a point in the corner stays visible and pickable
+    x0, y0, bw, bh = box["x0"], box["y0"], box["bw"], box["bh"]
+    cv.fill_rect(x0, y0, x0 + bw, y0 + bh, (14, 14, 14), 0.8)
     cv.rect_outline(int(x0), int(y0), int(x0 + bw), int(y0 + bh), (70, 70, 70))
-    for i, (t, e) in enumerate(zip(present, entries)):
-        cy = y0 + pad + i * line_h + font5x7.HEIGHT * fs / 2
+
+
+def _legend_entries(cv, box, types_all, fs):
+    # drawn OVER the points, with a dark halo so the names stay readable
+    x0, y0, pad, dot = box["x0"], box["y0"], box["pad"], box["dot"]
+    for i, (t, e) in enumerate(box["entries"]):
+        cy = y0 + pad + i * box["line_h"] + font5x7.ASCENT * fs / 2
         cv.disc(x0 + pad + dot, cy, dot, type_colour(types_all, t), OUTLINE, 1.0)
-        cv.text(x0 + pad + dot * 2 + 4 * fs, cy, e, TEXT, scale=fs, anchor="ml")
+        cv.text(x0 + pad + dot * 2 + 4 * fs, cy, e, TEXT, scale=fs, anchor="ml", halo=OUTLINE)
 
 
 # -- the motion graph picture ---------------------------------------------------
-def _path_edges(path):
-    """Edge indices from a PathResult-like object (``.edges``), a list of
-    them (plan_sequence), or a plain sequence of edge indices."""
+def _path_pieces(path, graph):
+    """What a path plays, as ``("clip", c, f0, f1)`` and
+    ``("transition", clip_a, frame_a, clip_b, frame_b)`` pieces in play
+    order, and its stops ``[(clip, frame)]`` (start, intermediate key poses,
+    end).  ``path``: a search.PathResult (its ``segments`` give the frames
+    really played), a list of them (plan_sequence), or edge indices."""
     if path is None:
-        return []
-    if hasattr(path, "edges"):
-        return [int(e) for e in np.asarray(path.edges).reshape(-1)]
-    items = list(path)
-    if items and hasattr(items[0], "edges"):
-        out = []
-        for p in items:
-            out.extend(int(e) for e in np.asarray(p.edges).reshape(-1))
-        return out
-    return [int(e) for e in items]
+        return [], []
+    items = [path] if hasattr(path, "edges") or hasattr(path, "segments") else list(path)
+    if not items:
+        return [], []
+    if not (hasattr(items[0], "edges") or hasattr(items[0], "segments")):
+        return _edge_pieces([int(e) for e in items], graph)
+    pieces, stops = [], []
+    for res in items:
+        segs = getattr(res, "segments", None)
+        if segs:
+            part = []
+            for sg in segs:
+                if getattr(sg, "kind", "clip") == "transition":
+                    part.append(("transition", int(sg.clip), int(sg.start), int(sg.to_clip), int(sg.to_end)))
+                else:
+                    part.append(("clip", int(sg.clip), int(sg.start), int(sg.end)))
+            part_stops = [_piece_start(part[0]), _piece_end(part[-1])]
+        else:
+            part, part_stops = _edge_pieces([int(e) for e in np.asarray(res.edges).reshape(-1)], graph)
+        if not part:
+            continue
+        pieces += part
+        stops += part_stops if not stops else part_stops[1:]
+    return pieces, stops
+
+
+def _piece_start(p):
+    return (p[1], p[2])
+
+
+def _piece_end(p):
+    return (p[1], p[3]) if p[0] == "clip" else (p[3], p[4])
+
+
+def _edge_pieces(edges, graph):
+    pieces = []
+    for e in edges:
+        if int(graph.edge_kind[e]) == 0:
+            pieces.append(("clip", int(graph.edge_clip[e]), int(graph.edge_start[e]), int(graph.edge_end[e])))
+        else:
+            pieces.append(("transition", int(graph.edge_clip[e]), int(graph.edge_start[e]),
+                           int(graph.edge_to_clip[e]), int(graph.edge_to_frame[e]) + 1))
+    if not pieces:
+        return [], []
+    return pieces, [_piece_start(pieces[0]), _piece_end(pieces[-1])]
 
 
 def _short_names(names):
@@ -470,7 +548,7 @@ def render_graph(graph, db, *, size=(1024, 512), path=None, title=None) -> np.nd
     bottom = legend_rows * line_h + 6 * fs
     max_chars = max(4, min(max(len(n) for n in names), (width // 5) // (font5x7.ADVANCE * fs)))
     names = [n if len(n) <= max_chars else n[:max_chars - 1] + "~" for n in names]
-    label_w = max(font5x7.text_size(n, fs)[0] for n in names) + 10 * fs
+    label_w = max(font5x7.text_size(n, fs)[0] for n in names) + 18 * fs
     x_left, x_right = label_w, width - 8 * fs
     sx = (x_right - x_left) / max(frames.max(), 1.0)
     row_h = (height - top - bottom) / max(n_clips, 1)
@@ -483,18 +561,7 @@ def render_graph(graph, db, *, size=(1024, 512), path=None, title=None) -> np.nd
     kind = np.asarray(graph.edge_kind)
     clip_edges = np.flatnonzero(kind == 0)
     trans = np.flatnonzero(kind == 1)
-    # clips: full length dark (pruned), kept clip edges lighter on top
-    for c in range(n_clips):
-        cv.fill_rect(x_left, yc[c] - bar_h / 2, fx(frames[c]), yc[c] + bar_h / 2, (62, 62, 62))
-        show_label = row_h >= font5x7.HEIGHT * fs + 1
-        if show_label:
-            cv.text(x_left - 6 * fs, yc[c], names[c], TEXT, scale=fs, anchor="mr")
-    for e in clip_edges:
-        c = int(graph.edge_clip[e])
-        cv.fill_rect(fx(graph.edge_start[e]), yc[c] - bar_h / 2, fx(graph.edge_end[e]),
-                     yc[c] + bar_h / 2, (118, 126, 138))
-
-    # transitions: arcs, splatted all at once
+    # transitions first (under the bars): arcs, splatted all at once
     if len(trans):
         a = np.asarray(graph.edge_clip)[trans].astype(int)
         i = np.asarray(graph.edge_start)[trans].astype(float)
@@ -503,12 +570,25 @@ def render_graph(graph, db, *, size=(1024, 512), path=None, title=None) -> np.nd
         p0 = np.column_stack([fx(i), yc[a]])
         p1 = np.column_stack([fx(j), yc[b]])
         ctrl = _arc_controls(p0, p1, a == b, bar_h, row_h)
-        length = np.linalg.norm(p1 - p0, axis=1) + np.abs(ctrl[:, 1] - p0[:, 1])
-        n_samp = int(np.clip(length.max() * 2.0, 8, 2000))
+        # polygon length of the control hull bounds the curve length
+        length = np.linalg.norm(ctrl - p0, axis=1) + np.linalg.norm(p1 - ctrl, axis=1)
+        n_samp = int(np.clip(length.max() * 2.0, 8, 1500))
         pts = _bezier(p0, p1, ctrl, n_samp)
-        # weight so a curve deposits about one unit of ink per pixel length
-        strength = 0.9 * n_samp / max(float(np.median(length)) * 2.0, 1.0)
-        cv.splat_curves(pts, TRANSITION, strength=min(1.5, strength))
+        # each curve deposits one unit of ink per pixel of length, whatever
+        # its sample count; dense bundles saturate instead of blotting out
+        ink = np.repeat(length / n_samp, n_samp)
+        cv.splat_curves(pts, TRANSITION, strength=3.0, weights=ink, max_alpha=0.7)
+
+    # clips: full length dark (pruned), kept clip edges lighter on top
+    for c in range(n_clips):
+        cv.fill_rect(x_left, yc[c] - bar_h / 2, fx(frames[c]), yc[c] + bar_h / 2, (62, 62, 62))
+        show_label = row_h >= font5x7.ASCENT * fs + 1
+        if show_label:
+            cv.text(x_left - 12 * fs, yc[c], names[c], TEXT, scale=fs, anchor="mr")
+    for e in clip_edges:
+        c = int(graph.edge_clip[e])
+        cv.fill_rect(fx(graph.edge_start[e]), yc[c] - bar_h / 2, fx(graph.edge_end[e]),
+                     yc[c] + bar_h / 2, (118, 126, 138))
 
     # key poses: ticks across the bar
     kp_edge = np.asarray(getattr(graph, "key_pose_edge", np.full(len(db.key_poses), 0)))
@@ -521,27 +601,23 @@ def render_graph(graph, db, *, size=(1024, 512), path=None, title=None) -> np.nd
                      colour)
 
     # the path
-    edges = _path_edges(path)
-    if edges:
+    pieces, stops = _path_pieces(path, graph)
+    if pieces:
         pw = max(2.0, bar_h * 0.35)
-        for e in edges:
-            if kind[e] == 0:
-                c = int(graph.edge_clip[e])
-                cv.polyline([(fx(graph.edge_start[e]), yc[c]), (fx(graph.edge_end[e]), yc[c])], pw, PATH)
+        for piece in pieces:
+            if piece[0] == "clip":
+                _, c, f0, f1 = piece
+                cv.polyline([(fx(f0), yc[c]), (fx(f1), yc[c])], pw, PATH)
             else:
-                ca, cb = int(graph.edge_clip[e]), int(graph.edge_to_clip[e])
-                p0 = np.array([[fx(graph.edge_start[e]), yc[ca]]])
-                p1 = np.array([[fx(graph.edge_to_frame[e] + 1), yc[cb]]])
+                _, ca, fa, cb, fb = piece
+                p0 = np.array([[fx(fa), yc[ca]]])
+                p1 = np.array([[fx(fb), yc[cb]]])
                 ctrl = _arc_controls(p0, p1, np.array([ca == cb]), bar_h, row_h)
-                curve = _bezier(p0, p1, ctrl, 48)[0]
-                cv.polyline(curve, pw, PATH)
-        first, last = edges[0], edges[-1]
-        sxy = (fx(graph.edge_start[first]), yc[int(graph.edge_clip[first])])
-        if kind[last] == 0:
-            exy = (fx(graph.edge_end[last]), yc[int(graph.edge_clip[last])])
-        else:
-            exy = (fx(graph.edge_to_frame[last] + 1), yc[int(graph.edge_to_clip[last])])
-        for (x, y), colour, lab in ((sxy, START, "S"), (exy, END, "E")):
+                cv.polyline(_bezier(p0, p1, ctrl, 48)[0], pw, PATH)
+        for n, (c, f) in enumerate(stops):
+            colour, lab = ((START, "S") if n == 0 else (END, "E") if n == len(stops) - 1
+                           else (SEQUENCE, str(n + 1)))
+            x, y = fx(f), yc[c]
             cv.disc(x, y, bar_h * 0.55 + 2, colour, OUTLINE, 1.0)
             cv.text(x, y - bar_h * 0.55 - 3 * fs, lab, colour, scale=fs, anchor="bc", halo=OUTLINE)
 
@@ -554,8 +630,9 @@ def render_graph(graph, db, *, size=(1024, 512), path=None, title=None) -> np.nd
         if kept is not None:
             title += f", {kept}/{total} frames kept"
         title += f", window {graph.window}"
-        if edges:
-            title += f"   path: {len(edges)} edges"
+        if pieces:
+            n_tr = sum(p[0] == "transition" for p in pieces)
+            title += f"   path: {len(stops)} stops, {n_tr} transitions"
     cv.text(6 * fs, 4 * fs, title, TEXT_DIM, scale=fs)
     if types_all:
         x = 6 * fs
@@ -568,7 +645,7 @@ def render_graph(graph, db, *, size=(1024, 512), path=None, title=None) -> np.nd
         x += 8 * fs
         cv.polyline([(x, y), (x + 20 * fs, y)], 2.0, TRANSITION)
         box = cv.text(x + 24 * fs, y, "transition", TEXT, scale=fs, anchor="ml")
-        if edges:
+        if pieces:
             x = box[2] + 12 * fs
             cv.polyline([(x, y), (x + 20 * fs, y)], 3.0, PATH)
             cv.text(x + 24 * fs, y, "path", TEXT, scale=fs, anchor="ml")
@@ -583,7 +660,7 @@ def _arc_controls(p0, p1, same_clip, bar_h, row_h):
     length = np.linalg.norm(d, axis=1)
     normal = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(length, 1e-9)[:, None]
     ctrl = mid + normal * (0.18 * length)[:, None]
-    rise = np.minimum(0.35 * np.abs(d[:, 0]) + bar_h, row_h * 1.2)
+    rise = np.minimum(0.3 * np.abs(d[:, 0]) + bar_h, row_h * 0.48)
     same = np.asarray(same_clip, dtype=bool)
     ctrl[same, 1] = p0[same, 1] - rise[same]
     return ctrl

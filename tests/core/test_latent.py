@@ -77,6 +77,9 @@ def test_sqrt_distance_is_a_metric(fight_map):
     # s[i, j] <= s[i, k] + s[k, j] for all i, j, k
     worst = (s[:, None, :] - (s[:, :, None] + s[None, :, :])).max()
     assert worst < 1e-6
+    # ... which D itself does not
+    d = s ** 2
+    assert (d[:, None, :] - (d[:, :, None] + d[None, :, :])).max() > 0.5
 
 
 def test_map_is_deterministic(fight_db, fight_map):

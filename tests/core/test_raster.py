@@ -35,7 +35,7 @@ def test_palette_is_distinguishable():
 
 def test_font_covers_printable_ascii():
     assert all(chr(c) in font5x7.GLYPHS for c in range(32, 127))
-    assert font5x7.text_mask("ab", 2).shape == (14, 22)
+    assert font5x7.text_mask("ab", 2).shape == (18, 22)
     # every visible character has ink, the space none, glyphs differ
     inks = {ch: g.tobytes() for ch, g in font5x7.GLYPHS.items()}
     assert not font5x7.GLYPHS[" "].any()
@@ -69,11 +69,17 @@ def test_render_map_shape_colours_legend(fight_db, fight_map):
 
 def test_points_are_where_the_map_says(fight_db, fight_map):
     img = raster.render_map(fight_map, fight_db, size=512, legend=False, title="")
-    for i in range(0, len(fight_map), 9):
-        x, y = (fight_map.coords[i] * 512).astype(int)
-        # the point's own colour or a neighbour's (overlaps) at its centre
-        centre = img[y, x, :3].astype(int)
-        assert np.sqrt(((centre - np.array(raster.PLOT_BACKGROUND)) ** 2).sum()) > 60
+    px = fight_map.coords * 512
+    gap = np.sqrt(((px[:, None] - px[None]) ** 2).sum(-1))
+    np.fill_diagonal(gap, np.inf)
+    checked = 0
+    for i in np.flatnonzero(gap.min(axis=1) > 20):
+        # an isolated point: its centre pixel has exactly its type's colour
+        x, y = px[i].astype(int)
+        want = raster.type_colour(fight_db.types, fight_map.types[i])
+        assert tuple(img[y, x, :3]) == tuple(want)
+        checked += 1
+    assert checked >= 5
     # picking back from a pixel: nearest() on pixel/size
     x, y = fight_map.coords[20] * 512
     assert fight_map.nearest(x / 512, y / 512) == 20
@@ -154,6 +160,21 @@ def test_render_real_graph_when_available(fight_db):
     OUT.mkdir(exist_ok=True)
     raster.write_png(OUT / "test_motion_graph_real.png", img)
     assert img.shape == (512, 1024, 4)
+    assert _colour_count(img, raster.PATH) == 0
+    try:
+        from keypose_addon.core.search import plan_sequence
+    except ImportError:
+        pytest.skip("core.search not available")
+    reach = [k for k in range(len(fight_db.key_poses)) if g.key_pose_edge[k] >= 0]
+    by_type = {}
+    for k in reach:
+        by_type.setdefault(fight_db.key_poses[k].type, k)
+    seq = [by_type[t] for t in ("punch", "kick", "stance") if t in by_type]
+    paths = plan_sequence(g, fight_db, seq)
+    img = raster.render_graph(g, fight_db, size=(1024, 512), path=paths)
+    raster.write_png(OUT / "test_motion_graph_real_path.png", img)
+    assert _colour_count(img, raster.PATH) > 200
+    assert _colour_count(img, raster.START) > 10 and _colour_count(img, raster.END) > 10
 
 
 def test_png_roundtrip_and_format(tmp_path):
