@@ -10,7 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import sparse
+from scipy import ndimage, sparse
+from scipy.sparse import csgraph
+
+from .windowed import WindowedDistance, window_alignment
 
 CLIP_EDGE = 0
 TRANSITION_EDGE = 1
@@ -36,6 +39,9 @@ class MotionGraph:
     key_pose_offset: np.ndarray
     lost_key_poses: list = field(default_factory=list)
     stats: dict = field(default_factory=dict)
+    # windowed distance of each transition edge (m^2 per weighted point,
+    # exact float64); 0 for clip edges.  Optional for graphs built by hand.
+    edge_distance: np.ndarray | None = None
 
     @property
     def n_nodes(self) -> int:
@@ -65,3 +71,411 @@ class MotionGraph:
         for e in np.argsort(w, kind="stable"):
             best.setdefault((int(self.edge_src[e]), int(self.edge_dst[e])), int(e))
         return best
+
+
+# ---------------------------------------------------------------------------
+# building the graph
+
+
+class GraphError(ValueError):
+    """No usable motion graph; the message says what to change."""
+
+
+def distance_weights(db) -> np.ndarray:
+    """Joint weights for the windowed distance: ``db.joint_weights`` with the
+    strict ancestors of ``db.root`` set to zero.  Those joints (a static
+    ``joint_Root`` above the hips, say) do not move with the body: they only
+    record where the take was shot, so in the point cloud they would act as
+    a penalty on the floor translation rather than a pose difference."""
+    w = np.asarray(db.joint_weights, dtype=np.float64).copy()
+    parents = db.skeleton.parents
+    j = int(parents[db.root]) if db.root is not None else -1
+    while j >= 0:
+        w[j] = 0.0
+        j = int(parents[j])
+    if w.sum() <= 0:
+        return np.asarray(db.joint_weights, dtype=np.float64).copy()
+    return w
+
+
+def _scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress):
+    """Local minima of the windowed distance grid, blockwise over rows.
+
+    Returns ``(ga, gb, d, smallest)``: window indices (rows = A side, columns =
+    B side), raw distances of the minima with ``d <= ceiling`` that are not
+    near-diagonal self matches, and the smallest such minimum ignoring the
+    ceiling (for the error message).  Invalid windows are ``inf``, and the
+    ``k - 1`` invalid windows between two clips keep the neighbourhood
+    (radius <= k - 1) of one clip pair from reaching into another."""
+    n = engine.n_windows
+    cw = engine.clip_of_window
+    size = 2 * radius + 1
+    found_a, found_b, found_d = [], [], []
+    smallest = np.inf
+    for r0 in range(0, n, block):
+        r1 = min(n, r0 + block)
+        lo, hi = max(0, r0 - radius), min(n, r1 + radius)
+        dist = np.empty((hi - lo, n), dtype=engine.dtype)
+        for c0 in range(0, n, col_tile):
+            c1 = min(n, c0 + col_tile)
+            dist[:, c0:c1] = engine.tile(lo, hi, c0, c1)
+        low = ndimage.minimum_filter(dist, size=size, mode="constant", cval=np.inf)
+        inner = dist[r0 - lo:r1 - lo]
+        is_min = (inner <= low[r0 - lo:r1 - lo]) & np.isfinite(inner)
+        rows, cols = np.nonzero(is_min)
+        rows += r0
+        keep = ~((cw[rows] == cw[cols]) & (np.abs(rows - cols) < gap))
+        rows, cols = rows[keep], cols[keep]
+        vals = dist[rows - lo, cols].astype(np.float64)
+        if len(vals):
+            smallest = min(smallest, float(vals.min()))
+        sel = vals <= ceiling
+        found_a.append(rows[sel])
+        found_b.append(cols[sel])
+        found_d.append(vals[sel])
+        if progress is not None:
+            progress(0.9 * r1 / max(n, 1))
+    return (np.concatenate(found_a) if found_a else np.zeros(0, np.int64),
+            np.concatenate(found_b) if found_b else np.zeros(0, np.int64),
+            np.concatenate(found_d) if found_d else np.zeros(0), smallest)
+
+
+def _cap(ca, ti, cb, *, segment, max_per_segment, max_per_pair):
+    """Caps, for candidates sorted best first (returns a keep mask).
+
+    The frames of each source clip are cut into segments of ``segment``
+    windows.  Per segment, at most one transition goes to any one destination
+    clip (its best), and at most ``max_per_segment`` leave in total (the best
+    ones, so several destinations are kept).  Per ordered clip pair at most
+    ``max_per_pair``.  Transitions are thus at most
+    ``max_per_segment * frames / segment``: linear in the data, whatever the
+    threshold, and spread along every clip instead of piling up where the
+    matches happen to be best.  Each rank only depends on better candidates,
+    so capping the whole list then thresholding equals thresholding then
+    capping (the automatic threshold relies on it)."""
+    keep = np.ones(len(ca), dtype=bool)
+    if len(ca) == 0:
+        return keep
+    n_clips = int(max(ca.max(), cb.max())) + 1
+    seg = ca * (int(ti.max()) // segment + 1) + ti // segment
+    for key, limit in ((seg * n_clips + cb, 1), (seg, max_per_segment), (ca * n_clips + cb, max_per_pair)):
+        idx = np.flatnonzero(keep)
+        keep[idx[_rank_within(key[idx]) >= limit]] = False
+    return keep
+
+
+def _rank_within(keys):
+    """For a sequence already in priority order, the 0-based rank of each
+    item among the items with the same key."""
+    order = np.argsort(keys, kind="stable")
+    sk = keys[order]
+    start = np.r_[0, np.flatnonzero(sk[1:] != sk[:-1]) + 1]
+    counts = np.diff(np.r_[start, len(sk)])
+    ranks_sorted = np.arange(len(sk)) - np.repeat(start, counts)
+    ranks = np.empty(len(sk), dtype=np.int64)
+    ranks[order] = ranks_sorted
+    return ranks
+
+
+def _assemble(db, window, trans_a, trans_i, trans_b, trans_s):
+    """Nodes, clip edges and transition edges (before pruning).
+
+    Transition ``n`` blends ``A[i .. i+k-1]`` with ``B[s .. s+k-1]``
+    (``j = s + k - 1``): it leaves node ``(A, i)`` and arrives at ``(B, s + k)``."""
+    k = int(window)
+    lengths = np.array([c.n_frames for c in db.clips], dtype=np.int64)
+    n_clips = len(lengths)
+    node_c = np.concatenate([np.arange(n_clips), np.arange(n_clips), trans_a, trans_b])
+    node_f = np.concatenate([np.zeros(n_clips, np.int64), lengths, trans_i, trans_s + k])
+    key = np.unique(node_c * (int(lengths.max()) + 1) + node_f)        # sorted by (clip, frame)
+    node_clip = key // (int(lengths.max()) + 1)
+    node_frame = key % (int(lengths.max()) + 1)
+
+    def node_id(c, f):
+        return np.searchsorted(key, np.asarray(c) * (int(lengths.max()) + 1) + np.asarray(f))
+
+    same = node_clip[1:] == node_clip[:-1]
+    clip_src = np.flatnonzero(same)
+    clip_dst = clip_src + 1
+    t_src = node_id(trans_a, trans_i)
+    t_dst = node_id(trans_b, trans_s + k)
+    return node_clip, node_frame, clip_src, clip_dst, t_src, t_dst
+
+
+def _largest_scc(n_nodes, src, dst):
+    """Boolean mask of the nodes in the largest strongly connected component
+    (ties: the component holding the lowest node index)."""
+    adj = sparse.csr_matrix((np.ones(len(src)), (src, dst)), shape=(n_nodes, n_nodes))
+    n_comp, labels = csgraph.connected_components(adj, directed=True, connection="strong")
+    sizes = np.bincount(labels, minlength=n_comp)
+    first = np.full(n_comp, n_nodes, dtype=np.int64)
+    np.minimum.at(first, labels, np.arange(n_nodes))
+    best = np.lexsort((first, -sizes))[0]
+    return labels == best
+
+
+def _prune(db, window, cands, use):
+    """Assemble the graph of the candidates ``use`` and find its largest SCC.
+    Returns None when that component holds no transition, else
+    ``(node_clip, node_frame, in_scc, clip_src, clip_dst, t_src, t_dst, kept)``
+    with the kept clip edges / transitions (``kept`` indexes ``use``'s rows)."""
+    ca, ti, cb, ts = (c[use] for c in cands)
+    node_clip, node_frame, clip_src, clip_dst, t_src, t_dst = _assemble(db, window, ca, ti, cb, ts)
+    in_scc = _largest_scc(len(node_clip), np.r_[clip_src, t_src], np.r_[clip_dst, t_dst])
+    tk = in_scc[t_src] & in_scc[t_dst]
+    if not tk.any():
+        return None
+    ck = in_scc[clip_src] & in_scc[clip_dst]
+    return node_clip, node_frame, in_scc, clip_src[ck], clip_dst[ck], t_src[tk], t_dst[tk], tk
+
+
+def _coverage(db, window, pruned):
+    """(key poses on kept clip edges, frames on kept clip edges)."""
+    if pruned is None:
+        return 0, 0
+    node_clip, node_frame, _, clip_src, clip_dst, *_ = pruned
+    frames = int((node_frame[clip_dst] - node_frame[clip_src]).sum())
+    if not db.key_poses:
+        return 0, frames
+    c, s, e = node_clip[clip_src], node_frame[clip_src], node_frame[clip_dst]
+    key = c * (int(node_frame.max()) + 1) + s
+    order = np.argsort(key)
+    kp_c = np.array([kp.clip for kp in db.key_poses])
+    kp_f = np.array([kp.frame for kp in db.key_poses])
+    pos = np.searchsorted(key[order], kp_c * (int(node_frame.max()) + 1) + kp_f, side="right") - 1
+    ok = pos >= 0
+    idx = order[np.clip(pos, 0, None)]
+    ok &= (c[idx] == kp_c) & (s[idx] <= kp_f) & (kp_f < e[idx])
+    return int(ok.sum()), frames
+
+
+def structurally_reachable(db, window: int) -> np.ndarray:
+    """Key poses that a graph with this window can hold at all: transitions
+    arrive at row ``s + k >= k`` and leave at row ``i <= F - k``, so a key
+    pose in the first ``k`` or last ``k`` rows of its clip is never on a clip
+    edge of a strongly connected graph."""
+    k = int(window)
+    return np.array([k <= kp.frame < db.clips[kp.clip].n_frames - k for kp in db.key_poses], dtype=bool)
+
+
+def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, max_percentile=50.0):
+    """The automatic threshold (m^2 per weighted point).
+
+    Rule: the smallest local-minimum distance ``t`` such that the pruned graph
+    built from all (capped) minima ``<= t`` holds at least ``coverage`` of the
+    key poses it could hold at all (see ``structurally_reachable``); without
+    key poses, ``coverage`` of the frames.  ``t`` never exceeds the
+    ``max_percentile`` percentile of the distinct local-minimum distances (a typical,
+    not a good, match); if the target is not met below that, the smallest
+    ``t`` reaching the best coverage found is used.  Candidate values are 64
+    quantiles of the minima, so the search costs 64 cheap graph assemblies.
+    Returns ``(threshold, info)``; ``info`` goes into ``graph.stats``."""
+    minima = np.asarray(minima, dtype=np.float64)
+    if len(minima) == 0:
+        return np.inf, {"rule": "auto: no local minima"}
+    values = np.unique(minima)          # exact repeats (looped takes) would otherwise pile up at 0
+    ceiling = float(np.percentile(values, max_percentile))
+    steps = np.unique(np.quantile(values[values <= ceiling], np.linspace(0.0, 1.0, 64)))
+    if db.key_poses:
+        possible = int(structurally_reachable(db, window).sum())
+        target = int(np.ceil(coverage * possible))
+        what = "key poses"
+    else:
+        possible = int(sum(c.n_frames for c in db.clips))
+        target = int(np.ceil(coverage * possible))
+        what = "frames"
+    best_t, best_cov = float(steps[-1]), -1
+    for t in steps:
+        kp, frames = _coverage(db, window, _prune(db, window, cands, (minima <= t) & uncapped))
+        cov = kp if db.key_poses else frames
+        if cov > best_cov:
+            best_t, best_cov = float(t), cov
+        if cov >= target:
+            break
+    return best_t, {
+        "rule": (f"auto: smallest local minimum whose graph holds >= {coverage:.0%} of the {possible} "
+                 f"{what} it can hold, at most the {max_percentile:g}th percentile of minima ({ceiling:.6g})"),
+        "auto_target": target, "auto_reached": best_cov, "auto_ceiling": ceiling,
+    }
+
+
+def _smallest_working_threshold(db, window, minima, uncapped, cands):
+    """Smallest local-minimum distance whose graph keeps a transition, or None."""
+    values = np.unique(minima)
+    if len(values) == 0 or _prune(db, window, cands, uncapped) is None:
+        return None
+    lo, hi = 0, len(values) - 1           # bisection: more minima never break a loop
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if _prune(db, window, cands, (minima <= values[mid]) & uncapped) is None:
+            lo = mid + 1
+        else:
+            hi = mid
+    return float(values[lo])
+
+
+def build_motion_graph(db, *, window: int = 10, threshold: float | None = None, progress=None,
+                       radius: int | None = None, gap: int | None = None,
+                       segment: int | None = None, max_per_segment: int = 3, max_per_pair: int = 64,
+                       coverage: float = 0.95, max_percentile: float = 50.0,
+                       frame_weights=None, dtype=np.float32, block: int = 1024,
+                       col_tile: int = 4096, _failed_threshold=None) -> MotionGraph:
+    """Build and prune the motion graph of ``db``.
+
+    * ``window``: k, frames per transition window (and per blended transition).
+    * ``threshold``: largest accepted windowed distance in **m^2 per weighted
+      point** (the windowed distance divided by ``k * sum(joint weights)``);
+      ``None`` picks it from the data (see ``auto_threshold``).
+    * ``progress(fraction)``: called after every block of rows (0..1).
+    * ``radius``: local minima are taken over a (2r+1)^2 neighbourhood of the
+      grid; default ``k // 2`` (at most k - 1): two minima closer than half a
+      window in both clips share most of their frames, so they are one
+      transition opportunity, not two.
+    * ``gap``: in a clip against itself, matches with ``|i - s| < gap``
+      (default 2k) are dropped: they are the clip itself, slightly shifted
+      (trivial transitions that skip or repeat a few frames).
+    * ``segment`` (default k // 2) / ``max_per_segment`` / ``max_per_pair``:
+      caps, best distances first (see ``_cap``): per run of ``segment``
+      source windows one transition per destination clip and
+      ``max_per_segment`` in all; ``max_per_pair`` per ordered clip pair.
+      They keep the graph linear in the data whatever the threshold;
+      ``stats['capped']`` counts the candidates they removed.
+    """
+    import time
+
+    t_start = time.perf_counter()
+    k = int(window)
+    if k < 1:
+        raise ValueError(f"window must be at least 1 frame, got {window}")
+    if threshold is not None and not (np.isfinite(threshold) and threshold > 0):
+        raise ValueError(f"threshold must be a positive number (m^2 per weighted point), got {threshold}")
+    radius = max(1, k // 2) if radius is None else int(radius)
+    radius = max(1, min(radius, k - 1)) if k > 1 else 1
+    gap = 2 * k if gap is None else int(gap)
+    segment = max(1, k // 2) if segment is None else max(1, int(segment))
+    weights = distance_weights(db)
+    positions = [db.positions(c) for c in range(len(db.clips))]
+    engine = WindowedDistance(positions, weights, k, up=db.up, frame_weights=frame_weights, dtype=dtype)
+    total = engine.total_weight
+    t_prep = time.perf_counter()
+    ceiling = np.inf if threshold is None else float(threshold) * total
+    ga, gb, dmin, smallest = _scan_minima(engine, radius=radius, gap=gap, ceiling=ceiling, block=block,
+                                          col_tile=col_tile, progress=progress)
+    t_scan = time.perf_counter()
+    dmin = dmin / total
+    smallest = smallest / total
+    n_minima = len(dmin)
+    offsets = engine.offsets
+    order = np.lexsort((gb, ga, dmin))                       # best first, deterministic
+    ga, gb, dmin = ga[order], gb[order], dmin[order]
+    ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
+    ti, ts = ga - offsets[ca], gb - offsets[cb]
+    uncapped = _cap(ca, ti, cb, segment=segment, max_per_segment=max_per_segment,
+                    max_per_pair=max_per_pair)
+    cands = (ca, ti, cb, ts)
+    auto_info = {}
+    if _failed_threshold is not None:
+        threshold = _failed_threshold
+    elif threshold is None:
+        threshold, auto_info = auto_threshold(db, k, dmin, uncapped, cands, coverage=coverage,
+                                              max_percentile=max_percentile)
+        rule = auto_info["rule"]
+    else:
+        rule = "given"
+    threshold = float(threshold)
+    below = dmin <= threshold
+    use = below & uncapped
+    pruned = _prune(db, k, cands, use)
+    if pruned is None:
+        if np.isfinite(ceiling):     # only minima under the threshold were kept: look at all of them
+            return build_motion_graph(db, window=k, threshold=None, radius=radius, gap=gap, segment=segment,
+                                      max_per_segment=max_per_segment, max_per_pair=max_per_pair,
+                                      frame_weights=frame_weights, dtype=dtype, block=block,
+                                      col_tile=col_tile, _failed_threshold=threshold)
+        suggestion = _smallest_working_threshold(db, k, dmin, uncapped, cands)
+        if suggestion is None:
+            hint = ("no two windows of the motion form a loop at any threshold: add motion, or use a shorter "
+                    f"window (clips need at least {k} frames)" if not np.isfinite(smallest) else
+                    f"even accepting every local minimum (the smallest is {smallest:.6g}) leaves no loop: "
+                    "add motion that returns to earlier poses, or lower the window")
+            raise GraphError(f"no transitions under threshold {threshold:.6g} m^2 per weighted point "
+                             f"(window {k}): {hint}")
+        raise GraphError(f"no transitions under threshold {threshold:.6g} m^2 per weighted point (window {k}); "
+                         f"the smallest local minimum is {smallest:.6g}; a threshold of {suggestion:.6g} "
+                         f"or more gives a connected graph")
+    n_candidates = int(below.sum())
+    n_capped = int((below & ~uncapped).sum())
+    (node_clip, node_frame, in_scc, clip_src, clip_dst, t_src, t_dst, tk) = pruned
+    new_id = np.cumsum(in_scc) - 1
+    sel = np.flatnonzero(use)[tk]
+    ca, cb, ti, ts, dmin = ca[sel], cb[sel], ti[sel], ts[sel], dmin[sel]
+
+    # Exact float64 alignment, only for the kept transitions.
+    align = np.zeros((len(ti), 3))
+    dist_exact = np.zeros(len(ti))
+    for pair in np.unique(ca * len(db.clips) + cb):
+        a, b = divmod(int(pair), len(db.clips))
+        m = (ca == a) & (cb == b)
+        dd, th, x0, z0 = window_alignment(positions[a], positions[b], ti[m], ts[m], weights, k,
+                                          up=db.up, frame_weights=frame_weights)
+        align[m] = np.stack([th, x0, z0], axis=1)
+        dist_exact[m] = dd / total
+
+    n_clip_edges, n_trans = len(clip_src), len(t_src)
+    e_clip = np.concatenate([node_clip[clip_src], ca])
+    e_start = np.concatenate([node_frame[clip_src], ti])
+    e_end = np.concatenate([node_frame[clip_dst], ti + k])
+    graph = MotionGraph(
+        window=k, threshold=threshold,
+        node_clip=node_clip[in_scc].astype(np.int64), node_frame=node_frame[in_scc].astype(np.int64),
+        edge_src=new_id[np.concatenate([clip_src, t_src])].astype(np.int64),
+        edge_dst=new_id[np.concatenate([clip_dst, t_dst])].astype(np.int64),
+        edge_kind=np.r_[np.full(n_clip_edges, CLIP_EDGE), np.full(n_trans, TRANSITION_EDGE)].astype(np.int64),
+        edge_length=(e_end - e_start).astype(np.int64),
+        edge_clip=e_clip.astype(np.int64), edge_start=e_start.astype(np.int64), edge_end=e_end.astype(np.int64),
+        edge_to_clip=np.r_[np.full(n_clip_edges, -1), cb].astype(np.int64),
+        edge_to_frame=np.r_[np.full(n_clip_edges, -1), ts + k - 1].astype(np.int64),
+        edge_align=np.concatenate([np.zeros((n_clip_edges, 3)), align]),
+        key_pose_edge=np.zeros(0, np.int64), key_pose_offset=np.zeros(0, np.int64),
+        edge_distance=np.r_[np.zeros(n_clip_edges), dist_exact])
+    _map_key_poses(graph, db)
+    t_end = time.perf_counter()
+    frames_kept = int(graph.edge_length[graph.edge_kind == CLIP_EDGE].sum())
+    graph.stats = {
+        "frames": int(db.n_frames), "frames_kept": frames_kept,
+        "nodes": graph.n_nodes, "edges": graph.n_edges, "transitions": n_trans,
+        "key_poses": len(db.key_poses),
+        "key_poses_reachable": int(np.sum(graph.key_pose_edge >= 0)),
+        "threshold": threshold, "threshold_units": "m^2 per weighted point", "threshold_rule": rule,
+        "window": k, "radius": radius, "gap": gap,
+        "local_minima": n_minima, "candidates": n_candidates,
+        "capped": n_capped, "segment": segment, "max_per_segment": max_per_segment,
+        "max_per_pair": max_per_pair, "smallest_minimum": smallest,
+        "transitions_before_pruning": int(use.sum()), **auto_info,
+        "seconds_prepare": t_prep - t_start, "seconds_distance": t_scan - t_prep,
+        "seconds_graph": t_end - t_scan, "seconds": t_end - t_start,
+    }
+    if progress is not None:
+        progress(1.0)
+    return graph
+
+
+def _map_key_poses(graph, db):
+    """Key pose -> (kept clip edge holding its frame, offset in the edge)."""
+    n = len(db.key_poses)
+    edge = np.full(n, -1, dtype=np.int64)
+    offset = np.zeros(n, dtype=np.int64)
+    clip_edges = np.flatnonzero(graph.edge_kind == CLIP_EDGE)
+    order = clip_edges[np.lexsort((graph.edge_start[clip_edges], graph.edge_clip[clip_edges]))]
+    e_clip, e_start, e_end = graph.edge_clip[order], graph.edge_start[order], graph.edge_end[order]
+    for q, kp in enumerate(db.key_poses):
+        lo = np.searchsorted(e_clip, kp.clip, side="left")
+        hi = np.searchsorted(e_clip, kp.clip, side="right")
+        pos = lo + np.searchsorted(e_start[lo:hi], kp.frame, side="right") - 1
+        if lo <= pos < hi and e_start[pos] <= kp.frame < e_end[pos]:
+            edge[q] = order[pos]
+            offset[q] = kp.frame - e_start[pos]
+    graph.key_pose_edge = edge
+    graph.key_pose_offset = offset
+    graph.lost_key_poses = [int(q) for q in np.flatnonzero(edge < 0)]
+

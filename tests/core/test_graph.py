@@ -1,0 +1,227 @@
+"""Motion graph: transitions, pruning, key poses, on the real fight set and
+on small synthetic databases."""
+import numpy as np
+import pytest
+from scipy.sparse import csgraph
+from scipy.spatial.transform import Rotation
+
+from keypose_addon.core.alignment import posture_distance
+from keypose_addon.core.database import Clip, KeyPose, MotionDatabase, Skeleton
+from keypose_addon.core.graph import (CLIP_EDGE, TRANSITION_EDGE, GraphError, build_motion_graph,
+                                      distance_weights, structurally_reachable)
+
+
+# ---------------------------------------------------------------------------
+# synthetic databases
+SKELETON = Skeleton(names=("Hips", "Thigh", "Shin", "Arm", "Hand"),
+                    parents=[-1, 0, 1, 0, 3],
+                    offsets=[[0, 0, 1.0], [0.1, 0, 0], [0, 0, -0.5], [0, 0, 0.5], [0.3, 0, 0]])
+
+
+def swing_clip(name, frames, period, phase=0.0, amplitude=0.8, speed=0.02):
+    """Legs and arm swinging with ``period`` frames while the hips move forward."""
+    t = np.arange(frames)
+    ang = amplitude * np.sin(2 * np.pi * t / period + phase)
+    rot = np.tile([0.0, 0.0, 0.0, 1.0], (frames, 5, 1))
+    rot[:, 1] = Rotation.from_rotvec(np.c_[ang, 0 * t, 0 * t]).as_quat()
+    rot[:, 2] = Rotation.from_rotvec(np.c_[0.5 * np.abs(ang), 0 * t, 0 * t]).as_quat()
+    rot[:, 3] = Rotation.from_rotvec(np.c_[0 * t, -ang, 0 * t]).as_quat()
+    trans = np.zeros((frames, 5, 3))
+    trans[:, 0, 1] = speed * t
+    return Clip(name, rot, trans)
+
+
+def synthetic_db(clips, key_poses=()):
+    return MotionDatabase(SKELETON, clips, key_poses)
+
+
+def check_structure(g, db):
+    """Invariants every graph must satisfy."""
+    k = g.window
+    n = g.n_nodes
+    assert n > 0 and g.n_edges > 0
+    assert np.all((g.edge_src >= 0) & (g.edge_src < n) & (g.edge_dst >= 0) & (g.edge_dst < n))
+    assert np.all(g.edge_length > 0)
+    clip_e = g.edge_kind == CLIP_EDGE
+    trans = g.edge_kind == TRANSITION_EDGE
+    assert np.all(clip_e | trans)
+    # clip edges join consecutive kept nodes of one clip and play start..end-1
+    assert np.array_equal(g.node_clip[g.edge_src[clip_e]], g.edge_clip[clip_e])
+    assert np.array_equal(g.node_clip[g.edge_dst[clip_e]], g.edge_clip[clip_e])
+    assert np.array_equal(g.node_frame[g.edge_src[clip_e]], g.edge_start[clip_e])
+    assert np.array_equal(g.node_frame[g.edge_dst[clip_e]], g.edge_end[clip_e])
+    assert np.all(g.edge_length[clip_e] == g.edge_end[clip_e] - g.edge_start[clip_e])
+    # transitions: (A, i) -> (B, j + 1), length k, windows inside their clips
+    assert np.all(g.edge_length[trans] == k)
+    assert np.array_equal(g.node_clip[g.edge_src[trans]], g.edge_clip[trans])
+    assert np.array_equal(g.node_frame[g.edge_src[trans]], g.edge_start[trans])
+    assert np.array_equal(g.node_clip[g.edge_dst[trans]], g.edge_to_clip[trans])
+    assert np.array_equal(g.node_frame[g.edge_dst[trans]], g.edge_to_frame[trans] + 1)
+    lengths = np.array([c.n_frames for c in db.clips])
+    assert np.all(g.edge_end[trans] <= lengths[g.edge_clip[trans]])
+    assert np.all(g.edge_to_frame[trans] - k + 1 >= 0)
+    assert np.all(g.edge_to_frame[trans] < lengths[g.edge_to_clip[trans]])
+    # no trivial self transitions
+    same = g.edge_clip[trans] == g.edge_to_clip[trans]
+    lag = np.abs(g.edge_start[trans] - (g.edge_to_frame[trans] - k + 1))
+    assert np.all(lag[same] >= g.stats["gap"])
+    # nodes are unique (clip, frame) pairs between frames
+    key = g.node_clip * 100000 + g.node_frame
+    assert len(np.unique(key)) == n
+    # strongly connected
+    n_comp, _ = csgraph.connected_components(g.adjacency(), directed=True, connection="strong")
+    assert n_comp == 1
+    # key poses: on a kept clip edge that contains the frame, or listed as lost
+    for q, kp in enumerate(db.key_poses):
+        e = g.key_pose_edge[q]
+        if e < 0:
+            assert q in g.lost_key_poses
+            continue
+        assert g.edge_kind[e] == CLIP_EDGE and g.edge_clip[e] == kp.clip
+        assert g.edge_start[e] <= kp.frame < g.edge_end[e]
+        assert g.key_pose_offset[q] == kp.frame - g.edge_start[e]
+    assert g.lost_key_poses == [q for q in range(len(db.key_poses)) if g.key_pose_edge[q] < 0]
+    s = g.stats
+    assert s["nodes"] == n and s["edges"] == g.n_edges and s["transitions"] == int(trans.sum())
+    assert s["window"] == k and s["threshold"] == g.threshold and s["key_poses"] == len(db.key_poses)
+    assert s["key_poses_reachable"] == int(np.sum(g.key_pose_edge >= 0))
+    assert s["frames"] == int(lengths.sum())
+    assert s["frames_kept"] == int(g.edge_length[clip_e].sum()) <= s["frames"]
+
+
+def test_periodic_clip_gets_self_transitions_one_period_apart():
+    db = synthetic_db([swing_clip("walk", 200, period=40)],
+                      [KeyPose(0, 50, "step"), KeyPose(0, 3, "start")])
+    g = build_motion_graph(db, window=6)
+    check_structure(g, db)
+    trans = g.edge_kind == TRANSITION_EDGE
+    lag = g.edge_start[trans] - (g.edge_to_frame[trans] - 5)
+    # a swing repeats every 40 frames: the best matches are whole periods apart
+    assert np.all(np.abs(lag) % 40 <= 1) or np.all(np.minimum(np.abs(lag) % 40, 40 - np.abs(lag) % 40) <= 1)
+    # the walk keeps moving forward: the alignment undoes 40 frames of travel
+    shift = g.edge_align[trans][:, 1:]
+    assert np.allclose(np.abs(np.hypot(*shift.T)), 0.02 * np.abs(lag), atol=0.02)
+    assert np.max(g.edge_distance[trans]) < 1e-6      # exact repeats
+    assert g.key_pose_edge[0] >= 0                     # frame 50: reachable
+    assert g.lost_key_poses == [1]                      # frame 3 < window: never reached
+
+
+def test_two_different_rhythms_connect_when_they_share_poses():
+    db = synthetic_db([swing_clip("slow", 160, period=40), swing_clip("slow2", 120, period=40, phase=1.0)])
+    g = build_motion_graph(db, window=6)
+    check_structure(g, db)
+    trans = g.edge_kind == TRANSITION_EDGE
+    assert set(zip(g.edge_clip[trans], g.edge_to_clip[trans])) >= {(0, 1), (1, 0)}
+    assert g.stats["frames_kept"] > 0.8 * g.stats["frames"]
+
+
+def test_unrelated_motions_raise_with_a_threshold_that_works():
+    db = synthetic_db([swing_clip("a", 80, period=200, amplitude=0.2), swing_clip("b", 80, period=200,
+                                                                                     amplitude=0.2, phase=3.0)])
+    with pytest.raises(GraphError, match="threshold of") as err:
+        build_motion_graph(db, window=5, threshold=1e-12)
+    suggested = float(str(err.value).split("a threshold of ")[1].split()[0])
+    g = build_motion_graph(db, window=5, threshold=suggested)
+    check_structure(g, db)
+    assert g.stats["transitions"] >= 1
+
+
+def test_too_short_clips_raise():
+    db = synthetic_db([swing_clip("a", 4, period=10)])
+    with pytest.raises(GraphError, match="window"):
+        build_motion_graph(db, window=10)
+
+
+def test_caps_bound_the_graph():
+    db = synthetic_db([swing_clip("walk", 300, period=30)])
+    loose = build_motion_graph(db, window=5, threshold=10.0, segment=10, max_per_segment=1, max_per_pair=7)
+    check_structure(loose, db)
+    assert loose.stats["transitions"] <= 7
+    assert loose.stats["capped"] > 0 and loose.stats["candidates"] > 7
+    trans = loose.edge_kind == TRANSITION_EDGE
+    assert len(np.unique(loose.edge_start[trans])) == trans.sum()       # one per source window
+
+
+def test_static_root_ancestor_does_not_count():
+    skel = Skeleton(names=("Root", "Hips", "Leg", "Arm"), parents=[-1, 0, 1, 1],
+                    offsets=[[0, 0, 0], [0, 0, 1], [0, 0, -1], [0, 0, 0.5]])
+    db = MotionDatabase(skel, [Clip("c", np.tile([0, 0, 0, 1.0], (5, 4, 1)))])
+    assert db.root == 1
+    w = distance_weights(db)
+    assert w[0] == 0 and np.all(w[1:] == db.joint_weights[1:])
+
+
+# ---------------------------------------------------------------------------
+# the real fight set (11 clips, 114 key poses in 8 types)
+@pytest.fixture(scope="module")
+def fight_graph(fight_db):
+    calls = []
+    g = build_motion_graph(fight_db, progress=calls.append)
+    return g, calls
+
+
+def test_fight_graph_is_sane(fight_db, fight_graph):
+    g, calls = fight_graph
+    check_structure(g, fight_db)
+    s = g.stats
+    print({key: s[key] for key in ("frames", "frames_kept", "nodes", "edges", "transitions", "key_poses",
+                                   "key_poses_reachable", "threshold", "window", "candidates", "capped",
+                                   "seconds")})
+    assert s["window"] == 10 and s["threshold_rule"].startswith("auto")
+    possible = structurally_reachable(fight_db, 10)
+    assert s["key_poses_reachable"] >= 0.95 * possible.sum()
+    assert 50 <= s["nodes"] <= 2000 and s["transitions"] >= 50
+    assert s["frames_kept"] >= 0.85 * s["frames"]
+    # every clip keeps some motion in the graph
+    assert set(g.edge_clip[g.edge_kind == CLIP_EDGE]) == set(range(len(fight_db.clips)))
+    assert calls == sorted(calls) and calls[-1] == 1.0 and len(calls) >= 2
+
+
+def test_fight_graph_transitions_are_exact(fight_db, fight_graph):
+    g, _ = fight_graph
+    k = g.window
+    w = np.tile(distance_weights(fight_db), k)
+    trans = np.flatnonzero(g.edge_kind == TRANSITION_EDGE)
+    assert np.all(g.edge_distance[trans] <= g.threshold * (1 + 1e-4))
+    for e in trans[:: max(1, len(trans) // 25)]:
+        a = fight_db.positions(g.edge_clip[e])[g.edge_start[e]:g.edge_end[e]].reshape(-1, 3)
+        j = g.edge_to_frame[e]
+        b = fight_db.positions(g.edge_to_clip[e])[j - k + 1:j + 1].reshape(-1, 3)
+        d, th, x0, z0 = posture_distance(a, b, w, fight_db.up)
+        assert np.allclose(g.edge_align[e], [th, x0, z0])
+        assert g.edge_distance[e] == pytest.approx(d / w.sum(), rel=1e-9)
+
+
+def test_fight_graph_with_a_shorter_window_holds_95_percent_of_all_key_poses(fight_db):
+    """11 of the 114 key poses lie within 10 frames of a clip end, where no
+    window-10 transition can reach; a 7-frame window reaches them."""
+    g = build_motion_graph(fight_db, window=7)
+    check_structure(g, fight_db)
+    assert g.stats["key_poses_reachable"] >= 0.95 * len(fight_db.key_poses)
+
+
+def test_fight_graph_is_deterministic(fight_db, fight_graph):
+    g, _ = fight_graph
+    again = build_motion_graph(fight_db)
+    for name in ("node_clip", "node_frame", "edge_src", "edge_dst", "edge_kind", "edge_length", "edge_clip",
+                 "edge_start", "edge_end", "edge_to_clip", "edge_to_frame", "edge_align", "key_pose_edge",
+                 "key_pose_offset"):
+        assert np.array_equal(getattr(g, name), getattr(again, name)), name
+    assert g.threshold == again.threshold and g.lost_key_poses == again.lost_key_poses
+
+
+def test_fight_tiny_threshold_suggests_a_working_one(fight_db):
+    with pytest.raises(GraphError) as err:
+        build_motion_graph(fight_db, threshold=1e-9)
+    msg = str(err.value)
+    assert "m^2 per weighted point" in msg and "smallest local minimum" in msg
+    suggested = float(msg.split("a threshold of ")[1].split()[0])
+    g = build_motion_graph(fight_db, threshold=suggested)
+    assert g.stats["transitions"] >= 1
+    check_structure(g, fight_db)
+
+
+def test_explicit_threshold_is_kept(fight_db):
+    g = build_motion_graph(fight_db, threshold=0.005)
+    check_structure(g, fight_db)
+    assert g.threshold == 0.005 and g.stats["threshold_rule"] == "given"
