@@ -51,9 +51,11 @@ from .alignment import pairwise_posture_distance
 from .raster import result_colours
 
 # SMACOF budget: the full 300 iterations up to this many points, then the
-# iteration count shrinks with n^2 so a 2,000 pose map stays within seconds
-# (every iteration costs ~n^2; classical MDS is already a good start).
-_FULL_ITER_POINTS = 400
+# iteration count shrinks with n^2 so a 2,000 pose map stays within seconds.
+# Every iteration costs ~n^2 and the classical-MDS start is already close:
+# at 2,000 fight-set frames, 10 iterations reach stress-1 0.220 (0.40 at the
+# start, 0.215 after 40).
+_FULL_ITER_POINTS = 350
 _MAX_ITER = 300
 _MIN_ITER = 10
 _DENSE_EIGEN_POINTS = 300

@@ -77,12 +77,24 @@ def result_colours(n: int):
     return out
 
 
+_RGB_CACHE: dict = {}
+
+
 def _rgb(colour):
     """Any RGB(A) colour, 0..255 ints or 0..1 floats, as float 0..1 triple."""
+    key = colour if isinstance(colour, tuple) else None
+    if key is not None and key in _RGB_CACHE:
+        return _RGB_CACHE[key]
     c = np.asarray(colour, dtype=np.float64).reshape(-1)[:3]
     if c.max() > 1.0 or np.issubdtype(np.asarray(colour).dtype, np.integer):
         c = c / 255.0
-    return c.astype(np.float32)
+    c = c.astype(np.float32)
+    if key is not None and len(_RGB_CACHE) < 4096:
+        _RGB_CACHE[key] = c
+    return c
+
+
+_BACKGROUNDS: dict = {}
 
 
 # -- canvas ----------------------------------------------------------------
@@ -94,6 +106,22 @@ class Canvas:
         self.rgb = np.empty((self.h, self.w, 3), dtype=np.float32)
         self.rgb[:] = _rgb(background)
 
+    @classmethod
+    def cached(cls, key, width, height, paint):
+        """A canvas started from a cached copy of a static background that
+        ``paint(canvas)`` draws once per key (the map's grid and frame)."""
+        base = _BACKGROUNDS.get(key)
+        if base is None:
+            c = cls(width, height, PLOT_BACKGROUND)
+            paint(c)
+            if len(_BACKGROUNDS) > 16:
+                _BACKGROUNDS.clear()
+            base = _BACKGROUNDS[key] = c.rgb
+        c = cls.__new__(cls)
+        c.w, c.h = int(width), int(height)
+        c.rgb = base.copy()
+        return c
+
     # core compositing: coverage (h, w) patch at (x0, y0)
     def blend(self, x0: int, y0: int, coverage, colour, alpha: float = 1.0):
         cov = np.asarray(coverage, dtype=np.float32)
@@ -102,9 +130,25 @@ class Canvas:
         xb, yb = min(self.w, x0 + pw), min(self.h, y0 + ph)
         if xa >= xb or ya >= yb:
             return
-        a = cov[ya - y0: yb - y0, xa - x0: xb - x0, None] * np.float32(alpha)
+        a = cov[ya - y0: yb - y0, xa - x0: xb - x0, None]
+        if alpha != 1.0:
+            a = a * np.float32(alpha)
         dst = self.rgb[ya:yb, xa:xb]
         dst += (_rgb(colour) - dst) * a
+
+    def blend2(self, x0: int, y0: int, cov_a, colour_a, cov_b, colour_b):
+        """Two layers at once: ``colour_a`` over the image with ``cov_a``,
+        then ``colour_b`` with ``cov_b`` (same patch), one read and write."""
+        ph, pw = cov_a.shape
+        xa, ya = max(0, x0), max(0, y0)
+        xb, yb = min(self.w, x0 + pw), min(self.h, y0 + ph)
+        if xa >= xb or ya >= yb:
+            return
+        sl = (slice(ya - y0, yb - y0), slice(xa - x0, xb - x0))
+        a, b = cov_a[sl][..., None], cov_b[sl][..., None]
+        dst = self.rgb[ya:yb, xa:xb]
+        mid = dst + (_rgb(colour_a) - dst) * a
+        dst[...] = mid + (_rgb(colour_b) - mid) * b
 
     def fill_rect(self, x0, y0, x1, y1, colour, alpha: float = 1.0):
         x0, y0 = int(round(x0)), int(round(y0))
@@ -128,17 +172,34 @@ class Canvas:
         d = np.sqrt(ys[:, None] ** 2 + xs[None, :] ** 2)
         return x0, y0, d
 
+    _STAMPS: dict = {}
+
+    def _disc_stamps(self, cx, cy, r, outline_width):
+        """Coverage of a disc and of its inside-the-outline part, from a cache
+        of stamps at 1/8 pixel sub-positions (maps redraw the same points on
+        every hover)."""
+        fx8, fy8 = int(round((cx - np.floor(cx)) * 8)), int(round((cy - np.floor(cy)) * 8))
+        key = (round(float(r), 3), round(float(outline_width), 3), fx8, fy8)
+        hit = Canvas._STAMPS.get(key)
+        if hit is None:
+            _, _, d = self._disc_patch(fx8 / 8.0, fy8 / 8.0, r)
+            outer = np.clip(r + 0.5 - d, 0.0, 1.0).astype(np.float32)
+            inner = np.clip(r - outline_width + 0.5 - d, 0.0, 1.0).astype(np.float32)
+            if len(Canvas._STAMPS) > 20000:
+                Canvas._STAMPS.clear()
+            hit = Canvas._STAMPS[key] = (outer, inner)
+        pad = int(np.ceil(r)) + 2
+        return int(np.floor(cx)) - pad, int(np.floor(cy)) - pad, hit
+
     def disc(self, cx, cy, r, fill, outline=OUTLINE, outline_width: float = 1.0, alpha: float = 1.0):
         """Anti-aliased filled circle (centre in pixel units, pixel centres at
         +0.5) with an outline ring of ``outline_width`` pixels."""
-        x0, y0, d = self._disc_patch(cx, cy, r)
-        outer = np.clip(r + 0.5 - d, 0.0, 1.0)
-        if outline is not None and outline_width > 0:
-            self.blend(x0, y0, outer, outline, alpha)
-            inner = np.clip(r - outline_width + 0.5 - d, 0.0, 1.0)
-        else:
-            inner = outer
-        self.blend(x0, y0, inner, fill, alpha)
+        if outline is None or outline_width <= 0:
+            outline, outline_width = fill, 0.0
+        x0, y0, (outer, inner) = self._disc_stamps(cx, cy, r, outline_width)
+        if alpha != 1.0:
+            outer, inner = outer * np.float32(alpha), inner * np.float32(alpha)
+        self.blend2(x0, y0, outer, outline, inner, fill)
 
     def ring(self, cx, cy, r, width, colour, alpha: float = 1.0):
         x0, y0, d = self._disc_patch(cx, cy, r + width)
@@ -226,8 +287,12 @@ class Canvas:
         return (x0, y0, x0 + tw, y0 + th)
 
     def to_rgba(self) -> np.ndarray:
+        # compositing keeps values in [0, 1] (convex combinations of colours
+        # in [0, 1]), so no clip is needed before the cast
+        tmp = self.rgb * np.float32(255.0)
+        tmp += np.float32(0.5)
         out = np.empty((self.h, self.w, 4), dtype=np.uint8)
-        out[..., :3] = np.clip(self.rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        np.copyto(out[..., :3], tmp, casting="unsafe")
         out[..., 3] = 255
         return out
 
@@ -265,6 +330,8 @@ def _highlight_items(highlights):
 def _reachable_mask(reachable, n_key_poses):
     if reachable is None:
         return np.ones(n_key_poses, dtype=bool)
+    if hasattr(reachable, "key_pose_edge"):          # a MotionGraph
+        reachable = np.asarray(reachable.key_pose_edge) >= 0
     r = np.asarray(reachable)
     if r.dtype == bool and r.shape == (n_key_poses,):
         return r
@@ -283,20 +350,22 @@ def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequenc
     counts); ``start`` / ``end`` (key-pose indices) get a green / red ring
     labelled S / E, ``sequence`` (key-pose indices, in order) white rings
     numbered 1.., ``hover`` a bigger point with its label; key poses not in
-    ``reachable`` (bool mask over db.key_poses or indices; None = all) are
-    drawn grey.  ``highlights``: {key pose: colour} or the results of
+    ``reachable`` (bool mask over db.key_poses, indices, or a MotionGraph:
+    its key poses lost to pruning; None = all) are drawn grey.  ``highlights``: {key pose: colour} or the results of
     latent.nearby_postures / postures_for_target (rings in their colours,
     numbered by rank).  ``size`` is clamped to 256..1024."""
     size = int(np.clip(int(size), 256, 1024))
     fs = _font_scale(size)
-    cv = Canvas(size, size, PLOT_BACKGROUND)
-    # frame and a faint grid (the axes of an MDS map have no units; the grid
-    # only helps the eye judge distances)
-    for t in np.linspace(0.0, 1.0, 9)[1:-1]:
-        p = int(round(t * size))
-        cv.fill_rect(p, 0, p + 1, size, GRID)
-        cv.fill_rect(0, p, size, p + 1, GRID)
-    cv.rect_outline(0, 0, size, size, BACKGROUND, width=max(1, size // 256))
+    def paint_grid(c):
+        # frame and a faint grid (the axes of an MDS map have no units; the
+        # grid only helps the eye judge distances)
+        for t in np.linspace(0.0, 1.0, 9)[1:-1]:
+            p = int(round(t * size))
+            c.fill_rect(p, 0, p + 1, size, GRID)
+            c.fill_rect(0, p, size, p + 1, GRID)
+        c.rect_outline(0, 0, size, size, BACKGROUND, width=max(1, size // 256))
+
+    cv = Canvas.cached(("map", size), size, size, paint_grid)
 
     n_kp = len(db.key_poses)
     types_all = db.types

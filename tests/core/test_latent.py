@@ -150,6 +150,15 @@ def test_nearby_postures_respects_neighbourhood(fight_db):
                         for f in range(fight_db.clips[c].n_frames)])].min())
 
 
+def test_nearby_postures_include_self(fight_db):
+    res = latent.nearby_postures(fight_db, 42, count=3, include_self=True)
+    kp = fight_db.key_poses[42]
+    assert (res[0].clip, res[0].row, res[0].key_pose) == (kp.clip, kp.frame, 42)
+    assert res[0].distance == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(ValueError, match="does not exist"):
+        latent.nearby_postures(fight_db, 10_000)
+
+
 def test_nearby_postures_finds_same_type_from_other_clips(fight_db):
     # the nearest postures of a punch are punches: punch frames of either punch clip
     punches = [k for k, kp in enumerate(fight_db.key_poses) if kp.type == "punch"]

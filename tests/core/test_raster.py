@@ -161,6 +161,11 @@ def test_render_real_graph_when_available(fight_db):
     raster.write_png(OUT / "test_motion_graph_real.png", img)
     assert img.shape == (512, 1024, 4)
     assert _colour_count(img, raster.PATH) == 0
+    # the map greys out what the real graph lost
+    lost = int((g.key_pose_edge < 0).sum())
+    m = latent.build_latent_map(fight_db)
+    grey = raster.render_map(m, fight_db, size=512, reachable=g)
+    assert (_colour_count(grey, raster.UNREACHABLE) > 0) == (lost > 0)
     try:
         from keypose_addon.core.search import plan_sequence
     except ImportError:
