@@ -1,0 +1,523 @@
+"""Picking key poses on the map in the 3D viewport, and the detail ghosts.
+
+``keypose.pick_pose`` (modal): draws the latent map over the viewport; while
+the mouse moves, the key pose under it is previewed on the armature (the
+scene jumps to its marker frame); a left click sets the start (or end /
+appends, per ``scene.keypose.pick_mode``; Shift = append, Ctrl = end).
+Esc or right click restores the frame and ends.  With explicit ``u, v``
+(map coordinates, u left->right, v top->bottom) it runs without a window:
+``bpy.ops.keypose.pick_pose(u=0.3, v=0.6, mode='END')``.
+
+``keypose.pick_detail`` (modal): click a ghost in the viewport to select
+that posture (same as choosing it in the Detail list).
+
+The ghosts (the detail query's postures as coloured stick figures) are drawn
+by a POST_VIEW handler.  All GPU drawing is GUI only: in background mode
+(``bpy.app.background``) ``gpu`` raises, so nothing is registered there.
+"""
+from __future__ import annotations
+
+import bpy
+import numpy as np
+from bpy.props import EnumProperty, FloatProperty
+
+from . import compat, gui, selection
+
+HINT = ("KeyPose: move over the map to preview  \u2022  Click: {mode}  \u2022  Shift+Click: append  "
+        "\u2022  Ctrl+Click: end  \u2022  Esc / Right-click: done")
+
+# Modal state shared with the draw callback (one picker at a time).
+_OVERLAY = {"rect": None, "texture": None, "texture_version": -1, "hover_uv": None,
+            "hover_label": "", "op": None}
+
+
+# ---------------------------------------------------------------------------
+# geometry helpers (pure numpy, also used by the tests)
+# ---------------------------------------------------------------------------
+def overlay_rect(region_width, region_height, left_inset=0, right_inset=0, *, aspect=1.0):
+    """Screen rectangle (x, y, w, h) of the map inside the viewport region,
+    bottom-left anchored, clear of the toolbar (``left_inset``) and the
+    sidebar (``right_inset``)."""
+    margin = 16
+    usable_w = max(64, region_width - left_inset - right_inset - 2 * margin)
+    usable_h = max(64, region_height - 2 * margin - 40)
+    size = int(min(usable_w, usable_h * aspect, 640))
+    w = size
+    h = int(round(size / aspect))
+    return (int(left_inset + margin), margin, w, h)
+
+
+def region_to_uv(rect, mx, my):
+    """Region pixel (mx, my) (Blender: y up) -> map (u, v) with v top->bottom;
+    None outside the map."""
+    x, y, w, h = rect
+    u = (mx - x) / float(w)
+    v = 1.0 - (my - y) / float(h)
+    if 0.0 <= u <= 1.0 and 0.0 <= v <= 1.0:
+        return u, v
+    return None
+
+
+def uv_to_region(rect, u, v):
+    x, y, w, h = rect
+    return x + u * w, y + (1.0 - v) * h
+
+
+def _insets(area):
+    left = right = 0
+    for r in area.regions:
+        if r.type == 'TOOLS' and r.width > 1:
+            left = r.width
+        elif r.type == 'UI' and r.width > 1:
+            right = r.width
+    return left, right
+
+
+def ghost_positions(view, items, reference=None, mode='NEARBY', key_pose=None):
+    """World joint positions (n, J, 3) of the detail items, placed where the
+    user compares them: aligned (rotation about the vertical + floor shift,
+    the paper's T) onto the reference posture (the key pose for 'NEARBY', the
+    armature's current posture for 'TARGET')."""
+    from .core.alignment import apply_floor_transform, posture_distance
+    db = view.db
+    poses = np.stack([db.positions(it.clip)[it.frame] for it in items]) if len(items) else \
+        np.zeros((0, db.skeleton.n_joints, 3))
+    if reference is None and key_pose is not None:
+        kp = db.key_poses[key_pose]
+        reference = db.positions(kp.clip)[kp.frame]
+    if reference is None or not len(poses):
+        return poses
+    _, theta, x0, z0 = posture_distance(np.broadcast_to(reference, poses.shape), poses,
+                                        db.joint_weights, up=db.up)
+    return apply_floor_transform(poses, theta[:, None], x0[:, None], z0[:, None], up=db.up)
+
+
+def armature_positions(obj, names):
+    """World positions (J, 3) of the pose bones' heads for the core's joints."""
+    mw = obj.matrix_world
+    out = np.zeros((len(names), 3))
+    for j, n in enumerate(names):
+        pb = obj.pose.bones.get(n)
+        if pb is not None:
+            out[j] = tuple(mw @ pb.head)
+    return out
+
+
+def _ghost_setup(scene):
+    """(view, positions (n, J, 3), colours, active index) for the ghosts, or None."""
+    det = getattr(scene, "keypose_detail", None)
+    if det is None or not len(det.items):
+        return None
+    view = gui.current_build(scene)
+    if view is None:
+        return None
+    items = list(det.items)
+    if any(it.clip >= len(view.db.clips) or it.frame >= view.db.clips[it.clip].n_frames for it in items):
+        return None
+    key = (id(view.entry), det.mode, det.source, tuple((it.clip, it.frame) for it in items))
+    cached = _GHOST_CACHE.get("key")
+    if cached == key and det.mode == 'NEARBY':
+        pos = _GHOST_CACHE["pos"]
+    else:
+        ref = None
+        kp = None
+        if det.mode == 'NEARBY':
+            kp = view.key_pose_index(det.source)
+        elif scene.keypose.armature is not None:
+            ref = armature_positions(scene.keypose.armature, view.db.skeleton.names)
+        pos = ghost_positions(view, items, reference=ref, mode=det.mode, key_pose=kp)
+        _GHOST_CACHE.update(key=key, pos=pos)
+    return view, pos, [tuple(it.color) for it in items], det.index
+
+
+_GHOST_CACHE = {}
+
+
+# ---------------------------------------------------------------------------
+# GPU drawing (GUI only)
+# ---------------------------------------------------------------------------
+def _shader(kind):
+    import gpu
+    return gpu.shader.from_builtin(compat.shader_name(kind, dim=2 if kind == "IMAGE" else 3))
+
+
+def _map_texture():
+    """GPUTexture of the last map picture (rebuilt when the picture changed)."""
+    import gpu
+    version, rgba = gui.last_pixels(gui.MAP_IMAGE)
+    if rgba is None:
+        return None
+    if _OVERLAY["texture"] is None or _OVERLAY["texture_version"] != version:
+        h, w = rgba.shape[:2]
+        flat = (np.ascontiguousarray(rgba[::-1], dtype=np.float32) / 255.0).reshape(-1)
+        buf = gpu.types.Buffer('FLOAT', len(flat), flat)
+        _OVERLAY["texture"] = gpu.types.GPUTexture((w, h), format='RGBA8', data=buf)
+        _OVERLAY["texture_version"] = version
+    return _OVERLAY["texture"]
+
+
+def _draw_overlay():
+    import blf
+    import gpu
+    from gpu_extras.batch import batch_for_shader
+    op = _OVERLAY["op"]
+    rect = _OVERLAY["rect"]
+    if op is None or rect is None:
+        return
+    tex = _map_texture()
+    x, y, w, h = rect
+    gpu.state.blend_set('ALPHA')
+    # frame / shadow
+    flat = _shader("UNIFORM_COLOR")
+    pad = 4
+    quad = ((x - pad, y - pad), (x + w + pad, y - pad), (x + w + pad, y + h + pad), (x - pad, y + h + pad))
+    batch = batch_for_shader(flat, 'TRIS', {"pos": quad}, indices=((0, 1, 2), (0, 2, 3)))
+    flat.bind()
+    flat.uniform_float("color", (0.08, 0.08, 0.08, 0.85))
+    batch.draw(flat)
+    if tex is not None:
+        img = _shader("IMAGE")
+        verts = ((x, y), (x + w, y), (x + w, y + h), (x, y + h))
+        uvs = ((0, 0), (1, 0), (1, 1), (0, 1))
+        batch = batch_for_shader(img, 'TRIS', {"pos": verts, "texCoord": uvs},
+                                 indices=((0, 1, 2), (0, 2, 3)))
+        img.bind()
+        img.uniform_sampler("image", tex)
+        batch.draw(img)
+    # hover ring
+    uv = _OVERLAY["hover_uv"]
+    if uv is not None:
+        cx, cy = uv_to_region(rect, *uv)
+        n = 32
+        r = max(7.0, w / 60.0)
+        ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        ring = [(cx + r * np.cos(a), cy + r * np.sin(a)) for a in ang]
+        edges = [(i, (i + 1) % n) for i in range(n)]
+        gpu.state.line_width_set(2.5)
+        batch = batch_for_shader(flat, 'LINES', {"pos": ring}, indices=edges)
+        flat.bind()
+        flat.uniform_float("color", (1.0, 1.0, 1.0, 1.0))
+        batch.draw(flat)
+        gpu.state.line_width_set(1.0)
+    # caption
+    font = 0
+    size = 14
+    try:
+        blf.size(font, size)
+    except TypeError:  # 3.x signature (font, size, dpi)
+        blf.size(font, size, 72)
+    blf.color(font, 1.0, 1.0, 1.0, 1.0)
+    label = _OVERLAY["hover_label"] or "Move over the map"
+    blf.position(font, x + 6, y + h + pad + 6, 0)
+    blf.draw(font, f"{label}   [{op.mode_label}]")
+    gpu.state.blend_set('NONE')
+
+
+def _draw_ghosts():
+    import gpu
+    from gpu_extras.batch import batch_for_shader
+    context = bpy.context
+    scene = context.scene
+    if scene is None or not scene.keypose.show_ghosts:
+        return
+    setup = _ghost_setup(scene)
+    if setup is None:
+        return
+    view, pos, colours, active = setup
+    parents = view.db.skeleton.parents
+    bones = [(j, int(p)) for j, p in enumerate(parents) if p >= 0]
+    shader = _shader("UNIFORM_COLOR")
+    gpu.state.blend_set('ALPHA')
+    gpu.state.depth_test_set('NONE')
+    for g, (p, col) in enumerate(zip(pos, colours)):
+        lines = []
+        for j, pj in bones:
+            lines.append(tuple(p[pj]))
+            lines.append(tuple(p[j]))
+        width = 4.0 if g == active else 2.0
+        gpu.state.line_width_set(width)
+        batch = batch_for_shader(shader, 'LINES', {"pos": lines})
+        shader.bind()
+        alpha = 1.0 if (active < 0 or g == active) else 0.55
+        shader.uniform_float("color", (col[0], col[1], col[2], alpha))
+        batch.draw(shader)
+        # joints as points
+        gpu.state.point_size_set(6.0 if g == active else 4.0)
+        batch = batch_for_shader(shader, 'POINTS', {"pos": [tuple(v) for v in p]})
+        batch.draw(shader)
+    gpu.state.line_width_set(1.0)
+    gpu.state.point_size_set(1.0)
+    gpu.state.blend_set('NONE')
+
+
+_HANDLES = {}
+
+
+def _safe(fn):
+    def wrapper():
+        try:
+            fn()
+        except Exception as exc:  # a broken frame must not spam every redraw
+            if not _HANDLES.get("warned"):
+                _HANDLES["warned"] = True
+                print(f"KeyPose overlay: {type(exc).__name__}: {exc}")
+    return wrapper
+
+
+_draw_overlay_safe = _safe(_draw_overlay)
+_draw_ghosts_safe = _safe(_draw_ghosts)
+
+
+# ---------------------------------------------------------------------------
+# the picking logic (shared by the modal and execute paths)
+# ---------------------------------------------------------------------------
+def _latent_map(scene):
+    view = gui.current_build(scene)
+    if view is None:
+        return None, None
+    try:
+        lmap = view.latent_map(gui.map_types(scene))
+    except ValueError:
+        lmap = view.latent_map(None)
+    return view, lmap
+
+
+def pick_at(scene, u, v, mode, *, max_distance=None):
+    """Marker name of the key pose nearest to map point (u, v) after applying
+    the pick (mode START / END / APPEND); None when nothing is there."""
+    view, lmap = _latent_map(scene)
+    if lmap is None:
+        return None
+    k = lmap.nearest(u, v, max_distance=max_distance)
+    if k < 0:
+        return None
+    name = view.key_pose_name(k)
+    selection.apply_pick(scene, name, mode)
+    return name
+
+
+_MODES = (
+    ('DEFAULT', "Panel Setting", "Use the Pick setting of the panel (scene.keypose.pick_mode)"),
+    ('START', "Start", "Set the start pose"),
+    ('END', "End", "Set the end pose"),
+    ('APPEND', "Append", "Append a pose to the sequence"),
+)
+
+
+class KEYPOSE_OT_pick_pose(bpy.types.Operator):
+    """Pick start, end or sequence poses on the latent map shown in the viewport;
+    moving the mouse previews the key pose under it on the armature"""
+    bl_idname = "keypose.pick_pose"
+    bl_label = "Pick Key Pose on Map"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    u: FloatProperty(name="U", default=-1.0, min=-1.0, max=1.0,
+                     description="Map x, 0 left .. 1 right (scripting: pick without the mouse)")
+    v: FloatProperty(name="V", default=-1.0, min=-1.0, max=1.0,
+                     description="Map y, 0 top .. 1 bottom (scripting: pick without the mouse)")
+    mode: EnumProperty(name="Mode", items=_MODES, default='DEFAULT')
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and context.scene.keypose.armature is not None
+
+    def _mode(self, context, event=None):
+        if event is not None and event.shift:
+            return 'APPEND'
+        if event is not None and event.ctrl:
+            return 'END'
+        return context.scene.keypose.pick_mode if self.mode == 'DEFAULT' else self.mode
+
+    @property
+    def mode_label(self):
+        return {'START': "click = start", 'END': "click = end", 'APPEND': "click = append"}.get(
+            self._mode(bpy.context), "")
+
+    # -- scripted path ---------------------------------------------------
+    def execute(self, context):
+        if self.u < 0.0 or self.v < 0.0:
+            self.report({'ERROR'}, "Give map coordinates u and v (0..1), or run the picker from the panel")
+            return {'CANCELLED'}
+        if gui.current_build(context.scene) is None:
+            self.report({'ERROR'}, "Build the motion graph first (KeyPose > Source > Build)")
+            return {'CANCELLED'}
+        name = pick_at(context.scene, self.u, self.v, self._mode(context))
+        if name is None:
+            self.report({'ERROR'}, "No key pose on the map")
+            return {'CANCELLED'}
+        gui.refresh_images(context.scene)
+        gui.tag_redraw(context)
+        self.report({'INFO'}, f"{self._mode(context).title()}: {name}")
+        return {'FINISHED'}
+
+    # -- interactive path --------------------------------------------------
+    def invoke(self, context, event):
+        if self.properties.is_property_set("u") and self.properties.is_property_set("v"):
+            return self.execute(context)
+        if bpy.app.background or context.area is None or context.area.type != 'VIEW_3D':
+            self.report({'ERROR'}, "The map picker needs a 3D viewport (scripts: pass u and v)")
+            return {'CANCELLED'}
+        scene = context.scene
+        if gui.current_build(scene) is None:
+            self.report({'ERROR'}, "Build the motion graph first (KeyPose > Source > Build)")
+            return {'CANCELLED'}
+        if _OVERLAY["op"] is not None:
+            self.report({'WARNING'}, "The map picker is already running")
+            return {'CANCELLED'}
+        if gui.last_pixels(gui.MAP_IMAGE)[1] is None:
+            gui.refresh_images(scene)
+        self._frame = scene.frame_current
+        self._hover = scene.keypose.hover_marker
+        self._area = context.area
+        self._region = next((r for r in context.area.regions if r.type == 'WINDOW'), context.region)
+        self._view, self._lmap = _latent_map(scene)
+        self._last_k = -1
+        self._update_rect()
+        _OVERLAY.update(op=self, hover_uv=None, hover_label="")
+        self._handle = bpy.types.SpaceView3D.draw_handler_add(_draw_overlay_safe, (), 'WINDOW', 'POST_PIXEL')
+        context.window_manager.modal_handler_add(self)
+        context.area.header_text_set(HINT.format(mode=self.mode_label))
+        self._area.tag_redraw()
+        return {'RUNNING_MODAL'}
+
+    def _update_rect(self):
+        left, right = _insets(self._area)
+        _OVERLAY["rect"] = overlay_rect(self._region.width, self._region.height, left, right)
+
+    def _finish(self, context, cancelled):
+        if getattr(self, "_handle", None) is not None:
+            bpy.types.SpaceView3D.draw_handler_remove(self._handle, 'WINDOW')
+            self._handle = None
+        _OVERLAY.update(op=None, rect=None, hover_uv=None, hover_label="", texture=None,
+                        texture_version=-1)
+        scene = context.scene
+        scene.keypose.hover_marker = ""
+        # the preview only moved the frame: put it back
+        if scene.frame_current != self._frame:
+            scene.frame_set(self._frame)
+        try:
+            self._area.header_text_set(None)
+            self._area.tag_redraw()
+        except ReferenceError:
+            pass
+        gui.refresh_images(scene)
+        return {'CANCELLED'} if cancelled else {'FINISHED'}
+
+    def _mouse_uv(self, event):
+        # region coordinates of the viewport's main region, from window coordinates
+        mx = event.mouse_x - self._region.x
+        my = event.mouse_y - self._region.y
+        return region_to_uv(_OVERLAY["rect"], mx, my)
+
+    def modal(self, context, event):
+        scene = context.scene
+        if event.type in {'ESC', 'RIGHTMOUSE'} and event.value == 'PRESS':
+            return self._finish(context, cancelled=not self._picked)
+        if event.type in {'RET', 'NUMPAD_ENTER'} and event.value == 'PRESS':
+            return self._finish(context, cancelled=False)
+        if event.type == 'MOUSEMOVE' or event.type == 'INBETWEEN_MOUSEMOVE':
+            self._update_rect()
+            uv = self._mouse_uv(event)
+            if uv is None or self._lmap is None:
+                if _OVERLAY["hover_uv"] is not None:
+                    _OVERLAY.update(hover_uv=None, hover_label="")
+                    self._area.tag_redraw()
+                return {'RUNNING_MODAL'}
+            k = self._lmap.nearest(*uv)
+            if k >= 0 and k != self._last_k:
+                self._last_k = k
+                name = self._view.key_pose_name(k)
+                marker = scene.timeline_markers.get(name)
+                scene.keypose.hover_marker = name
+                if marker is not None:
+                    scene.frame_set(marker.frame)
+                _OVERLAY.update(hover_uv=self._lmap.position(k), hover_label=name)
+                self._area.tag_redraw()
+            return {'RUNNING_MODAL'}
+        if event.type == 'LEFTMOUSE' and event.value == 'PRESS':
+            uv = self._mouse_uv(event)
+            if uv is None:
+                # a click beside the map ends picking (keeps what was picked)
+                return self._finish(context, cancelled=not self._picked)
+            mode = self._mode(context, event)
+            name = pick_at(scene, uv[0], uv[1], mode)
+            if name:
+                self._picked = True
+                gui.refresh_images(scene)
+                gui.tag_redraw(context)
+                self.report({'INFO'}, f"{mode.title()}: {name}")
+            return {'RUNNING_MODAL'}
+        if event.type in {'MIDDLEMOUSE', 'WHEELUPMOUSE', 'WHEELDOWNMOUSE', 'TRACKPADPAN', 'TRACKPADZOOM'}:
+            return {'PASS_THROUGH'}
+        return {'RUNNING_MODAL'}
+
+    _picked = False
+
+
+class KEYPOSE_OT_pick_detail(bpy.types.Operator):
+    """Click one of the ghost postures in the viewport to select it"""
+    bl_idname = "keypose.pick_detail"
+    bl_label = "Pick Posture in Viewport"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and len(context.scene.keypose_detail.items) > 0
+
+    def invoke(self, context, event):
+        if bpy.app.background or context.area is None or context.area.type != 'VIEW_3D':
+            self.report({'ERROR'}, "Picking ghosts needs a 3D viewport (scripts: keypose.detail_select)")
+            return {'CANCELLED'}
+        context.window_manager.modal_handler_add(self)
+        context.area.header_text_set("KeyPose: click a ghost posture to select it  \u2022  Esc: done")
+        self._area = context.area
+        return {'RUNNING_MODAL'}
+
+    def _nearest(self, context, event):
+        from bpy_extras.view3d_utils import location_3d_to_region_2d
+        setup = _ghost_setup(context.scene)
+        region = next((r for r in self._area.regions if r.type == 'WINDOW'), None)
+        rv3d = self._area.spaces.active.region_3d
+        if setup is None or region is None:
+            return -1
+        _, pos, _, _ = setup
+        mx, my = event.mouse_x - region.x, event.mouse_y - region.y
+        best, best_d = -1, 30.0  # pixels
+        for g, p in enumerate(pos):
+            for joint in p:
+                s = location_3d_to_region_2d(region, rv3d, joint)
+                if s is None:
+                    continue
+                d = float(np.hypot(s[0] - mx, s[1] - my))
+                if d < best_d:
+                    best, best_d = g, d
+        return best
+
+    def modal(self, context, event):
+        if event.type in {'ESC', 'RIGHTMOUSE'} and event.value == 'PRESS':
+            self._area.header_text_set(None)
+            return {'FINISHED'}
+        if event.type == 'LEFTMOUSE' and event.value == 'PRESS':
+            g = self._nearest(context, event)
+            if g >= 0:
+                bpy.ops.keypose.detail_select(index=g)
+            self._area.tag_redraw()
+            return {'RUNNING_MODAL'}
+        return {'PASS_THROUGH'}
+
+
+classes = (KEYPOSE_OT_pick_pose, KEYPOSE_OT_pick_detail)
+_register, _unregister = bpy.utils.register_classes_factory(classes)
+
+
+def register():
+    _register()
+    if not bpy.app.background:
+        _HANDLES["ghosts"] = bpy.types.SpaceView3D.draw_handler_add(_draw_ghosts_safe, (), 'WINDOW', 'POST_VIEW')
+
+
+def unregister():
+    handle = _HANDLES.pop("ghosts", None)
+    if handle is not None:
+        bpy.types.SpaceView3D.draw_handler_remove(handle, 'WINDOW')
+    _unregister()
