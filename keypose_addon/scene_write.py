@@ -1,0 +1,161 @@
+"""Core ``Motion`` -> a NEW action on the armature (sources are never touched).
+
+Keys are written in bulk: per F-curve one ``keyframe_points.add(n)``, one
+``foreach_set('co')`` and one ``foreach_set('interpolation')`` -- about two
+orders of magnitude faster than ``keyframe_insert`` per frame (see
+tools/bench_blender.py).  Rotations are written in each bone's own rotation
+mode (changing a bone's mode would change how the source actions play).
+Every channel of every bone is keyed so that no stale value of a previously
+active action shows through.
+"""
+from __future__ import annotations
+
+import json
+
+import bpy
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from . import compat
+from .scene_read import REPLACED_PROP, REPORT_PROP, is_generated
+
+TRACK_NAME = "KeyPose Results"
+STASH_TRACK = "[Action Stash]"
+
+_INTERP = None
+
+
+def _interpolation_value(name: str) -> int:
+    global _INTERP
+    if _INTERP is None:
+        _INTERP = [i.identifier for i in bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items]
+    return _INTERP.index(name)
+
+
+def continuous_quaternions(q: np.ndarray) -> np.ndarray:
+    """Flip signs so consecutive quaternions (F, 4) lie in one hemisphere
+    (no 360-degree spins when Blender interpolates between keys)."""
+    q = np.array(q, dtype=np.float64)
+    if len(q) < 2:
+        return q
+    dots = np.einsum("fi,fi->f", q[1:], q[:-1])
+    signs = np.concatenate([[1.0], np.cumprod(np.where(dots < 0, -1.0, 1.0))])
+    return q * signs[:, None]
+
+
+def bone_channels(mode: str, quats: np.ndarray):
+    """(data path suffix, (F, n) values) of scipy quaternions in a Blender
+    rotation mode."""
+    if mode == 'QUATERNION':
+        q = continuous_quaternions(quats)
+        return "rotation_quaternion", q[:, [3, 0, 1, 2]]
+    rot = Rotation.from_quat(quats)
+    if mode == 'AXIS_ANGLE':
+        rv = rot.as_rotvec()
+        angle = np.linalg.norm(rv, axis=1)
+        axis = np.where(angle[:, None] > 1e-12, rv / np.maximum(angle, 1e-12)[:, None], (0.0, 1.0, 0.0))
+        return "rotation_axis_angle", np.column_stack([angle, axis])
+    angles = rot.as_euler(mode.lower())          # in the order of the mode
+    xyz = np.empty_like(angles)
+    for k, axis in enumerate(mode):
+        xyz[:, "XYZ".index(axis)] = angles[:, k]
+    return "rotation_euler", np.unwrap(xyz, axis=0)
+
+
+def _key_curve(writer, data_path, index, group, frames, values, interp):
+    fc = writer.new(data_path, index, group)
+    n = len(frames)
+    kp = fc.keyframe_points
+    kp.add(n)
+    co = np.empty((n, 2), dtype=np.float32)
+    co[:, 0] = frames
+    co[:, 1] = values
+    kp.foreach_set("co", co.ravel())
+    kp.foreach_set("interpolation", np.full(n, interp, dtype=np.int32))
+    return fc
+
+
+def write_action(obj, rotations, translations, names, *, name="KeyPose Result", start_frame=1,
+                 interpolation='LINEAR'):
+    """A new action for ``obj`` keying ``rotations`` (F, J, 4, xyzw) and
+    ``translations`` (F, J, 3) of the joints ``names`` (bone names) from
+    ``start_frame``.  Returns ``(action, slot)``; nothing is assigned."""
+    rotations = np.asarray(rotations, dtype=np.float64)
+    translations = np.asarray(translations, dtype=np.float64)
+    n = rotations.shape[0]
+    frames = start_frame + np.arange(n, dtype=np.float64)
+    interp = _interpolation_value(interpolation)
+    action, writer = compat.new_action_for(obj, name)
+    pose = obj.pose.bones
+    for j, bone in enumerate(names):
+        pb = pose.get(bone)
+        if pb is None:
+            continue
+        base = f'pose.bones["{bpy.utils.escape_identifier(bone)}"].'
+        for i in range(3):
+            _key_curve(writer, base + "location", i, bone, frames, translations[:, j, i], interp)
+        suffix, values = bone_channels(pb.rotation_mode, rotations[:, j])
+        for i in range(values.shape[1]):
+            _key_curve(writer, base + suffix, i, bone, frames, values[:, i], interp)
+    for fc in compat.action_fcurves(action, obj):
+        fc.update()
+    return action, writer.slot
+
+
+def _stash(obj, action):
+    """Keep a replaced active action alive the way Blender's Action editor
+    does: a muted strip on an '[Action Stash]' track (only if it would
+    otherwise have no user left)."""
+    if action is None or action.use_fake_user or action.users > 1:
+        return
+    ad = obj.animation_data
+    for track in ad.nla_tracks:
+        if any(s.action == action for s in track.strips):
+            return
+    track = ad.nla_tracks.new()
+    track.name = STASH_TRACK
+    track.mute = True
+    start = action.frame_range[0]
+    strip = track.strips.new(action.name, int(start), action)
+    if compat.SLOTTED_ACTIONS:
+        compat._set_slot(strip, compat.object_slot(obj, action))
+
+
+def write_result(scene, obj, motion, names, *, name="KeyPose Result", mode='ACTIVE', start_frame=None,
+                 report=None):
+    """Write a synthesised ``motion`` as a new action and assign it:
+    ``mode='ACTIVE'`` (the armature's active action; a replaced source keeps
+    a user and is remembered for marker mapping) or ``'NLA'`` (a new strip on
+    the 'KeyPose Results' track at ``start_frame``, default the current
+    frame).  The report is stored as JSON in the action's ``keypose_report``."""
+    if mode not in {'ACTIVE', 'NLA'}:
+        raise ValueError(f"output mode must be 'ACTIVE' or 'NLA', not {mode!r}")
+    start = int(scene.frame_current if start_frame is None else start_frame)
+    action, slot = write_action(obj, motion.rotations, motion.translations, names, name=name, start_frame=start)
+    action[REPORT_PROP] = json.dumps(report if report is not None else getattr(motion, "report", {}) or {})
+    action.use_fake_user = True   # a result survives being unassigned
+    ad = obj.animation_data or obj.animation_data_create()
+    if mode == 'ACTIVE':
+        previous = ad.action
+        if previous is not None:
+            replaced = previous.get(REPLACED_PROP, "") if is_generated(previous) else previous.name
+            if replaced:
+                action[REPLACED_PROP] = replaced
+            if not is_generated(previous):
+                _stash(obj, previous)
+        compat.assign_action(obj, action, slot)
+    else:
+        track = None
+        for t in ad.nla_tracks:
+            if t.name == TRACK_NAME:
+                end = action.frame_range[1]
+                if all(s.frame_end < start or s.frame_start > end for s in t.strips):
+                    track = t
+                    break
+        if track is None:
+            track = ad.nla_tracks.new()
+            track.name = TRACK_NAME
+        strip = compat.add_nla_strip(obj, action, start, track=track, slot=slot)
+        # a result strip plays only over its own frames
+        strip.extrapolation = 'NOTHING'
+    return action
