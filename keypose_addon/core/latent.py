@@ -52,12 +52,13 @@ from .raster import result_colours
 
 # SMACOF budget: the full 300 iterations up to this many points, then the
 # iteration count shrinks with n^2 so a 2,000 pose map stays within seconds.
-# Every iteration costs ~n^2 and the classical-MDS start is already close:
-# at 2,000 fight-set frames, 10 iterations reach stress-1 0.220 (0.40 at the
-# start, 0.215 after 40).
-_FULL_ITER_POINTS = 350
+# Every iteration costs ~n^2 (~0.1-0.3 s at n = 2,000 with scikit-learn)
+# and the classical-MDS start is already close: at 2,000 fight-set frames
+# stress-1 is 0.40 at the start, 0.226 after the 6 iterations we run, 0.220
+# after 10 and 0.215 after 40.
+_FULL_ITER_POINTS = 300
 _MAX_ITER = 300
-_MIN_ITER = 10
+_MIN_ITER = 6
 _DENSE_EIGEN_POINTS = 300
 _EPS = 1e-6          # scikit-learn >= 1.7 convergence tolerance (relative stress change)
 _BLOCK = 4096        # frames per block in the all-frames queries
