@@ -123,15 +123,37 @@ def source_stats(db) -> dict:
     return stats
 
 
-def motion_quality(db, positions, transition_frames, fps: float) -> dict:
-    """All measures of one result, JSON-safe, with the source references."""
+def transition_excess(positions, transition_frames, reference_steps):
+    """How much more the result moves at transition steps than the source
+    clips themselves do there: max over those steps of
+    ``jump(step) - reference(step)`` (metres), with ``reference`` the larger
+    of the two blended sources' own jump (NaN = not a transition step).
+    Returns ``(max excess, max reference)``; (0, 0) without transitions."""
+    jumps = frame_jumps(positions)
+    ref = np.asarray(reference_steps, dtype=np.float64)
+    mask = transition_jump_mask(transition_frames) & np.isfinite(ref) if len(ref) == len(jumps) else None
+    if mask is None or not mask.any():
+        return 0.0, 0.0
+    return float((jumps[mask] - ref[mask]).max()), float(ref[mask].max())
+
+
+def motion_quality(db, positions, transition_frames, fps: float, reference_steps=None) -> dict:
+    """All measures of one result, JSON-safe, with the source references.
+    ``reference_steps``: (F-1,) the sources' own jumps at transition steps
+    (see ``transition_excess``)."""
     feet = foot_joints(db.skeleton.names)
     mean_t, max_t = transition_jumps(positions, transition_frames)
+    if reference_steps is not None:
+        excess, ref_max = transition_excess(positions, transition_frames, reference_steps)
+    else:
+        excess, ref_max = 0.0, 0.0
     skate, planted = foot_skate(positions, feet, db.up, fps)
     out = {
         "max_joint_jump_m": max_joint_jump(positions),
         "transition_jump_mean_m": mean_t,
         "transition_jump_max_m": max_t,
+        "transition_source_jump_max_m": ref_max,
+        "transition_excess_max_m": excess,
         "foot_skate_m_s": skate,
         "planted_foot_steps": planted,
     }

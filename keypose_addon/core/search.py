@@ -45,6 +45,15 @@ from scipy.sparse import csgraph
 
 from .graph import CLIP_EDGE, TRANSITION_EDGE
 
+# Which transition rows count as "passed" (see the module docstring).
+TRANSITION_ROWS = "both"
+
+
+def _ease(k):
+    x = (np.arange(k) + 1.0) / k
+    return 2.0 * x ** 3 - 3.0 * x ** 2 + 1.0
+
+
 # Largest (length x node) table of the timing DP, in cells (int64 each).
 MAX_TIMING_CELLS = 30_000_000
 
@@ -122,12 +131,17 @@ class _Index:
         k = int(graph.window)
         E = graph.n_edges
         kind = np.asarray(graph.edge_kind)
+        # rows of a transition's windows that count as shown: all k of both
+        # windows, or (TRANSITION_ROWS == "dominant") the outgoing rows while
+        # the ease weighs them >= 1/2 and the incoming rows after that
+        self.split = k if TRANSITION_ROWS == "both" else int(np.sum(_ease(k) >= 0.5))
+        self.tail_rows = k if TRANSITION_ROWS == "both" else k - self.split
         ga0 = offsets[graph.edge_clip] + graph.edge_start
-        ga1 = offsets[graph.edge_clip] + graph.edge_end
         is_tr = kind == TRANSITION_EDGE
+        ga1 = np.where(is_tr, ga0 + self.split, offsets[graph.edge_clip] + graph.edge_end)
         to_clip = np.where(is_tr, graph.edge_to_clip, 0)
         gb1 = np.where(is_tr, offsets[to_clip] + graph.edge_to_frame + 1, 0)
-        gb0 = np.where(is_tr, gb1 - k, 0)
+        gb0 = np.where(is_tr, gb1 - self.tail_rows, 0)
         # edge x key-pose incidence as CSR, built from interval lookups
         rows, cols = [], []
         for lo, hi in ((ga0, ga1), (gb0, gb1)):
@@ -147,8 +161,27 @@ class _Index:
             r = c = np.zeros(0, np.int64)
         self.incidence = sparse.csr_matrix((np.ones(len(r)), (r, c)), shape=(E, max(self.n_kp, 1)))
         self.incidence.data[:] = 1.0  # duplicates (both windows) count once
+        # kept nodes sorted by (clip, frame), for start/end pieces of pruned key poses
+        self.stride = int(max(c.n_frames for c in db.clips)) + 1
+        nkey = np.asarray(graph.node_clip, np.int64) * self.stride + np.asarray(graph.node_frame, np.int64)
+        self.node_order = np.argsort(nkey, kind="stable")
+        self.node_key = nkey[self.node_order]
         self.total_length = float(np.sum(graph.edge_length)) if E else 0.0
         self.max_length = int(np.max(graph.edge_length)) if E else 0
+
+    def next_node(self, clip, frame):
+        """(node, frame) of the first kept node of ``clip`` after row ``frame``, or None."""
+        i = np.searchsorted(self.node_key, clip * self.stride + frame + 1, side="left")
+        if i < len(self.node_key) and self.node_key[i] // self.stride == clip:
+            return int(self.node_order[i]), int(self.node_key[i] % self.stride)
+        return None
+
+    def prev_node(self, clip, frame):
+        """(node, frame) of the last kept node of ``clip`` at or before row ``frame``, or None."""
+        i = np.searchsorted(self.node_key, clip * self.stride + frame, side="right") - 1
+        if i >= 0 and self.node_key[i] // self.stride == clip:
+            return int(self.node_order[i]), int(self.node_key[i] % self.stride)
+        return None
 
     def key_poses_in_rows(self, clip, start, end):
         """Key-pose indices on rows start..end-1 of a clip, in row order."""
@@ -196,11 +229,26 @@ def _resolve(db, key, what="key pose") -> int:
     return i
 
 
-def _check_on_graph(graph, db, k):
-    if int(graph.key_pose_edge[k]) < 0:
-        label = db.key_poses[k].label or db.key_poses[k].type
-        raise PathError(f"key pose {label!r} is not on the graph after pruning; raise the threshold "
-                        f"or pick another")
+def _lost_error(graph, db, k, role):
+    """Raise the PathError for key pose ``k`` that cannot ``role`` (start/end) a motion."""
+    kp = db.key_poses[k]
+    label = kp.label or kp.type
+    # suggest the kept key pose of the same type closest in the data
+    kept = [i for i, o in enumerate(db.key_poses)
+            if o.type == kp.type and int(graph.key_pose_edge[i]) >= 0]
+    hints = []
+    if kept:
+        best = min(kept, key=lambda i: (db.key_poses[i].clip != kp.clip,
+                                        abs(db.key_poses[i].frame - kp.frame)))
+        hints.append(f"e.g. {db.key_poses[best].label or db.key_poses[best].type!r}, same type")
+    idx = _index(graph, db)
+    if role == "end" and idx.next_node(kp.clip, kp.frame) is not None:
+        hints.append("it can only start a motion: no transition reaches the frames before it")
+    elif role == "start" and idx.prev_node(kp.clip, kp.frame) is not None:
+        hints.append("it can only end a motion: no transition leaves the frames after it")
+    hint = f" ({'; '.join(hints)})" if hints else ""
+    raise PathError(f"key pose {label!r} is not on the graph after pruning; raise the threshold "
+                    f"or pick another{hint}")
 
 
 def _unspecified_mask(idx: _Index, types) -> np.ndarray:
@@ -223,22 +271,45 @@ class _Query:
         self.weight = graph.edge_length.astype(np.float64) + self.penalty * self.count
         self.ea = int(graph.key_pose_edge[a])
         self.eb = int(graph.key_pose_edge[b])
-        self.src = int(graph.edge_dst[self.ea])     # walk starts after A's edge
-        self.dst = int(graph.edge_src[self.eb])     # walk ends before B's edge
-        # partial start / end edges (rows)
-        self.head = (int(graph.edge_clip[self.ea]), kpa.frame, int(graph.edge_end[self.ea]))
-        self.tail = (int(graph.edge_clip[self.eb]), int(graph.edge_start[self.eb]), kpb.frame + 1)
-        self.head_count = self._rows_count(*self.head)
-        self.tail_count = self._rows_count(*self.tail)
+        # The start piece plays A's rows up to the first node where the motion
+        # may branch, the end piece from the last node before B.  A key pose
+        # whose own edge was pruned can still start a motion when a kept node
+        # follows it in its clip (those rows are plain source frames; the SCC
+        # matters only for what comes after), and end one when a kept node
+        # precedes it.
+        if self.ea >= 0:
+            self.src = int(graph.edge_dst[self.ea])
+            self.head = (kpa.clip, kpa.frame, int(graph.edge_end[self.ea]))
+        else:
+            nxt = idx.next_node(kpa.clip, kpa.frame)
+            self.src = None if nxt is None else nxt[0]
+            self.head = None if nxt is None else (kpa.clip, kpa.frame, nxt[1])
+        if self.eb >= 0:
+            self.dst = int(graph.edge_src[self.eb])
+            self.tail = (kpb.clip, int(graph.edge_start[self.eb]), kpb.frame + 1)
+        else:
+            prv = idx.prev_node(kpb.clip, kpb.frame)
+            self.dst = None if prv is None else prv[0]
+            self.tail = None if prv is None else (kpb.clip, prv[1], kpb.frame + 1)
+        self.head_count = self._rows_count(*self.head) if self.head else 0
+        self.tail_count = self._rows_count(*self.tail) if self.tail else 0
         self.direct = None
-        if self.ea == self.eb and kpa.frame <= kpb.frame:
+        if kpa.clip == kpb.clip and kpa.frame <= kpb.frame:
+            # plain source rows A .. B: never longer than a walk through the
+            # same clip's edges, and it shows exactly what lies between them
             rows = (kpa.clip, kpa.frame, kpb.frame + 1)
             self.direct = (rows, self._rows_count(*rows))
 
     def _rows_count(self, clip, start, end):
         return int(sum(self.mask[i] for i in self.idx.key_poses_in_rows(clip, start, end)))
 
+    @property
+    def walkable(self):
+        return self.src is not None and self.dst is not None
+
     def ends_length(self):
+        if not self.walkable:
+            return 0
         return (self.head[2] - self.head[1]) + (self.tail[2] - self.tail[1])
 
 
@@ -258,6 +329,8 @@ def _dedup(graph, weight):
 def _shortest_walk(q: _Query):
     """Edges of the lightest walk src -> dst (list), its weight; None if unreachable."""
     graph = q.graph
+    if not q.walkable:
+        return None
     if q.src == q.dst:
         return [], 0.0
     mat, keys, keep = _dedup(graph, q.weight)
@@ -335,7 +408,10 @@ def _segments_for(graph, q: _Query, walk_edges, direct):
     k = int(graph.window)
     if direct:
         c, s, e = q.direct[0]
-        return [Segment("clip", c, s, e, edge=q.ea)], [q.ea]
+        cover = np.flatnonzero((graph.edge_kind == CLIP_EDGE) & (graph.edge_clip == c)
+                               & (graph.edge_start < e) & (graph.edge_end > s))
+        cover = [int(x) for x in cover[np.argsort(graph.edge_start[cover])]]
+        return [Segment("clip", c, s, e, edge=q.ea)], cover
     c, s, e = q.head
     if e > s:
         segs.append(Segment("clip", c, s, e, edge=q.ea))
@@ -371,9 +447,9 @@ def _passed(idx: _Index, segments):
             out.extend(idx.key_poses_in_rows(sg.clip, sg.start, sg.end))
         else:
             a = [(idx.kp_global[i] - idx.offsets[sg.clip] - sg.start, i)
-                 for i in idx.key_poses_in_rows(sg.clip, sg.start, sg.end)]
+                 for i in idx.key_poses_in_rows(sg.clip, sg.start, sg.start + idx.split)]
             b = [(idx.kp_global[i] - idx.offsets[sg.to_clip] - sg.to_start, i)
-                 for i in idx.key_poses_in_rows(sg.to_clip, sg.to_start, sg.to_end)]
+                 for i in idx.key_poses_in_rows(sg.to_clip, sg.to_end - idx.tail_rows, sg.to_end)]
             out.extend(i for _, i in sorted(a + b))
     # a clip piece after a transition may start on a row the blend already showed
     dedup = []
@@ -408,8 +484,6 @@ def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None) -> 
         raise PathError("the motion graph was built for different key poses; rebuild the graph")
     a = _resolve(db, start, "start key pose")
     b = _resolve(db, end, "end key pose")
-    _check_on_graph(graph, db, a)
-    _check_on_graph(graph, db, b)
     target = None
     if frames is not None:
         try:
@@ -432,6 +506,10 @@ def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None) -> 
         (c, s, e), dc = q.direct
         candidates.append(("direct", None, e - s, dc))
     if not candidates:
+        if q.src is None:
+            _lost_error(graph, db, a, "start")
+        if q.dst is None:
+            _lost_error(graph, db, b, "end")
         la = db.key_poses[a].label or db.key_poses[a].type
         lb = db.key_poses[b].label or db.key_poses[b].type
         raise PathError(f"key pose {lb!r} cannot be reached from {la!r} in the motion graph; "

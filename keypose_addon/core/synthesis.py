@@ -49,6 +49,9 @@ class Motion:
     report: dict = field(default_factory=dict)
     transition_frames: np.ndarray | None = None   # (F,) bool: frame is a blended frame
     key_pose_frames: list = field(default_factory=list)  # output frame of each requested key pose
+    # (F-1,) the larger source clip's own largest joint step at each step a
+    # transition touches (NaN elsewhere): the blend's reference for "no pop"
+    reference_steps: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -73,9 +76,16 @@ def blend_weights(window: int, blend: int) -> np.ndarray:
     return w
 
 
-def slerp(qa, qb, t):
+def slerp(qa, qb, t, shortest=True):
     """Geodesic interpolation between quaternion arrays (..., 4) xyzw,
-    ``t`` broadcast over the leading axes (0 gives qa, 1 gives qb)."""
+    ``t`` broadcast over the leading axes (0 gives qa, 1 gives qb).
+
+    ``shortest=True``: the shorter of the two arcs between the rotations
+    (signs of the inputs do not matter).  ``shortest=False``: the great arc
+    between the quaternions exactly as signed, which may turn more than 180
+    degrees; the blend uses it with signs chosen once per transition, so the
+    arc cannot flip sides from one frame to the next when the two poses are
+    about half a turn apart."""
     qa = np.asarray(qa, dtype=np.float64)
     qb = np.asarray(qb, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64)
@@ -83,9 +93,41 @@ def slerp(qa, qb, t):
     qa = np.broadcast_to(qa, shape).reshape(-1, 4)
     qb = np.broadcast_to(qb, shape).reshape(-1, 4)
     t = np.broadcast_to(t[..., None], shape[:-1] + (1,)).reshape(-1, 1)
-    ra, rb = Rotation.from_quat(qa), Rotation.from_quat(qb)
-    rel = (ra.inv() * rb).as_rotvec()
-    return (ra * Rotation.from_rotvec(rel * t)).as_quat().reshape(shape)
+    if shortest:
+        ra, rb = Rotation.from_quat(qa), Rotation.from_quat(qb)
+        rel = (ra.inv() * rb).as_rotvec()
+        return (ra * Rotation.from_rotvec(rel * t)).as_quat().reshape(shape)
+    qa = qa / np.linalg.norm(qa, axis=1, keepdims=True)
+    qb = qb / np.linalg.norm(qb, axis=1, keepdims=True)
+    dot = np.clip(np.sum(qa * qb, axis=1, keepdims=True), -1.0, 1.0)
+    omega = np.arccos(dot)
+    so = np.sin(omega)
+    small = so[:, 0] < 1e-9
+    wa = np.where(small[:, None], 1.0 - t, np.sin((1.0 - t) * omega) / np.where(small[:, None], 1.0, so))
+    wb = np.where(small[:, None], t, np.sin(t * omega) / np.where(small[:, None], 1.0, so))
+    q = wa * qa + wb * qb
+    return (q / np.linalg.norm(q, axis=1, keepdims=True)).reshape(shape)
+
+
+def _continuous(q):
+    """Sign-continuous quaternion sequence along axis 0 (same rotations)."""
+    if len(q) < 2:
+        return q
+    dots = np.sum(q[1:] * q[:-1], axis=-1)
+    flips = np.concatenate([np.ones((1,) + dots.shape[1:]), np.where(dots < 0, -1.0, 1.0)])
+    return q * np.cumprod(flips, axis=0)[..., None]
+
+
+def blend_rotations(qa, qb, w):
+    """Slerp two rotation sequences (n, ..., 4) with per-frame weight ``w``
+    (n,) of ``qb``.  Each sequence is made sign-continuous and ``qb`` gets
+    one sign per channel for the whole blend (the hemisphere of most
+    frames), so the interpolating arc is continuous in time."""
+    qa = _continuous(np.asarray(qa, dtype=np.float64))
+    qb = _continuous(np.asarray(qb, dtype=np.float64))
+    side = np.where(np.sum(qa * qb, axis=(0, -1)) < 0, -1.0, 1.0)
+    w = np.asarray(w, dtype=np.float64).reshape((-1,) + (1,) * (qa.ndim - 2))
+    return slerp(qa, qb * side[..., None], np.broadcast_to(w, qa.shape[:-1]), shortest=False)
 
 
 # ---------------------------------------------------------------------------
@@ -190,9 +232,9 @@ class _Placement:
 
 def _blend(out: _Frames, inc: _Frames, alpha) -> _Frames:
     w_in = 1.0 - np.asarray(alpha, dtype=np.float64)
-    rot = slerp(out.rot, inc.rot, w_in[:, None])
+    rot = blend_rotations(out.rot, inc.rot, w_in)
     trans = out.trans + (inc.trans - out.trans) * w_in[:, None, None]
-    root_rot = slerp(out.root_rot, inc.root_rot, w_in)
+    root_rot = blend_rotations(out.root_rot, inc.root_rot, w_in)
     root_pos = out.root_pos + (inc.root_pos - out.root_pos) * w_in[:, None]
     return _Frames(rot, trans, root_rot, root_pos)
 
@@ -220,14 +262,19 @@ def _retime(frames: _Frames, n_out: int):
     return out, t
 
 
-def _continuous_quats(q):
-    """Flip quaternion signs so consecutive frames lie in the same hemisphere
-    (Blender interpolates quaternion F-curves per component)."""
-    if len(q) < 2:
-        return q
-    dots = np.einsum("fjc,fjc->fj", q[1:], q[:-1])
-    flips = np.concatenate([np.ones((1,) + q.shape[1:2]), np.where(dots < 0, -1.0, 1.0)])
-    return q * np.cumprod(flips, axis=0)[..., None]
+def _source_steps(db, sg, k):
+    """Largest joint step of each source clip at the steps a transition
+    touches (entering, inside), the larger of the two sources per step:
+    what the blend would show if it added no motion of its own."""
+    steps = np.arange(-1, k - 1)
+
+    def jumps(clip, first):
+        p = db.positions(clip)
+        a = np.clip(first + steps, 0, len(p) - 1)
+        b = np.clip(first + steps + 1, 0, len(p) - 1)
+        return np.linalg.norm(p[b] - p[a], axis=-1).max(axis=1)
+
+    return np.maximum(jumps(sg.clip, sg.start), jumps(sg.to_clip, sg.to_start))
 
 
 def _label(db, k):
@@ -257,13 +304,17 @@ def synthesize(db, graph, paths, *, blend=None) -> Motion:
     rig = _Rig(db)
     up = db.up
     place = _Placement(up)
-    runs, masks = [], []
+    blended = (alpha > 0.0) & (alpha < 1.0)
+    cut = np.flatnonzero((alpha[:-1] == 1.0) & (alpha[1:] == 0.0))   # hard cut (blend 1)
+    blended[cut] = blended[cut + 1] = True
+    runs, masks, refs = [], [], []
     key_pose_frames = [0]
     seg_report, passed = [], []
     fps = float(db.clips[paths[0].segments[0].clip].fps)
     total = 0
     for n_path, path in enumerate(paths):
-        parts, mask = [], []
+        parts, mask, ref_steps = [], [], []
+        row = 0
         for sg in path.segments:
             if sg.kind == "clip":
                 parts.append(place.apply(rig.clip_frames(sg.clip, sg.start, sg.end)))
@@ -275,29 +326,35 @@ def synthesize(db, graph, paths, *, blend=None) -> Motion:
                 place = place.compose(_Placement.from_align(up, *sg.align))
                 inc = place.apply(rig.clip_frames(sg.to_clip, sg.to_start, sg.to_end))
                 parts.append(_blend(out, inc, alpha))
-                mask.append((alpha > 0.0) & (alpha < 1.0) if blend_k > 1 else np.zeros(k, bool))
+                mask.append(blended.copy())
+                ref_steps.append((row, _source_steps(db, sg, k)))
                 seg_report.append({"clip": db.clips[sg.clip].name, "start": sg.start, "end": sg.end,
                                    "transition": True, "to_clip": db.clips[sg.to_clip].name,
                                    "to_start": sg.to_start, "to_end": sg.to_end})
+            row += sg.length
         run = _Frames.concat(parts)
         m = np.concatenate(mask)
-        if blend_k == 1:   # a hard cut: the cut itself is the transition "frame"
-            m = np.zeros(len(run), bool)
-            pos = 0
-            for sg, part in zip(path.segments, parts):
-                if sg.kind == "transition":
-                    m[pos + (k - 1) // 2: pos + (k - 1) // 2 + 2] = True
-                pos += len(part)
+        # the sources' own largest joint step at the steps around each transition
+        ref = np.full(max(len(run) - 1, 0), np.nan)
+        for r0, steps in ref_steps:
+            idx = r0 - 1 + np.arange(len(steps))
+            ok = (idx >= 0) & (idx < len(ref))
+            ref[idx[ok]] = steps[ok]
         n_out = path.output_frames
+        natural = len(run)
         run, times = _retime(run, n_out)
-        if n_out != len(m):
-            lo = np.floor(times).astype(int)
-            m = m[lo] | m[np.minimum(lo + 1, len(m) - 1)]
+        if n_out != natural:
+            lo = np.minimum(np.floor(times).astype(int), natural - 1)
+            m = m[lo] | m[np.minimum(lo + 1, natural - 1)]
+            rate = (natural - 1) / max(n_out - 1, 1)
+            ref = ref[np.minimum(lo[:-1], len(ref) - 1)] * rate if len(ref) else ref
         if n_path > 0:   # the shared key pose is already the last frame written
             run = _Frames(run.rot[1:], run.trans[1:], run.root_rot[1:], run.root_pos[1:])
             m = m[1:]
+            # its internal steps all stay: step 0 leaves the shared frame
         runs.append(run)
         masks.append(m)
+        refs.append(ref)
         total += len(run)
         key_pose_frames.append(total - 1)
         kp_list = [(int(i), t) for i, t in path.key_poses_passed]
@@ -306,8 +363,9 @@ def synthesize(db, graph, paths, *, blend=None) -> Motion:
         passed.extend(kp_list)
     frames = _Frames.concat(runs)
     rotations, translations = rig.solve_root(frames)
-    rotations = _continuous_quats(rotations)
+    rotations = _continuous(rotations)
     transition_frames = np.concatenate(masks)
+    reference = np.concatenate(refs) if refs else np.zeros(0)
     positions = forward_kinematics(db.skeleton, rotations, translations)
     requested = {db.key_poses[p.start].type for p in paths} | {db.key_poses[paths[-1].end].type}
     unspecified = sorted(set().union(*[set(p.unspecified_types) for p in paths]))
@@ -326,6 +384,7 @@ def synthesize(db, graph, paths, *, blend=None) -> Motion:
         "natural_frames": int(sum(p.frames for p in paths) - (len(paths) - 1)),
         "requested_types": sorted(requested),
     }
-    report.update(motion_quality(db, positions, transition_frames, fps))
+    report.update(motion_quality(db, positions, transition_frames, fps, reference_steps=reference))
     return Motion(rotations=rotations, translations=translations, fps=fps, report=report,
-                  transition_frames=transition_frames, key_pose_frames=key_pose_frames)
+                  transition_frames=transition_frames, key_pose_frames=key_pose_frames,
+                  reference_steps=reference)

@@ -15,10 +15,11 @@ from keypose_addon.core.search import PathError, find_path, plan_sequence
 
 # ---------------------------------------------------------------------------
 # a small MotionGraph assembled by hand (nodes, clip edges, transition edges)
-def make_graph(db, transitions, window=2, lost=()):
+def make_graph(db, transitions, window=2, drop_nodes=()):
     """MotionGraph over ``db`` with the given transitions ``(clip_a, i, clip_b, j)``
-    (blend A[i..i+k-1] with B[j-k+1..j]); no pruning; key poses in ``lost``
-    are marked as lost."""
+    (blend A[i..i+k-1] with B[j-k+1..j]).  ``drop_nodes``: (clip, frame)
+    nodes removed with their edges, the way pruning removes them; key poses
+    whose clip edge goes with them are lost."""
     k = window
     cuts = {c: {0, clip.n_frames} for c, clip in enumerate(db.clips)}
     for a, i, b, j in transitions:
@@ -43,21 +44,29 @@ def make_graph(db, transitions, window=2, lost=()):
         _, th, x0, z0 = posture_distance(pa, pb, w, db.up)
         rows.append((node_id[(a, i)], node_id[(b, j + 1)], TRANSITION_EDGE, k, a, i, i + k, b, j,
                      float(th), float(x0), float(z0)))
+    gone = {node_id[n] for n in drop_nodes if n in node_id}
+    rows = [row for row in rows if row[0] not in gone and row[1] not in gone]
+    keep = [n for n in range(len(node_clip)) if n not in gone]
+    remap = {old: new for new, old in enumerate(keep)}
+    rows = [(remap[row[0]], remap[row[1]]) + row[2:] for row in rows]
+    node_clip = [node_clip[n] for n in keep]
+    node_frame = [node_frame[n] for n in keep]
     r = list(zip(*rows))
     arr = lambda i, dt=np.int64: np.asarray(r[i], dtype=dt)
     kp_edge, kp_off = [], []
     for n, kp in enumerate(db.key_poses):
-        e = next(e for e, row in enumerate(rows)
-                 if row[2] == CLIP_EDGE and row[4] == kp.clip and row[5] <= kp.frame < row[6])
-        kp_edge.append(-1 if n in lost else e)
-        kp_off.append(kp.frame - rows[e][5])
+        e = next((e for e, row in enumerate(rows)
+                  if row[2] == CLIP_EDGE and row[4] == kp.clip and row[5] <= kp.frame < row[6]), -1)
+        kp_edge.append(e)
+        kp_off.append(kp.frame - rows[e][5] if e >= 0 else 0)
+    lost = [n for n, e in enumerate(kp_edge) if e < 0]
     return MotionGraph(window=k, threshold=1.0, node_clip=np.asarray(node_clip), node_frame=np.asarray(node_frame),
                        edge_src=arr(0), edge_dst=arr(1), edge_kind=arr(2), edge_length=arr(3),
                        edge_clip=arr(4), edge_start=arr(5), edge_end=arr(6), edge_to_clip=arr(7),
                        edge_to_frame=arr(8), edge_align=np.stack([arr(9, float), arr(10, float),
                                                                   arr(11, float)], axis=1),
                        key_pose_edge=np.asarray(kp_edge), key_pose_offset=np.asarray(kp_off),
-                       lost_key_poses=sorted(lost), stats={})
+                       lost_key_poses=lost, stats={})
 
 
 def tiny_skeleton():
@@ -132,7 +141,7 @@ def reference_candidates(db, g, a, b, avoid, max_len=None, simple=True):
     hc = rows_unspecified(db, kpa.clip, kpa.frame, int(g.edge_end[ea]), allowed)
     tc = rows_unspecified(db, kpb.clip, int(g.edge_start[eb]), kpb.frame + 1, allowed)
     out = []
-    if ea == eb and kpa.frame <= kpb.frame:
+    if kpa.clip == kpb.clip and kpa.frame <= kpb.frame:
         out.append((rows_unspecified(db, kpa.clip, kpa.frame, kpb.frame + 1, allowed),
                     kpb.frame - kpa.frame + 1, "direct"))
     cnt = [edge_unspecified(db, g, e, allowed) for e in range(g.n_edges)]
@@ -168,11 +177,14 @@ def check_valid_walk(db, g, res):
     """The result is a walk of the graph from A's edge to B's edge whose
     played rows start at A and end at B."""
     kpa, kpb = db.key_poses[res.start], db.key_poses[res.end]
-    assert res.edges[0] == g.key_pose_edge[res.start]
-    assert res.edges[-1] == g.key_pose_edge[res.end]
     if not res.info["direct"]:
-        for e, f in zip(res.edges[:-1], res.edges[1:]):
+        assert res.edges[0] == g.key_pose_edge[res.start]
+        assert res.edges[-1] == g.key_pose_edge[res.end]
+        inner = [e for e in res.edges if e >= 0]
+        for e, f in zip(inner[:-1], inner[1:]):
             assert g.edge_dst[e] == g.edge_src[f], "consecutive edges must share a node"
+    else:
+        assert kpa.clip == kpb.clip and kpa.frame <= kpb.frame
     segs = res.segments
     assert segs[0].clip == kpa.clip and segs[0].start == kpa.frame
     assert segs[-1].clip == kpb.clip and segs[-1].end == kpb.frame + 1
@@ -233,7 +245,7 @@ def reference_timed(db, g, a, b, avoid, max_len):
                 if c < best.get(key, 1 << 30):
                     best[key] = c
     out = [(c + hc + tc, l + head + tail) for (v, l), c in best.items() if v == dst]
-    if ea == eb and kpa.frame <= kpb.frame:
+    if kpa.clip == kpb.clip and kpa.frame <= kpb.frame:
         out.append((rows_unspecified(db, kpa.clip, kpa.frame, kpb.frame + 1, allowed),
                     kpb.frame - kpa.frame + 1))
     return out
@@ -306,7 +318,9 @@ def test_errors_are_actionable():
     rng = np.random.default_rng(3)
     db = random_db(rng)
     g = random_graph(rng, db, 5)
-    g_lost = make_graph(db, [], lost=(0,))
+    # all of key pose 0's clip pruned away
+    c0 = db.key_poses[0].clip
+    g_lost = make_graph(db, [], drop_nodes=[(c0, f) for f in range(db.clips[c0].n_frames + 1)])
     with pytest.raises(PathError, match="out of range"):
         find_path(g, db, 0, len(db.key_poses))
     with pytest.raises(PathError, match="unknown start key pose 'nope'"):
@@ -314,7 +328,7 @@ def test_errors_are_actionable():
     label = db.key_poses[0].label
     with pytest.raises(PathError, match=f"key pose '{label}' is not on the graph after pruning; "
                                         "raise the threshold or pick another"):
-        find_path(g_lost, db, 0, 1)
+        find_path(g_lost, db, 0, next(i for i, kp in enumerate(db.key_poses) if kp.clip != c0))
     with pytest.raises(PathError, match="empty"):
         plan_sequence(g, db, [])
     with pytest.raises(PathError, match="at least two"):
@@ -331,6 +345,27 @@ def test_errors_are_actionable():
         find_path(g0, db, a, b)
     # names work like indices
     assert find_path(g, db, db.key_poses[a].label, db.key_poses[a].label).start == a
+
+
+def test_key_pose_before_first_kept_node_can_start_but_not_end():
+    """Kovar's layout: nothing arrives before row k of a clip, so pruning
+    drops the clip's first rows; a key pose there may still start a motion."""
+    n = 30
+    clips = [Clip("a", np.tile([0, 0, 0, 1.0], (n, 2, 1))), Clip("b", np.tile([0, 0, 0, 1.0], (n, 2, 1)))]
+    kps = [KeyPose(0, 1, "first", "first"), KeyPose(0, 20, "mid", "mid"), KeyPose(1, 15, "other", "other"),
+           KeyPose(0, 3, "first", "first.001"), KeyPose(0, 8, "first", "first.002")]
+    db = MotionDatabase(tiny_skeleton(), clips, kps)
+    g = make_graph(db, [(0, 24, 1, 5), (1, 24, 0, 6)], window=2, drop_nodes=[(0, 0), (1, 0)])
+    assert g.key_pose_edge[0] == -1 and g.key_pose_edge[3] == -1 and g.key_pose_edge[4] >= 0
+    res = find_path(g, db, 0, 2)
+    check_valid_walk(db, g, res)
+    assert res.segments[0].start == 1 and res.segments[0].clip == 0
+    assert res.frames == (24 - 1) + 2 + (15 - 6 + 1)
+    direct = find_path(g, db, 0, 1)          # same clip, A before B: the source rows
+    assert direct.info["direct"] and direct.frames == 20
+    with pytest.raises(PathError, match="key pose 'first' is not on the graph after pruning; raise the "
+                                        "threshold or pick another .*'first.002', same type.*can only start"):
+        find_path(g, db, 2, 0)
 
 
 def test_plan_sequence_chains_segments():
@@ -381,33 +416,60 @@ def run_pairs(db, g, avoid):
     return out
 
 
-def test_fight_set_all_56_pairs(fight_db, fight_graph):
-    db, g = fight_db, fight_graph
-    lost = [db.key_poses[i].type for i in g.lost_key_poses]
-    first = first_of_types(db)
-    assert len(first) == 8
-    assert all(g.key_pose_edge[i] >= 0 for i in first.values()), f"first key poses lost: {lost}"
-    summary = {}
+def pair_summary(db, g, first):
+    """Both modes over all ordered type pairs; failures listed, not raised."""
+    out = {}
     for avoid in (True, False):
-        rows = run_pairs(db, g, avoid)
-        assert len(rows) == 56
-        for _, _, res, _ in rows:
-            check_valid_walk(db, g, res)
-        n_unspec = np.array([len(r.unspecified_types) for _, _, r, _ in rows])
-        frames = np.array([r.frames for _, _, r, _ in rows])
-        summary[avoid] = (n_unspec.mean(), (n_unspec == 0).mean(), frames.mean(),
-                          max(t for *_, t in rows), rows)
-    av, pl = summary[True], summary[False]
-    print(f"\n56 pairs, avoid_unspecified=True : mean unspecified types {av[0]:.3f}, "
-          f"zero for {100 * av[1]:.1f}%, mean frames {av[2]:.1f}, slowest query {1000 * av[3]:.1f} ms")
-    print(f"56 pairs, avoid_unspecified=False: mean unspecified types {pl[0]:.3f}, "
-          f"zero for {100 * pl[1]:.1f}%, mean frames {pl[2]:.1f}, slowest query {1000 * pl[3]:.1f} ms")
-    assert av[0] <= 0.1
-    assert av[1] >= 0.9
-    # avoidance never passes more foreign types than the plain search does per pair
-    for (ta, tb, ra, _), (_, _, rp, _) in zip(av[4], pl[4]):
+        rows, failed = [], []
+        for ta, tb in itertools.permutations(sorted(first), 2):
+            t0 = time.perf_counter()
+            try:
+                res = find_path(g, db, first[ta], first[tb], avoid_unspecified=avoid)
+            except PathError as exc:
+                failed.append(f"{ta}->{tb}: {exc}")
+                continue
+            rows.append((ta, tb, res, time.perf_counter() - t0))
+        n = np.array([len(r.unspecified_types) for _, _, r, _ in rows])
+        out[avoid] = dict(rows=rows, failed=failed, mean=n.mean() if len(n) else np.nan,
+                          zero=(n == 0).mean() if len(n) else np.nan,
+                          frames=np.mean([r.frames for _, _, r, _ in rows]) if rows else np.nan,
+                          slowest=max([t for *_, t in rows], default=0.0))
+        print(f"\n{len(rows)} pairs, avoid_unspecified={avoid}: mean unspecified types {out[avoid]['mean']:.3f}, "
+              f"zero for {100 * out[avoid]['zero']:.1f}%, mean frames {out[avoid]['frames']:.1f}, "
+              f"slowest query {1000 * out[avoid]['slowest']:.1f} ms, {len(failed)} pairs without a path")
+    for (ta, tb, ra, _), (_, _, rp, _) in zip(out[True]["rows"], out[False]["rows"]):
+        check_valid_walk(db, g, ra)
+        check_valid_walk(db, g, rp)
+        # avoidance never passes more foreign key poses than the plain search, which is never slower
         assert ra.unspecified_key_poses <= rp.unspecified_key_poses, (ta, tb)
         assert rp.frames <= ra.frames, (ta, tb)
+    return out
+
+
+def test_fight_set_all_56_pairs(fight_db, fight_graph):
+    """The brief's benchmark: start = first key pose of type A, end = first of
+    type B (order of db.key_poses), all 56 ordered pairs of the 8 types."""
+    db, g = fight_db, fight_graph
+    first = first_of_types(db)
+    assert len(first) == 8
+    out = pair_summary(db, g, first)
+    assert not out[True]["failed"], "no motion for:\n" + "\n".join(out[True]["failed"])
+    assert out[True]["mean"] <= 0.1
+    assert out[True]["zero"] >= 0.9
+
+
+def test_fight_set_pairs_of_key_poses_on_the_graph(fight_db, fight_graph):
+    """Same comparison on the first key pose of each type that the graph kept
+    (so the search is measured even where pruning lost a type's first pose)."""
+    db, g = fight_db, fight_graph
+    first = {}
+    for i, kp in enumerate(db.key_poses):
+        if g.key_pose_edge[i] >= 0:
+            first.setdefault(kp.type, i)
+    out = pair_summary(db, g, first)
+    assert not out[True]["failed"] and not out[False]["failed"]
+    assert out[True]["mean"] <= out[False]["mean"]
+    assert out[True]["zero"] >= out[False]["zero"]
 
 
 def test_fight_set_timed_and_sequence(fight_db, fight_graph):

@@ -179,7 +179,7 @@ def test_large_angle_blend_is_slerp_with_kovar_ease():
 
 def test_per_component_lerp_would_fail_the_large_angle_test(monkeypatch):
     """The check above is sharp: normalised per-component lerp breaks it."""
-    def nlerp(qa, qb, t):
+    def nlerp(qa, qb, t, **kw):
         qa, qb = np.broadcast_arrays(np.asarray(qa, float), np.asarray(qb, float))
         q = qa + (qb - qa) * np.asarray(t, float)[..., None]
         return q / np.linalg.norm(q, axis=-1, keepdims=True)
@@ -296,18 +296,27 @@ def fight_graph(fight_db):
     return graph_module.build_motion_graph(fight_db)
 
 
-def test_fight_set_56_pairs_motions(fight_db, fight_graph):
-    db, g = fight_db, fight_graph
+def fight_pairs(db, g, kept_only):
     first = {}
     for i, kp in enumerate(db.key_poses):
-        first.setdefault(kp.type, i)
+        if not kept_only or g.key_pose_edge[i] >= 0:
+            first.setdefault(kp.type, i)
+    return [(first[ta], first[tb]) for ta, tb in itertools.permutations(sorted(first), 2)]
+
+
+def check_fight_motions(db, g, pairs, strict):
+    """Synthesize every pair in both modes; endpoint and continuity checks;
+    print the quality numbers.  Returns the reports of the avoiding mode.
+
+    ``strict``: the brief's rule, at transition steps at most the source's
+    99th percentile of per-frame joint displacement and nowhere more than
+    its maximum.  Otherwise: where both blended sources themselves move
+    faster than that p99, the blend may match them (+1 cm), not exceed them."""
     src = source_stats(db)
-    results = {}
+    reports = {}
     for avoid in (True, False):
-        rows = []
-        t_search = t_synth = 0.0
-        for ta, tb in itertools.permutations(sorted(first), 2):
-            a, b = first[ta], first[tb]
+        rows, t_search, t_synth = [], 0.0, 0.0
+        for a, b in pairs:
             t0 = time.perf_counter()
             res = find_path(g, db, a, b, avoid_unspecified=avoid)
             t1 = time.perf_counter()
@@ -319,29 +328,62 @@ def test_fight_set_56_pairs_motions(fight_db, fight_graph):
             ka, kb = db.key_poses[a], db.key_poses[b]
             assert np.abs(pos[0] - src_pos(db, ka.clip)[ka.frame]).max() <= 1e-3
             assert aligned_error(pos[-1], src_pos(db, kb.clip)[kb.frame], db.joint_weights[db.root:], db.up) <= 1e-3
+            where = (m.report["from"], m.report["to"])
+            jumps = frame_jumps(pos)
+            steps = np.flatnonzero(np.isfinite(m.reference_steps))
+            if strict:
+                assert m.report["max_joint_jump_m"] <= src["source_jump_max_m"], where
+                assert np.all(jumps[steps] <= src["source_jump_p99_m"]), where
+            else:
+                assert m.report["max_joint_jump_m"] <= src["source_jump_max_m"] + 0.01, where
+                allowed = np.maximum(src["source_jump_p99_m"], m.reference_steps[steps] + 0.01)
+                assert np.all(jumps[steps] <= allowed), where
             rows.append(m.report)
-        results[avoid] = (rows, t_search / 56, t_synth / 56)
-    for avoid in (True, False):
-        rows, ts, tsy = results[avoid]
+        reports[avoid] = rows
         un = np.array([len(r["unspecified_types"]) for r in rows])
-        tj = np.array([r["transition_jump_max_m"] for r in rows])
-        tm = np.array([r["transition_jump_mean_m"] for r in rows if r["transitions"]])
-        mj = np.array([r["max_joint_jump_m"] for r in rows])
-        sk = np.array([r["foot_skate_m_s"] for r in rows])
-        print(f"\navoid_unspecified={avoid}: mean unspecified types {un.mean():.3f}, zero for "
-              f"{100 * (un == 0).mean():.1f}% of 56 pairs, mean frames "
-              f"{np.mean([r['frames'] for r in rows]):.1f}, mean transitions "
-              f"{np.mean([r['transitions'] for r in rows]):.2f}")
-        print(f"  transition jump mean {1000 * tm.mean():.1f} mm, max {1000 * tj.max():.1f} mm "
-              f"(source p99 {1000 * src['source_jump_p99_m']:.1f} mm, max {1000 * src['source_jump_max_m']:.1f} mm); "
-              f"max joint jump {1000 * mj.max():.1f} mm; foot skate mean {sk.mean():.3f} m/s "
-              f"(source {src['source_foot_skate_m_s']:.3f} m/s); per query: search {1000 * ts:.1f} ms, "
-              f"synthesis {1000 * tsy:.1f} ms")
-    rows = results[True][0]
+        tr = [r for r in rows if r["transitions"]]
+        over = sum(r["transition_jump_max_m"] > src["source_jump_p99_m"] for r in rows)
+        print(f"\n{len(rows)} pairs, avoid_unspecified={avoid}: mean unspecified types {un.mean():.3f}, zero for "
+              f"{100 * (un == 0).mean():.1f}%, mean frames {np.mean([r['frames'] for r in rows]):.1f}, "
+              f"mean transitions {np.mean([r['transitions'] for r in rows]):.2f}")
+        print(f"  transition jump mean {1000 * np.mean([r['transition_jump_mean_m'] for r in tr]):.1f} mm, "
+              f"max {1000 * max(r['transition_jump_max_m'] for r in rows):.1f} mm "
+              f"(source p99 {1000 * src['source_jump_p99_m']:.1f} mm, max {1000 * src['source_jump_max_m']:.1f} mm; "
+              f"{over} motions above p99 at a transition), blend excess over the sources' own motion max "
+              f"{1000 * max(r['transition_excess_max_m'] for r in rows):.1f} mm; "
+              f"foot skate mean {np.mean([r['foot_skate_m_s'] for r in rows]):.3f} m/s "
+              f"(source {src['source_foot_skate_m_s']:.3f}); per query: search {1000 * t_search / len(rows):.1f} ms, "
+              f"synthesis {1000 * t_synth / len(rows):.1f} ms")
+    return reports[True]
+
+
+def test_fight_set_56_pairs_motions(fight_db, fight_graph):
+    """The brief's pairs: first key pose of each type, all 56 ordered pairs."""
+    db, g = fight_db, fight_graph
+    pairs = fight_pairs(db, g, kept_only=False)
+    assert len(pairs) == 56
+    rows = check_fight_motions(db, g, pairs, strict=True)
     un = np.array([len(r["unspecified_types"]) for r in rows])
     assert un.mean() <= 0.1
     assert (un == 0).mean() >= 0.9
-    for avoid in (True, False):
-        for r in results[avoid][0]:
-            assert r["transition_jump_max_m"] <= src["source_jump_p99_m"], (r["from"], r["to"])
-            assert r["max_joint_jump_m"] <= src["source_jump_max_m"], (r["from"], r["to"])
+
+
+def test_fight_set_motions_between_kept_key_poses(fight_db, fight_graph):
+    """Endpoints and blends on the first key pose of each type the graph kept."""
+    db, g = fight_db, fight_graph
+    check_fight_motions(db, g, fight_pairs(db, g, kept_only=True), strict=False)
+
+
+def test_fight_set_timed_sequence(fight_db, fight_graph):
+    db, g = fight_db, fight_graph
+    pairs = fight_pairs(db, g, kept_only=True)
+    a, b = pairs[0]
+    c = next(y for x, y in pairs if x == b and y != a)
+    paths = plan_sequence(g, db, [a, b, c], frames=[45, 80])
+    m = synthesize(db, g, paths)
+    assert m.n_frames == 45 + 80 - 1
+    pos = fk(db, m)
+    for f, k in zip(m.key_pose_frames, [a, b, c]):
+        kp = db.key_poses[k]
+        assert aligned_error(pos[f], src_pos(db, kp.clip)[kp.frame], db.joint_weights[db.root:], db.up) <= 1e-3
+    assert m.report["max_joint_jump_m"] <= source_stats(db)["source_jump_max_m"] * 1.5
