@@ -67,28 +67,6 @@ _BLOCK = 4096        # frames per block in the all-frames queries
 # ---------------------------------------------------------------------------
 # distances
 # ---------------------------------------------------------------------------
-def distance_weights(db) -> np.ndarray:
-    """``db.joint_weights`` with the ancestors of the root (pelvis) set to 0.
-
-    Joints above the pelvis do not move with the character: a BVH
-    ``joint_Root`` stays at the world origin while ``Hips`` travel.  Left in
-    the point cloud such a joint measures where the character stands, not
-    its posture (the floor alignment cannot remove it, it moves the whole
-    cloud rigidly): on the fight set two identical walk-back strides 1.3 m
-    apart came out 1.3 apart in sqrt(D) and the map strung every clip out
-    along its travel.  Excluding them lifts the leave-one-out type vote
-    from 0.67 to 0.90 in posture space."""
-    w = np.array(db.joint_weights, dtype=np.float64)
-    parents = db.skeleton.parents
-    j = int(parents[int(db.root)])
-    while j >= 0:
-        w[j] = 0.0
-        j = int(parents[j])
-    if w.sum() <= 0.0:          # degenerate skeleton (root is the only weighted joint)
-        return np.array(db.joint_weights, dtype=np.float64)
-    return w
-
-
 def key_pose_distances(db, indices=None) -> np.ndarray:
     """Posture distance ``D`` (squared, paper's formula) between key poses,
     ``(K, K)``, symmetric with a zero diagonal.  ``indices`` selects key poses
@@ -96,7 +74,7 @@ def key_pose_distances(db, indices=None) -> np.ndarray:
     clouds = db.key_pose_positions()
     if indices is not None:
         clouds = clouds[np.asarray(indices, dtype=np.int64)]
-    d = pairwise_posture_distance(clouds, clouds, distance_weights(db), up=db.up)
+    d = pairwise_posture_distance(clouds, clouds, db.joint_weights, up=db.up)
     d = 0.5 * (d + d.T)           # the closed form is symmetric up to rounding
     np.fill_diagonal(d, 0.0)
     return d
@@ -412,7 +390,7 @@ def nearby_postures(db, key_pose: int, *, count: int = 8, neighbourhood: int = 1
     kp = db.key_poses[int(key_pose)]
     cloud = db.positions(kp.clip)[kp.frame][None]
     n = db.n_frames
-    weights = distance_weights(db)
+    weights = db.joint_weights
     dist = np.full(n, np.inf)
     allowed = np.ones(n, dtype=bool) if graph is None else np.zeros(n, dtype=bool)
     if graph is not None:

@@ -54,7 +54,7 @@ def test_map_neighbours_share_the_type(fight_db, fight_map):
 def test_static_root_ancestor_does_not_count(fight_db):
     # joint_Root sits at the origin while Hips travel: two copies of one pose
     # in different places must be at distance 0.
-    w = latent.distance_weights(fight_db)
+    w = fight_db.joint_weights
     assert w[0] == 0.0 and np.all(w[1:] == fight_db.joint_weights[1:])
 
 
@@ -140,7 +140,7 @@ def test_nearby_postures_respects_neighbourhood(fight_db):
                 if res[a].clip == res[b].clip:
                     assert abs(res[a].row - res[b].row) >= 15
         # truly the nearest: brute force over the allowed frames
-        w = latent.distance_weights(fight_db)
+        w = fight_db.joint_weights
         all_pos = fight_db.all_positions()
         d = np.sqrt(pairwise_posture_distance(fight_db.positions(kp.clip)[kp.frame][None], all_pos, w,
                                               up=fight_db.up)[0])
