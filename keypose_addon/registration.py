@@ -7,7 +7,11 @@ bpy-free core in plain pytest) never imports bpy."""
 def _modules():
     # Order matters: properties first (operators and panels read them).
     from . import properties
-    return [properties]
+    mods = [properties]
+    # UI (issue 7): after the operators, which the panels call
+    from . import selection, gui, picker
+    mods += [selection, gui, picker]
+    return mods
 
 
 def register():
