@@ -159,7 +159,6 @@ class WindowedDistance:
         self.joint_weights = weights
         self.up = int(up)
         self.dtype = np.dtype(dtype)
-        self.cdtype = np.result_type(self.dtype, np.complex64)
         lengths = np.array([c.shape[0] for c in clips], dtype=np.int64)
         self.offsets = np.concatenate([[0], np.cumsum(lengths)])
         n = int(self.offsets[-1])
@@ -201,33 +200,51 @@ class WindowedDistance:
         rho = np.where(self.valid, rho, np.inf)
         self.rho = rho.astype(self.dtype)
 
-        # GEMM factors; the factor 2 of "-2 sqrt(A^2+B^2)" and "-2 sum uA uB"
-        # is folded into the left factors.
-        cd, rd = self.cdtype, self.dtype
-        self._zl = np.ascontiguousarray(2.0 * zb * w, dtype=cd)           # (n, J')
-        self._zr = np.ascontiguousarray(np.conj(zb).T, dtype=cd)          # (J', n)
-        self._ul = np.ascontiguousarray(-2.0 * u * w, dtype=rd)
+        # GEMM factors, real arithmetic (complex GEMMs and complex elementwise
+        # operations are several times slower in numpy): with z' = x + iy,
+        # Re H = L1 . [x; y], Im H = L1 . [-y; x].  The factor 2 of
+        # "-2 sqrt(A^2 + B^2)" and "-2 sum uA uB" is folded into the left factors.
+        rd = self.dtype
+        x, y = zb.real, zb.imag
+        self._l1 = np.ascontiguousarray(np.concatenate([2 * x * w, 2 * y * w], axis=1), dtype=rd)  # (n, 2J')
+        self._r1 = np.ascontiguousarray(np.concatenate([x, y], axis=1).T, dtype=rd)               # (2J', n)
+        self._r1i = np.ascontiguousarray(np.concatenate([-y, x], axis=1).T, dtype=rd)
+        self._ul = np.ascontiguousarray(-2.0 * u * w, dtype=rd)                                   # (n, J')
         self._ur = np.ascontiguousarray(u.T, dtype=rd)
-        self._dl = np.ascontiguousarray(2.0 * wj * dev * v, dtype=cd)     # (n_win, k)
-        self._dr = np.ascontiguousarray(np.conj(dev).T, dtype=cd)         # (k, n_win)
+        dx, dy = dev.real, dev.imag                                                               # (n_win, k)
+        self._dl = np.ascontiguousarray(np.concatenate([2 * wj * dx * v, 2 * wj * dy * v], axis=1), dtype=rd)
+        self._dr = np.ascontiguousarray(np.concatenate([dx, dy], axis=1).T, dtype=rd)             # (2k, n_win)
+        self._dri = np.ascontiguousarray(np.concatenate([-dy, dx], axis=1).T, dtype=rd)
 
     def tile(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         """Distances of windows ``r0 .. r1-1`` (rows) against ``c0 .. c1-1``."""
         k = self.window
         fv = None if self.uniform else self.v
+        nr, nc = r1 - r0, c1 - c0
+        ext = nc + k - 1
         rows, cols = slice(r0, r1 + k - 1), slice(c0, c1 + k - 1)
-        h = diagonal_window_sum(self._zl[rows] @ self._zr[:, cols], k, fv)
+        # one buffer [Re H | Im H | U] per row: a single pass of shifted adds
+        # makes all three window sums (the k-1 spare columns of each part
+        # absorb the shift across the part boundaries)
+        buf = np.empty((nr + k - 1, 3 * ext), dtype=self.dtype)
+        np.matmul(self._l1[rows], self._r1[:, cols], out=buf[:, :ext])
+        np.matmul(self._l1[rows], self._r1i[:, cols], out=buf[:, ext:2 * ext])
+        np.matmul(self._ul[rows], self._ur[:, cols], out=buf[:, 2 * ext:])
+        win = diagonal_window_sum(buf, k, fv)              # (nr, 3*ext - k + 1)
         if self.uniform and self.v[0] != 1.0:
-            h *= self.v[0]
-        h += self._dl[r0:r1] @ self._dr[:, c0:c1]
-        d = diagonal_window_sum(self._ul[rows] @ self._ur[:, cols], k, fv)
-        if self.uniform and self.v[0] != 1.0:
-            d *= self.v[0]
-        d -= np.abs(h)
+            win *= self.v[0]
+        hr, hi, d = win[:, :nc], win[:, ext:ext + nc], win[:, 2 * ext:2 * ext + nc]
+        hr += self._dl[r0:r1] @ self._dr[:, c0:c1]
+        hi += self._dl[r0:r1] @ self._dri[:, c0:c1]
+        np.multiply(hr, hr, out=hr)
+        np.multiply(hi, hi, out=hi)
+        hr += hi
+        np.sqrt(hr, out=hr)
+        d -= hr
         d += self.rho[r0:r1, None]
         d += self.rho[None, c0:c1]
-        np.maximum(d, 0.0, out=d)      # rounding can dip just below zero
-        return d
+        out = np.maximum(d, 0.0)       # rounding can dip just below zero
+        return out
 
     def clip_window_range(self, clip: int):
         """(first, stop) window indices of one clip's valid windows."""
