@@ -37,6 +37,7 @@ fill time.  The synthesis then retimes that walk to exactly N frames.
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -161,6 +162,13 @@ class _Index:
             r = c = np.zeros(0, np.int64)
         self.incidence = sparse.csr_matrix((np.ones(len(r)), (r, c)), shape=(E, max(self.n_kp, 1)))
         self.incidence.data[:] = 1.0  # duplicates (both windows) count once
+        self.type_names = sorted(set(self.types))
+        tcol = {t: n for n, t in enumerate(self.type_names)}
+        onehot = sparse.csr_matrix((np.ones(self.n_kp), (np.arange(self.n_kp),
+                                    [tcol[t] for t in self.types])),
+                                   shape=(max(self.n_kp, 1), max(len(self.type_names), 1)))
+        # (E, T) number of key poses of each type an edge plays
+        self.edge_types = (self.incidence @ onehot).toarray() if self.n_kp else np.zeros((E, 1))
         # kept nodes sorted by (clip, frame), for start/end pieces of pruned key poses
         self.stride = int(max(c.n_frames for c in db.clips)) + 1
         nkey = np.asarray(graph.node_clip, np.int64) * self.stride + np.asarray(graph.node_frame, np.int64)
@@ -269,6 +277,7 @@ class _Query:
                              np.zeros(graph.n_edges)).astype(np.int64)
         self.penalty = idx.total_length + 1.0 if avoid else 0.0
         self.weight = graph.edge_length.astype(np.float64) + self.penalty * self.count
+        self.allowed = np.ones(graph.n_edges, dtype=bool)   # edges the walk may use
         self.ea = int(graph.key_pose_edge[a])
         self.eb = int(graph.key_pose_edge[b])
         # The start piece plays A's rows up to the first node where the motion
@@ -300,6 +309,21 @@ class _Query:
             rows = (kpa.clip, kpa.frame, kpb.frame + 1)
             self.direct = (rows, self._rows_count(*rows))
 
+    def rows_types(self, clip, start, end):
+        """Unspecified types on rows start..end-1 of a clip."""
+        return {self.idx.types[i] for i in self.idx.key_poses_in_rows(clip, start, end) if self.mask[i]}
+
+    def restrict(self, types):
+        """Let the walk use only edges whose unspecified key poses are of ``types``."""
+        cols = [n for n, t in enumerate(self.idx.type_names) if self.mask_type(t) and t not in types]
+        if cols:
+            self.allowed = ~np.any(self.idx.edge_types[:, cols] > 0, axis=1)
+        else:
+            self.allowed = np.ones(self.graph.n_edges, dtype=bool)
+
+    def mask_type(self, t):
+        return t not in self.types
+
     def _rows_count(self, clip, start, end):
         return int(sum(self.mask[i] for i in self.idx.key_poses_in_rows(clip, start, end)))
 
@@ -313,10 +337,12 @@ class _Query:
         return (self.head[2] - self.head[1]) + (self.tail[2] - self.tail[1])
 
 
-def _dedup(graph, weight):
-    """Lightest edge per (src, dst): returns (csr weights, sorted keys, edge ids)."""
+def _dedup(graph, weight, allowed=None):
+    """Lightest allowed edge per (src, dst): returns (csr weights, sorted keys, edge ids)."""
     n = graph.n_nodes
     order = np.lexsort((weight, graph.edge_dst, graph.edge_src))
+    if allowed is not None:
+        order = order[allowed[order]]
     src, dst = graph.edge_src[order], graph.edge_dst[order]
     first = np.ones(len(order), dtype=bool)
     first[1:] = (src[1:] != src[:-1]) | (dst[1:] != dst[:-1])
@@ -333,7 +359,7 @@ def _shortest_walk(q: _Query):
         return None
     if q.src == q.dst:
         return [], 0.0
-    mat, keys, keep = _dedup(graph, q.weight)
+    mat, keys, keep = _dedup(graph, q.weight, q.allowed)
     dist, pred = csgraph.dijkstra(mat, directed=True, indices=q.src, return_predecessors=True)
     if not np.isfinite(dist[q.dst]):
         return None
@@ -369,7 +395,9 @@ def _timed_walk(q: _Query, target: int, base_edges, base_len: int):
     src, dst = graph.edge_src.astype(np.int64), graph.edge_dst.astype(np.int64)
     count = q.count if q.avoid else np.zeros(E, dtype=np.int64)
     ids = np.arange(E, dtype=np.int64)
-    by_len = np.argsort(length, kind="stable")
+    # forbidden edges (other unspecified types) get an unreachable length
+    by_len = np.argsort(np.where(q.allowed, length, lmax + 1), kind="stable")
+    by_len = by_len[q.allowed[by_len]]
     sorted_len = length[by_len]
     for L in range(1, lmax + 1):
         m = np.searchsorted(sorted_len, L, side="right")
@@ -476,6 +504,72 @@ def _make_result(graph, db, q: _Query, walk_edges, direct, target):
                       info={"direct": bool(direct)})
 
 
+# Most walk searches one query may spend on the set of unspecified types.
+MAX_TYPE_SUBSETS = 64
+
+
+def _walk_stats(q: _Query, edges):
+    """(edges, frames, unspecified key poses, unspecified types) of a walk
+    including the start and end pieces."""
+    graph, idx = q.graph, q.idx
+    frames = int(sum(int(graph.edge_length[e]) for e in edges)) + q.ends_length()
+    cnt = int(sum(int(q.count[e]) for e in edges)) + q.head_count + q.tail_count
+    types = q.rows_types(*q.head) | q.rows_types(*q.tail)
+    if edges:
+        present = np.any(idx.edge_types[np.asarray(edges)] > 0, axis=0)
+        types |= {t for t, p in zip(idx.type_names, present) if p and q.mask_type(t)}
+    return edges, frames, cnt, len(types)
+
+
+def _best_walk(q: _Query):
+    """The walk between the start and end pieces.  Without avoidance: the
+    shortest.  With avoidance the order is (number of unspecified TYPES,
+    number of unspecified key poses, frames): the fewest foreign types is
+    found exactly by trying the smallest sets of allowed foreign types first
+    (one Dijkstra per set, weights = length + PENALTY * key poses; at most
+    MAX_TYPE_SUBSETS sets, then the key-pose count alone decides).  Returns
+    (edges or None, allowed types)."""
+    if not q.walkable:
+        return None, set()
+    first = _shortest_walk(q)
+    if first is None or not q.avoid:
+        return (None if first is None else first[0]), set()
+    edges, _ = first
+    forced = q.rows_types(*q.head) | q.rows_types(*q.tail)
+    best_types = forced | _walk_types(q, edges)
+    if len(best_types) == len(forced):
+        return edges, best_types
+    # foreign types the walk might do without
+    optional = sorted(t for t in q.idx.type_names if q.mask_type(t) and t not in forced)
+    budget = MAX_TYPE_SUBSETS
+    for size in range(0, len(best_types) - len(forced)):
+        found = None
+        for extra in itertools.combinations(optional, size):
+            if budget <= 0:
+                q.restrict(best_types)
+                return edges, best_types
+            budget -= 1
+            q.restrict(forced | set(extra))
+            w = _shortest_walk(q)
+            if w is None:
+                continue
+            stats = _walk_stats(q, w[0])
+            if found is None or stats[2:0:-1] < found[1][2:0:-1]:
+                found = (forced | set(extra), stats)
+        if found is not None:
+            q.restrict(found[0])
+            return found[1][0], found[0]
+    q.restrict(best_types)
+    return edges, best_types
+
+
+def _walk_types(q, edges):
+    if not edges:
+        return set()
+    present = np.any(q.idx.edge_types[np.asarray(edges)] > 0, axis=0)
+    return {t for t, p in zip(q.idx.type_names, present) if p and q.mask_type(t)}
+
+
 def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None) -> PathResult:
     """Path from key pose ``start`` to key pose ``end`` (indices into
     ``db.key_poses`` or their labels).  See the module docstring for the cost
@@ -494,17 +588,14 @@ def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None) -> 
             raise PathError(f"frames must be a whole number >= 2 (the first frame is the start key "
                             f"pose, the last the end key pose), not {frames!r}")
     q = _Query(graph, db, a, b, bool(avoid_unspecified))
-    walk = _shortest_walk(q)
+    walk, allowed_types = _best_walk(q)
     ends = q.ends_length()
-    candidates = []   # (count, closeness, length, kind, payload)
+    candidates = []   # (kind, edges, frames, unspecified key poses, unspecified types)
     if walk is not None:
-        edges, _ = walk
-        wl = int(sum(int(graph.edge_length[e]) for e in edges))
-        wc = int(sum(int(q.count[e]) for e in edges)) + q.head_count + q.tail_count
-        candidates.append(("walk", edges, wl + ends, wc))
+        candidates.append(("walk",) + _walk_stats(q, walk))
     if q.direct is not None:
         (c, s, e), dc = q.direct
-        candidates.append(("direct", None, e - s, dc))
+        candidates.append(("direct", None, e - s, dc, len(q.rows_types(c, s, e))))
     if not candidates:
         if q.src is None:
             _lost_error(graph, db, a, "start")
@@ -516,20 +607,20 @@ def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None) -> 
                         f"raise the threshold (more transitions) or pick other key poses")
 
     def score(cand, goal):
-        kind, _, length, cnt = cand
-        return ((cnt if q.avoid else 0), abs(length - goal) if goal else length, length,
-                0 if kind == "direct" else 1)
+        kind, _, length, cnt, ntypes = cand
+        lex = (ntypes, cnt) if q.avoid else ()
+        return lex + ((abs(length - goal),) if goal else ()) + (length, 0 if kind == "direct" else 1)
 
     if target is None:
         best = min(candidates, key=lambda c: score(c, None))
     else:
         if walk is not None:
-            edges, wl = _timed_walk(q, target - ends, candidates[0][1],
-                                    candidates[0][2] - ends)
-            wc = int(sum(int(q.count[e]) for e in edges)) + q.head_count + q.tail_count
-            candidates[0] = ("walk", edges, wl + ends, wc)
+            if q.avoid:
+                q.restrict(allowed_types)
+            edges, wl = _timed_walk(q, target - ends, walk, candidates[0][2] - ends)
+            candidates[0] = ("walk",) + _walk_stats(q, edges)
         best = min(candidates, key=lambda c: score(c, target))
-    kind, edges, _, _ = best
+    kind, edges = best[0], best[1]
     return _make_result(graph, db, q, edges if kind == "walk" else [], kind == "direct", target)
 
 

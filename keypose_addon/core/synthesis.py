@@ -382,6 +382,8 @@ def synthesize(db, graph, paths, *, blend=None) -> Motion:
         "avoid_unspecified": bool(all(p.avoid_unspecified for p in paths)),
         "blend_frames": int(blend_k),
         "natural_frames": int(sum(p.frames for p in paths) - (len(paths) - 1)),
+        # per segment: played source frames per output frame (1 = real time)
+        "time_scale": [float((p.frames - 1) / max(p.output_frames - 1, 1)) for p in paths],
         "requested_types": sorted(requested),
     }
     report.update(motion_quality(db, positions, transition_frames, fps, reference_steps=reference))

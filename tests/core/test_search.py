@@ -129,8 +129,21 @@ def edge_unspecified(db, g, e, allowed):
     return len(hits)
 
 
+def rows_types(db, clip, start, end, allowed):
+    return {kp.type for kp in db.key_poses if kp.clip == clip and start <= kp.frame < end
+            and kp.type not in allowed}
+
+
+def edge_types(db, g, e, allowed):
+    c, s, t = int(g.edge_clip[e]), int(g.edge_start[e]), int(g.edge_end[e])
+    if g.edge_kind[e] == CLIP_EDGE:
+        return rows_types(db, c, s, t, allowed)
+    b, j, k = int(g.edge_to_clip[e]), int(g.edge_to_frame[e]), int(g.window)
+    return rows_types(db, c, s, s + k, allowed) | rows_types(db, b, j - k + 1, j + 1, allowed)
+
+
 def reference_candidates(db, g, a, b, avoid, max_len=None, simple=True):
-    """All routes A -> B as (unspecified count, frames, edges).  ``simple``:
+    """All routes A -> B as (unspecified count, frames, edges, unspecified types).  ``simple``:
     simple paths only (enough for shortest); otherwise every walk with at
     most ``max_len`` frames."""
     kpa, kpb = db.key_poses[a], db.key_poses[b]
@@ -143,8 +156,12 @@ def reference_candidates(db, g, a, b, avoid, max_len=None, simple=True):
     out = []
     if kpa.clip == kpb.clip and kpa.frame <= kpb.frame:
         out.append((rows_unspecified(db, kpa.clip, kpa.frame, kpb.frame + 1, allowed),
-                    kpb.frame - kpa.frame + 1, "direct"))
+                    kpb.frame - kpa.frame + 1, "direct",
+                    len(rows_types(db, kpa.clip, kpa.frame, kpb.frame + 1, allowed))))
     cnt = [edge_unspecified(db, g, e, allowed) for e in range(g.n_edges)]
+    typ = [edge_types(db, g, e, allowed) for e in range(g.n_edges)]
+    ends_t = (rows_types(db, kpa.clip, kpa.frame, int(g.edge_end[ea]), allowed)
+              | rows_types(db, kpb.clip, int(g.edge_start[eb]), kpb.frame + 1, allowed))
     src, dst = int(g.edge_dst[ea]), int(g.edge_src[eb])
     out_edges = {}
     for e in range(g.n_edges):
@@ -152,7 +169,8 @@ def reference_candidates(db, g, a, b, avoid, max_len=None, simple=True):
 
     def walk(v, length, count, path, visited):
         if v == dst:
-            out.append((count + hc + tc, length + head + tail, list(path)))
+            types = set(ends_t).union(*[typ[e] for e in path])
+            out.append((count + hc + tc, length + head + tail, list(path), len(types)))
             if simple:
                 return
         for e in out_edges.get(v, []):
@@ -210,11 +228,11 @@ def test_shortest_paths_match_brute_force(seed):
                 continue
             res = find_path(g, db, a, b, avoid_unspecified=avoid)
             check_valid_walk(db, g, res)
-            key = (lambda r: (r[0], r[1])) if avoid else (lambda r: r[1])
+            key = (lambda r: (r[3], r[0], r[1])) if avoid else (lambda r: r[1])
             best = min(ref, key=key)
-            got = (res.unspecified_key_poses, res.frames)
+            got = (len(res.unspecified_types), res.unspecified_key_poses, res.frames)
             if avoid:
-                assert got == (best[0], best[1]), (a, b)
+                assert got == (best[3], best[0], best[1]), (a, b)
             else:
                 assert res.frames == best[1], (a, b)
             # reported key poses and types agree with the played rows
@@ -223,11 +241,13 @@ def test_shortest_paths_match_brute_force(seed):
             assert res.key_poses_passed[0][0] == a and res.key_poses_passed[-1][0] == b
 
 
-def reference_timed(db, g, a, b, avoid, max_len):
+def reference_timed(db, g, a, b, avoid, max_len, types=None):
     """Every achievable (unspecified count, frames) of walks A -> B up to
-    ``max_len`` frames, by plain relaxation over (node, length) in Python."""
+    ``max_len`` frames, by plain relaxation over (node, length) in Python;
+    ``types``: only walks whose unspecified types are among them."""
     kpa, kpb = db.key_poses[a], db.key_poses[b]
     allowed = {kpa.type, kpb.type}
+    usable = [types is None or edge_types(db, g, e, allowed) <= set(types) for e in range(g.n_edges)]
     ea, eb = int(g.key_pose_edge[a]), int(g.key_pose_edge[b])
     head = int(g.edge_end[ea]) - kpa.frame
     tail = kpb.frame - int(g.edge_start[eb]) + 1
@@ -239,13 +259,14 @@ def reference_timed(db, g, a, b, avoid, max_len):
     for length in range(max_len + 1):
         for e in range(g.n_edges):
             v, l = int(g.edge_src[e]), length - int(g.edge_length[e])
-            if l >= 0 and (v, l) in best:
+            if usable[e] and l >= 0 and (v, l) in best:
                 key = (int(g.edge_dst[e]), length)
                 c = best[(v, l)] + cnt[e]
                 if c < best.get(key, 1 << 30):
                     best[key] = c
     out = [(c + hc + tc, l + head + tail) for (v, l), c in best.items() if v == dst]
-    if kpa.clip == kpb.clip and kpa.frame <= kpb.frame:
+    if kpa.clip == kpb.clip and kpa.frame <= kpb.frame and (
+            types is None or rows_types(db, kpa.clip, kpa.frame, kpb.frame + 1, allowed) <= set(types)):
         out.append((rows_unspecified(db, kpa.clip, kpa.frame, kpb.frame + 1, allowed),
                     kpb.frame - kpa.frame + 1))
     return out
@@ -267,7 +288,15 @@ def test_timed_paths_closest_length(seed):
                 res = find_path(g, db, a, b, avoid_unspecified=avoid, frames=n)
                 check_valid_walk(db, g, res)
                 assert res.target_frames == n and res.output_frames == n
-                ref = reference_timed(db, g, a, b, avoid, max_len=3 * n + 40)
+                # with avoidance: never more foreign types than the untimed optimum,
+                # and the closest length among walks through those types
+                untimed = find_path(g, db, a, b, avoid_unspecified=avoid)
+                types = set(res.unspecified_types) if avoid else None
+                if avoid:
+                    assert len(res.unspecified_types) <= len(untimed.unspecified_types)
+                    types = set(untimed.unspecified_types)
+                    assert set(res.unspecified_types) <= types
+                ref = reference_timed(db, g, a, b, avoid, max_len=3 * n + 40, types=types)
 
                 def score(r):
                     return (r[0] if avoid else 0, abs(r[1] - n))
