@@ -427,10 +427,10 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
             if k >= 0 and k != self._last_k:
                 self._last_k = k
                 name = self._view.key_pose_name(k)
-                marker = scene.timeline_markers.get(name)
                 scene.keypose.hover_marker = name
-                if marker is not None:
-                    scene.frame_set(marker.frame)
+                frame = selection.key_pose_scene_frame(scene, name)
+                if frame is not None and frame != scene.frame_current:
+                    scene.frame_set(frame)
                 _OVERLAY.update(hover_uv=self._lmap.position(k), hover_label=name)
                 self._area.tag_redraw()
             return {'RUNNING_MODAL'}

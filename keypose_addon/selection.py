@@ -99,10 +99,31 @@ def _marker_or_active(self, context):
     if not name:
         self.report({'ERROR'}, "No key pose chosen: select one in the key-pose list or pass marker=")
         return None
-    if name not in scene.timeline_markers:
+    if name not in scene.timeline_markers and not _is_built_key_pose(scene, name):
         self.report({'ERROR'}, f"No timeline marker named {name!r}")
         return None
     return name
+
+
+def _is_built_key_pose(scene, name):
+    # key poses can also come from pose markers of the source actions
+    # (listed as "Action:name"): accept every label of the built graph
+    from . import gui
+    view = gui.current_build(scene)
+    return view is not None and view.key_pose_index(name) is not None
+
+
+def key_pose_scene_frame(scene, name):
+    """Scene frame showing key pose ``name`` (None if unknown)."""
+    from . import gui
+    view = gui.current_build(scene)
+    if view is not None:
+        k = view.key_pose_index(name)
+        if k is not None:
+            kp = view.db.key_poses[k]
+            return int(round(view.scene_frame(kp.clip, kp.frame)))
+    marker = scene.timeline_markers.get(name)
+    return marker.frame if marker is not None else None
 
 
 _MARKER_PROP = StringProperty(name="Key Pose", default="",
@@ -423,7 +444,7 @@ class KEYPOSE_OT_detail_find(bpy.types.Operator):
             it.clip = clip
             it.clip_name = build.db.clips[clip].name
             it.frame = frame
-            it.scene_frame = build.scene_frame(clip, frame)
+            it.scene_frame = int(round(build.scene_frame(clip, frame)))
             it.distance = dist
             # the core's result colours: render_map rings matched key poses
             # in the same colour, so ghost and map agree
