@@ -5,8 +5,9 @@ at key pose B.  A's clip edge is played from A's row to the end of that edge
 (the first node where the motion may branch), B's clip edge from its start
 to B's row inclusive; in between is a walk in the graph from the node after
 A's edge to the node before B's edge, found with ``scipy.sparse.csgraph``.
-When A and B lie on the same clip edge with A not after B the direct piece
-``A .. B`` is the answer (every other route replays those rows anyway).
+When A and B lie in the same clip with A not after B, the direct piece of
+source rows ``A .. B`` is a candidate too (on one clip edge it is the
+answer: every other route replays those rows anyway).
 
 Cost of an edge (``avoid_unspecified=True``, the default)::
 
@@ -22,13 +23,25 @@ be visible.  The partial start and end edges are counted the same way.
 Dijkstra returns a simple path, whose length is at most the sum of all edge
 lengths, so a PENALTY above that sum makes the search lexicographic: the
 path with the fewest unspecified key poses wins, and among those the one
-with the shortest playback time.  With ``avoid_unspecified=False`` the
-weight is the length alone: the shortest-time path of Kovar et al.
+with the shortest playback time.  On top of that the number of distinct
+unspecified TYPES (what the report shows) is minimised first: the walk is
+searched with only the smallest sets of foreign types allowed (edges
+playing other foreign types removed), one Dijkstra per set, smallest sets
+first, at most ``MAX_TYPE_SUBSETS`` of them per query.  Result order:
+(foreign types, foreign key poses, frames).  With ``avoid_unspecified=False``
+the weight is the length alone: the shortest-time path of Kovar et al.
+
+Pruned key poses.  Kovar's layout has no transition arriving before row k
+of a clip nor leaving after row F-k, so the SCC pruning drops clip ends.  A
+key pose whose own edge was pruned still STARTS a motion when a kept node
+follows it in its clip (those rows are plain source frames) and ENDS one
+when a kept node precedes it; otherwise PathError says so.
 
 Timing (``frames=N``): the segment must last exactly N frames, A is its first
 frame and B its last (consecutive segments of a sequence share their key-pose
 frame).  We pick the walk whose natural length is closest to N (after the
-fewest unspecified key poses when avoiding), by a dynamic programme over
+fewest unspecified types and key poses when avoiding; the types are those
+of the untimed optimum), by a dynamic programme over
 (length, node) states, vectorised over the edges for each length (so the
 cost is ``O(L_max * E)`` numpy work with ``L_max`` bounded below), which is
 exact -- unlike k-shortest paths, it needs no guess of how many paths to
