@@ -7,7 +7,8 @@
 #   make test-blender V=4.5 [T=tests/blender/test_x.py] [ARGS="-k name -x"]
 #                                 V = 4.2 | 4.5 | 5.0 (bpy venvs, add-on from the zip)
 #                                     3.4 (Debian's blender, legacy add-on)
-#   make test-gui [ARGS=--expect-tab]   real window under Xvfb, screenshot check
+#   make test-gui [GUI_EXPECT_TAB=1]    real window under Xvfb, screenshot check;
+#                                 with 1 the "KeyPose" sidebar tab must be registered and shown
 #   make demo ARGS="..."          headless demo (keypose_addon/cli.py)
 #   make bench ARGS="..."         benchmarks (tools/bench.py)
 #   make docs                     sidebar screenshot (KeyPose tab) into out/screenshots/
@@ -24,6 +25,9 @@ SUMMARY := $(LOGS)/summary.txt
 V ?= 4.5
 T ?=
 ARGS ?=
+# 1 once the add-on registers its sidebar panels: the GUI tier then also
+# requires the "KeyPose" tab (tests/gui/smoke.py --expect-tab).
+GUI_EXPECT_TAB ?= 0
 
 .PHONY: env build test test-core test-blender test-gui demo bench docs clean distclean
 
@@ -78,7 +82,7 @@ test-blender: $(if $(NOBUILD),,build)
 endif
 
 test-gui:
-	$(call run_tier,gui,tools/gui_smoke.sh $(ARGS))
+	$(call run_tier,gui,KEYPOSE_GUI_EXPECT_TAB=$(GUI_EXPECT_TAB) tools/gui_smoke.sh $(ARGS))
 
 demo: env
 	@if [[ -f keypose_addon/cli.py ]]; then \

@@ -27,9 +27,10 @@ def main() -> int:
     try:
         import pytest
     except ImportError as exc:
-        print(f"blender_pytest: pytest is not importable in Blender {bpy.app.version_string} "
-              f"({exc}); install python3-pytest", file=sys.stderr)
-        return 4
+        # Exit 77 = tier skipped (Makefile): a missing tool, not a failing test.
+        print(f"SKIP: pytest is not importable in Blender {bpy.app.version_string} "
+              f"({exc}); apt-get install python3-pytest python3-hypothesis", flush=True)
+        return 77
     # No cache dir writes from a Blender run into the checkout; -p no:cacheprovider
     # also keeps two concurrent runs from racing on .pytest_cache.
     return int(pytest.main(["-p", "no:cacheprovider", *args]))

@@ -97,9 +97,11 @@ class KEYPOSE_PT_smoke_probe(bpy.types.Panel):
         STATE["draws"] += 1
 
 
-def redraw_area(area, times=4):
-    for k in range(times):
-        bpy.app.timers.register(lambda: area.tag_redraw(), first_interval=0.05 + 0.1 * k)
+def force_redraw(window, area):
+    # A synchronous redraw of the whole window: tag_redraw() from a timer is
+    # only a request, and whether it is served within a second varies.
+    with bpy.context.temp_override(window=window, area=area):
+        bpy.ops.wm.redraw_timer(type="DRAW_WIN_SWAP", iterations=2)
 
 
 def tick():
@@ -130,15 +132,17 @@ def _tick():
             region.active_panel_category = CATEGORY
         else:
             INFO["tab_method"] = "probe panel with bl_order -1 (first tab is the default)"
-        STATE["draws"] = 0
-        redraw_area(area)
+        area.tag_redraw()
         STATE["step"] = "check_tab"
-        return 1.0
+        return 0.5
     if step == "check_tab":
+        STATE["draws"] = 0
+        force_redraw(window, area)
         INFO["tab_draws"] = STATE["draws"]
         INFO["tab_shown"] = STATE["draws"] > 0
         if not INFO["tab_shown"]:
-            fail(f"the {CATEGORY!r} sidebar tab is not in front (its panels are not drawn)")
+            # still take the screenshot: it shows what is in front instead
+            INFO["errors"].append(f"the {CATEGORY!r} sidebar tab is not in front (its panels are not drawn)")
         STATE["step"] = "screenshot"
         return 0.5
     if step == "screenshot":
@@ -154,7 +158,7 @@ def _tick():
         INFO["screenshot"] = sorted(result)
         if not out.exists():
             fail(f"bpy.ops.screen.screenshot returned {result} but wrote no {out}")
-        finish(0)
+        finish(1 if INFO["errors"] else 0)
     return None
 
 
