@@ -214,6 +214,57 @@ def _cap(ca, ti, cb, *, segment, max_per_segment, max_per_pair):
     return keep
 
 
+def _snap(db, positions, weights, window, frame_weights, ca, ti, cb, ts, d, *, q, gap, total):
+    """Move transition end points onto a lattice of every ``q``-th frame.
+
+    Neighbouring local minima (of different clip pairs) leave and arrive a
+    frame or two apart, and every distinct frame becomes a node.  Moving the
+    source row ``i`` and the arrival row ``s + k`` to the nearest multiple of
+    ``q`` (at most ``q // 2`` frames each) lets them share nodes, the way
+    snap-together motion builds hubs; the distance is recomputed exactly at
+    the moved windows (float64), so the threshold still holds for what is
+    kept.  Returns the moved candidates, deduplicated and sorted best first,
+    and how many moved."""
+    k = int(window)
+    lengths = np.array([c.n_frames for c in db.clips], dtype=np.int64)
+    ni = np.clip(q * np.round(ti / q).astype(np.int64), 0, lengths[ca] - k)
+    na = np.clip(q * np.round((ts + k) / q).astype(np.int64), k, lengths[cb])
+    # end points near a key pose stay where they are: moving them could put
+    # the key pose on the wrong side of a node, and the path search needs
+    # nodes tight around key poses to avoid unrequested types
+    near_a = _near_key_pose(db, ca, ti, q)
+    near_b = _near_key_pose(db, cb, ts + k, q)
+    ni = np.where(near_a, ti, ni)
+    na = np.where(near_b, ts + k, na)
+    ns = na - k
+    moved = (ni != ti) | (ns != ts)
+    keep = ~((ca == cb) & (np.abs(ni - ns) < gap))
+    ca, cb, ni, ns, d, moved = ca[keep], cb[keep], ni[keep], ns[keep], d[keep].copy(), moved[keep]
+    n_clips = len(lengths)
+    for pair in np.unique((ca * n_clips + cb)[moved]):
+        a, b = divmod(int(pair), n_clips)
+        m = moved & (ca == a) & (cb == b)
+        d[m] = window_alignment(positions[a], positions[b], ni[m], ns[m], weights, k, up=db.up,
+                                frame_weights=frame_weights)[0] / total
+    scale = int(lengths.max()) + 1
+    key = ((ca * scale + ni) * n_clips + cb) * scale + ns
+    order = np.lexsort((key, d))
+    _, first = np.unique(key[order], return_index=True)
+    order = order[np.sort(first)]              # best of each duplicate, still best first
+    return ca[order], ni[order], cb[order], ns[order], d[order], int(moved.sum())
+
+
+def _near_key_pose(db, clip, frame, q):
+    """Whether node (clip, frame) lies within ``q`` frames of a key pose."""
+    if not db.key_poses:
+        return np.zeros(len(clip), dtype=bool)
+    scale = max(c.n_frames for c in db.clips) + 2 * q + 2
+    kp = np.sort([kp.clip * scale + kp.frame for kp in db.key_poses])
+    key = clip * scale + frame
+    pos = np.searchsorted(kp, key - q, side="left")
+    return (pos < len(kp)) & (kp[np.minimum(pos, len(kp) - 1)] <= key + q)
+
+
 def _rank_within(keys):
     """For a sequence already in priority order, the 0-based rank of each
     item among the items with the same key."""
@@ -266,37 +317,122 @@ def _largest_scc(n_nodes, src, dst):
 
 def _prune(db, window, cands, use):
     """Assemble the graph of the candidates ``use`` and find its largest SCC.
-    Returns None when that component holds no transition, else
-    ``(node_clip, node_frame, in_scc, clip_src, clip_dst, t_src, t_dst, kept)``
-    with the kept clip edges / transitions (``kept`` indexes ``use``'s rows)."""
-    ca, ti, cb, ts = (c[use] for c in cands)
+    Returns None when that component holds no transition, else a dict with
+    the nodes (``node_clip``, ``node_frame``, ``in_scc``), the kept clip edges
+    (``clip_src``, ``clip_dst``), the kept transitions (``t_src``, ``t_dst``,
+    ``rows``: their indices into the candidate arrays) in old node ids."""
+    rows = np.flatnonzero(use)
+    ca, ti, cb, ts = (c[rows] for c in cands)
     node_clip, node_frame, clip_src, clip_dst, t_src, t_dst = _assemble(db, window, ca, ti, cb, ts)
     in_scc = _largest_scc(len(node_clip), np.r_[clip_src, t_src], np.r_[clip_dst, t_dst])
     tk = in_scc[t_src] & in_scc[t_dst]
     if not tk.any():
         return None
     ck = in_scc[clip_src] & in_scc[clip_dst]
-    return node_clip, node_frame, in_scc, clip_src[ck], clip_dst[ck], t_src[tk], t_dst[tk], tk
+    return dict(node_clip=node_clip, node_frame=node_frame, in_scc=in_scc, clip_src=clip_src[ck],
+                clip_dst=clip_dst[ck], t_src=t_src[tk], t_dst=t_dst[tk], rows=rows[tk])
+
+
+def _kp_on_clip_edges(db, pruned):
+    """Index of the kept clip edge holding each key pose (-1: none)."""
+    nc, nf = pruned["node_clip"], pruned["node_frame"]
+    cs, cd = pruned["clip_src"], pruned["clip_dst"]
+    if not db.key_poses or len(cs) == 0:
+        return np.full(len(db.key_poses), -1, dtype=np.int64)
+    scale = int(nf.max()) + 1
+    key = nc[cs] * scale + nf[cs]
+    order = np.argsort(key)
+    kp_c = np.array([kp.clip for kp in db.key_poses])
+    kp_f = np.array([kp.frame for kp in db.key_poses])
+    pos = np.searchsorted(key[order], kp_c * scale + kp_f, side="right") - 1
+    e = order[np.clip(pos, 0, None)]
+    ok = (pos >= 0) & (nc[cs[e]] == kp_c) & (nf[cs[e]] <= kp_f) & (kp_f < nf[cd[e]])
+    return np.where(ok, e, -1)
 
 
 def _coverage(db, window, pruned):
     """(key poses on kept clip edges, frames on kept clip edges)."""
     if pruned is None:
         return 0, 0
-    node_clip, node_frame, _, clip_src, clip_dst, *_ = pruned
-    frames = int((node_frame[clip_dst] - node_frame[clip_src]).sum())
-    if not db.key_poses:
-        return 0, frames
-    c, s, e = node_clip[clip_src], node_frame[clip_src], node_frame[clip_dst]
-    key = c * (int(node_frame.max()) + 1) + s
-    order = np.argsort(key)
+    nf = pruned["node_frame"]
+    frames = int((nf[pruned["clip_dst"]] - nf[pruned["clip_src"]]).sum())
+    return int(np.sum(_kp_on_clip_edges(db, pruned) >= 0)), frames
+
+
+def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
+    """How well the graph serves searches that avoid unrequested types.
+
+    For key poses ``a`` and ``b`` of different types: can a walk go from
+    ``a`` to ``b`` passing no key pose of a third type (clip edges and the
+    blend windows of transitions both count as passing)?  Returns
+    ``(yes, asked)`` over the ordered pairs of structurally reachable key
+    poses (see ``structurally_reachable``); with many key poses only
+    ``max_targets`` evenly spread ``b`` are asked (one reverse BFS each per
+    other type)."""
+    types = sorted({kp.type for kp in db.key_poses})
+    if len(types) < 2 or pruned is None:
+        return 0, 0
+    k = int(window)
+    bit = {t: 1 << n for n, t in enumerate(types)}
     kp_c = np.array([kp.clip for kp in db.key_poses])
     kp_f = np.array([kp.frame for kp in db.key_poses])
-    pos = np.searchsorted(key[order], kp_c * (int(node_frame.max()) + 1) + kp_f, side="right") - 1
-    ok = pos >= 0
-    idx = order[np.clip(pos, 0, None)]
-    ok &= (c[idx] == kp_c) & (s[idx] <= kp_f) & (kp_f < e[idx])
-    return int(ok.sum()), frames
+    kp_b = np.array([bit[kp.type] for kp in db.key_poses], dtype=np.int64)
+    kp_t = np.array([types.index(kp.type) for kp in db.key_poses])
+    possible = structurally_reachable(db, k)
+    nc, nf, in_scc = pruned["node_clip"], pruned["node_frame"], pruned["in_scc"]
+    new_id = np.cumsum(in_scc) - 1
+    n = int(in_scc.sum())
+    cs, cd, ts_, td_ = pruned["clip_src"], pruned["clip_dst"], pruned["t_src"], pruned["t_dst"]
+    ca, ti, cb, tsr = (c[pruned["rows"]] for c in cands)
+    src = new_id[np.r_[cs, ts_]]
+    dst = new_id[np.r_[cd, td_]]
+    mask = np.zeros(len(src), dtype=np.int64)
+    e_clip, e_start, e_end = nc[cs], nf[cs], nf[cd]
+    for q in range(len(kp_c)):       # key poses are few; every test is vectorised over edges
+        on_clip = (e_clip == kp_c[q]) & (e_start <= kp_f[q]) & (kp_f[q] < e_end)
+        on_tr = (((ca == kp_c[q]) & (ti <= kp_f[q]) & (kp_f[q] < ti + k))
+                 | ((cb == kp_c[q]) & (tsr <= kp_f[q]) & (kp_f[q] < tsr + k)))
+        mask[np.r_[on_clip, on_tr]] |= kp_b[q]
+    holder = _kp_on_clip_edges(db, pruned)
+    head = np.zeros(len(kp_c), dtype=np.int64)   # types passed from the key pose to its edge's end
+    tail = np.zeros(len(kp_c), dtype=np.int64)   # ... from its edge's start to the key pose
+    for q in np.flatnonzero(holder >= 0):
+        e = holder[q]
+        same = kp_c == kp_c[q]
+        head[q] = np.bitwise_or.reduce(kp_b[same & (kp_f > kp_f[q]) & (kp_f < e_end[e])], initial=0)
+        tail[q] = np.bitwise_or.reduce(kp_b[same & (kp_f >= e_start[e]) & (kp_f < kp_f[q])], initial=0)
+    # targets: every key pose (at most ``max_targets``, evenly spread)
+    targets = np.flatnonzero((holder >= 0) & possible)
+    if len(targets) > max_targets:
+        targets = targets[np.linspace(0, len(targets) - 1, max_targets).astype(np.int64)]
+    counts = np.bincount(kp_t[possible], minlength=len(types))
+    asked = int(sum(counts[kp_t[b]] * 0 + (counts.sum() - counts[kp_t[b]]) for b in targets))
+    yes = 0
+    for tb in range(len(types)):
+        b_all = targets[kp_t[targets] == tb]
+        for ta in range(len(types)):
+            if ta == tb or len(b_all) == 0:
+                continue
+            allowed = bit[types[ta]] | bit[types[tb]]
+            ok = (mask & ~allowed) == 0
+            rev = sparse.csr_matrix((np.ones(int(ok.sum())), (dst[ok], src[ok])), shape=(n, n))
+            a_idx = np.flatnonzero((kp_t == ta) & (holder >= 0) & possible)
+            a_idx = a_idx[(head[a_idx] & ~allowed) == 0]
+            a_node = dst[holder[a_idx]]
+            for b in b_all:
+                if tail[b] & ~allowed:
+                    continue
+                reach = np.zeros(n, dtype=bool)
+                reach[csgraph.breadth_first_order(rev, int(src[holder[b]]), directed=True,
+                                                  return_predecessors=False)] = True
+                hit = reach[a_node]
+                # or straight along one clip, a before b with nothing foreign between
+                same = (kp_c[a_idx] == kp_c[b]) & (kp_f[a_idx] <= kp_f[b])
+                for q in np.flatnonzero(same & ~hit):
+                    between = (kp_c == kp_c[b]) & (kp_f > kp_f[a_idx[q]]) & (kp_f < kp_f[b])
+                    hit[q] = not (np.bitwise_or.reduce(kp_b[between], initial=0) & ~allowed)
+                yes += int(hit.sum())
+    return yes, asked
 
 
 def structurally_reachable(db, window: int) -> np.ndarray:
@@ -308,45 +444,85 @@ def structurally_reachable(db, window: int) -> np.ndarray:
     return np.array([k <= kp.frame < db.clips[kp.clip].n_frames - k for kp in db.key_poses], dtype=bool)
 
 
-def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, max_percentile=50.0):
+def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_coverage=0.99,
+                   max_percentile=50.0, all_minima=None):
     """The automatic threshold (m^2 per weighted point).
 
-    Rule: the smallest local-minimum distance ``t`` such that the pruned graph
-    built from all (capped) minima ``<= t`` holds at least ``coverage`` of the
-    key poses it could hold at all (see ``structurally_reachable``); without
-    key poses, ``coverage`` of the frames.  ``t`` never exceeds the
-    ``max_percentile`` percentile of the distinct local-minimum distances (a typical,
-    not a good, match); if the target is not met below that, the smallest
-    ``t`` reaching the best coverage found is used.  Candidate values are 64
-    quantiles of the minima, so the search costs 64 cheap graph assemblies.
+    Candidate values ``t`` are 64 quantiles of the distinct local-minimum
+    distances up to their ``max_percentile`` percentile (a typical, not a
+    good, match: the threshold never goes above it).  The rule picks the
+    smallest ``t`` whose pruned graph (all capped minima ``<= t``)
+
+    * holds at least ``coverage`` of the key poses it could hold at all
+      (``structurally_reachable``), or of the frames (less the first and last
+      k of every clip) when there are no key poses, and
+    * with two or more key-pose types, lets at least ``coverage`` of the
+      pairs of key poses of different types be joined without passing a key
+      pose of a third type (``type_connectivity``): the path search avoids unrequested
+      types only if such walks exist.
+
+    Both counts grow with ``t`` (more transitions only add walks), so the
+    smallest such ``t`` is found by bisection.  If even the largest candidate
+    misses the goal, the smallest ``t`` with the best counts found is used.
     Returns ``(threshold, info)``; ``info`` goes into ``graph.stats``."""
     minima = np.asarray(minima, dtype=np.float64)
     if len(minima) == 0:
-        return np.inf, {"rule": "auto: no local minima"}
-    values = np.unique(minima)          # exact repeats (looped takes) would otherwise pile up at 0
-    ceiling = float(np.percentile(values, max_percentile))
-    steps = np.unique(np.quantile(values[values <= ceiling], np.linspace(0.0, 1.0, 64)))
+        return np.inf, {"threshold_rule": "auto: no local minima"}
+    # the ceiling comes from every local minimum of the grid (``all_minima``),
+    # not only from the capped candidates, which are the better ones
+    basis = np.unique(minima if all_minima is None else all_minima)   # exact repeats would pile up at 0
+    ceiling = float(np.percentile(basis, max_percentile))
+    values = np.unique(minima)
+    values = values[values <= ceiling]
+    if len(values) == 0:
+        values = np.unique(minima)[:1]
+    steps = np.unique(np.quantile(values, np.linspace(0.0, 1.0, 64)))
     if db.key_poses:
         possible = int(structurally_reachable(db, window).sum())
-        target = int(np.ceil(coverage * possible))
         what = "key poses"
     else:
         # the first and last k rows of a clip are never on a kept clip edge
         possible = int(sum(max(0, c.n_frames - 2 * window) for c in db.clips))
-        target = int(np.ceil(coverage * possible))
         what = "frames"
-    best_t, best_cov = float(steps[-1]), -1
-    for t in steps:
-        kp, frames = _coverage(db, window, _prune(db, window, cands, (minima <= t) & uncapped))
-        cov = kp if db.key_poses else frames
-        if cov > best_cov:
-            best_t, best_cov = float(t), cov
-        if cov >= target:
-            break
-    return best_t, {
-        "rule": (f"auto: smallest local minimum whose graph holds >= {coverage:.0%} of the {possible} "
-                 f"{what} it can hold, at most the {max_percentile:g}th percentile of minima ({ceiling:.6g})"),
-        "auto_target": target, "auto_reached": best_cov, "auto_ceiling": ceiling,
+    target = int(np.ceil(coverage * possible))
+    cache = {}
+
+    def score(idx):
+        if idx not in cache:
+            pruned = _prune(db, window, cands, (minima <= steps[idx]) & uncapped)
+            kp, frames = _coverage(db, window, pruned)
+            yes, asked = type_connectivity(db, window, pruned, cands)
+            cache[idx] = (kp if db.key_poses else frames, yes, asked)
+        return cache[idx]
+
+    top = len(steps) - 1
+    held_top, yes_top, asked = score(top)
+    type_target = int(np.ceil(type_coverage * yes_top))
+    kp_target = min(target, held_top)
+
+    def good(idx):
+        held, yes, _ = score(idx)
+        return held >= kp_target and yes >= type_target
+
+    lo, hi = 0, top                    # good(top) holds by construction
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if good(mid):
+            hi = mid
+        else:
+            lo = mid + 1
+    best = lo
+    held, yes, asked = cache[best]
+    rule = (f"auto: smallest local minimum whose graph holds >= {coverage:.0%} of the {possible} {what} "
+            f"it can hold" + (f" and joins >= {type_coverage:.0%} of the pairs of key poses of different "
+                              f"types (without passing a third type) that the largest candidate joins"
+                              if asked else "")
+            + f"; at most the {max_percentile:g}th percentile of distinct minima ({ceiling:.6g})")
+    return float(steps[best]), {
+        "threshold_rule": rule, "auto_target": kp_target, "auto_reached": held,
+        "type_pairs_joined": yes, "type_pairs_asked": asked, "type_pairs_target": type_target,
+        "auto_ceiling": ceiling,
+        "auto_evaluations": len(cache),
     }
 
 
@@ -367,8 +543,9 @@ def _smallest_working_threshold(db, window, minima, uncapped, cands):
 
 def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, progress=None,
                        radius: int | None = None, gap: int | None = None,
-                       segment: int | None = None, max_per_segment: int = 3, max_per_pair: int = 64,
-                       coverage: float = 0.95, max_percentile: float = 50.0,
+                       segment: int | None = None, max_per_segment: int = 2, max_per_pair: int = 64,
+                       snap: int | None = None,
+                       coverage: float = 0.95, type_coverage: float = 0.99, max_percentile: float = 50.0,
                        frame_weights=None, dtype=np.float32, block: int = 512,
                        col_tile: int = 4096, workers: int | None = None, _failed_threshold=None) -> MotionGraph:
     """Build and prune the motion graph of ``db``.
@@ -409,6 +586,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     radius = max(1, min(radius, k - 1)) if k > 1 else 1
     gap = 2 * k if gap is None else int(gap)
     segment = max(1, k // 2) if segment is None else max(1, int(segment))
+    snap = max(1, k // 2) if snap is None else max(1, int(snap))
     weights = distance_weights(db)
     positions = [db.positions(c) for c in range(len(db.clips))]
     engine = WindowedDistance(positions, weights, k, up=db.up, frame_weights=frame_weights, dtype=dtype)
@@ -426,18 +604,28 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     ga, gb, dmin = ga[order], gb[order], dmin[order]
     ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
     ti, ts = ga - offsets[ca], gb - offsets[cb]
+    all_minima = dmin
     uncapped = _cap(ca, ti, cb, segment=segment, max_per_segment=max_per_segment,
                     max_per_pair=max_per_pair)
+    first_uncapped = uncapped
+    n_moved = 0
+    if snap > 1:
+        sel = uncapped if threshold is None else uncapped & (dmin <= threshold * (1 + 1e-6))
+        ca, ti, cb, ts, dmin, n_moved = _snap(db, positions, weights, k, frame_weights,
+                                              ca[sel], ti[sel], cb[sel], ts[sel], dmin[sel],
+                                              q=snap, gap=gap, total=total)
+        uncapped = _cap(ca, ti, cb, segment=segment, max_per_segment=max_per_segment,
+                        max_per_pair=max_per_pair)
     cands = (ca, ti, cb, ts)
     auto_info = {}
+    rule = "given"
     if _failed_threshold is not None:
         threshold = _failed_threshold
     elif threshold is None:
         threshold, auto_info = auto_threshold(db, k, dmin, uncapped, cands, coverage=coverage,
-                                              max_percentile=max_percentile)
-        rule = auto_info["rule"]
-    else:
-        rule = "given"
+                                              type_coverage=type_coverage, max_percentile=max_percentile,
+                                              all_minima=all_minima)
+        rule = auto_info.pop("threshold_rule")
     threshold = float(threshold)
     below = dmin <= threshold
     use = below & uncapped
@@ -446,7 +634,8 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
         if np.isfinite(ceiling):     # only minima under the threshold were kept: look at all of them
             return build_motion_graph(db, window=k, threshold=None, radius=radius, gap=gap, segment=segment,
                                       max_per_segment=max_per_segment, max_per_pair=max_per_pair,
-                                      frame_weights=frame_weights, dtype=dtype, block=block,
+                                      snap=snap, coverage=coverage, type_coverage=type_coverage,
+                                      max_percentile=max_percentile, frame_weights=frame_weights, dtype=dtype, block=block,
                                       col_tile=col_tile, workers=workers, _failed_threshold=threshold)
         suggestion = _smallest_working_threshold(db, k, dmin, uncapped, cands)
         if suggestion is None:
@@ -459,11 +648,13 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
         raise GraphError(f"no transitions under threshold {threshold:.6g} m^2 per weighted point (window {k}); "
                          f"the smallest local minimum is {smallest:.6g}; a threshold of {suggestion:.6g} "
                          f"or more gives a connected graph")
-    n_candidates = int(below.sum())
-    n_capped = int((below & ~uncapped).sum())
-    (node_clip, node_frame, in_scc, clip_src, clip_dst, t_src, t_dst, tk) = pruned
+    # counted on the grid's minima: under the threshold, and removed by the caps
+    n_candidates = int(np.sum(all_minima <= threshold))
+    n_capped = int(np.sum((all_minima <= threshold) & ~first_uncapped) + np.sum(below & ~uncapped))
+    node_clip, node_frame, in_scc = pruned["node_clip"], pruned["node_frame"], pruned["in_scc"]
+    clip_src, clip_dst, t_src, t_dst = pruned["clip_src"], pruned["clip_dst"], pruned["t_src"], pruned["t_dst"]
     new_id = np.cumsum(in_scc) - 1
-    sel = np.flatnonzero(use)[tk]
+    sel = pruned["rows"]
     ca, cb, ti, ts, dmin = ca[sel], cb[sel], ti[sel], ts[sel], dmin[sel]
 
     # Exact float64 alignment, only for the kept transitions.
@@ -505,7 +696,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
         "threshold": threshold, "threshold_units": "m^2 per weighted point", "threshold_rule": rule,
         "window": k, "radius": radius, "gap": gap,
         "local_minima": n_minima, "candidates": n_candidates,
-        "capped": n_capped, "segment": segment, "max_per_segment": max_per_segment,
+        "capped": n_capped, "snap": snap, "snapped": n_moved, "segment": segment, "max_per_segment": max_per_segment,
         "max_per_pair": max_per_pair, "smallest_minimum": smallest,
         "transitions_before_pruning": int(use.sum()), **auto_info,
         "seconds_prepare": t_prep - t_start, "seconds_distance": t_scan - t_prep,
