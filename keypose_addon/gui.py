@@ -576,7 +576,6 @@ class KEYPOSE_PT_detail(_Sidebar, bpy.types.Panel):
     bl_idname = "KEYPOSE_PT_detail"
     bl_label = "Detail"
     bl_parent_id = "KEYPOSE_PT_main"
-    bl_options = {'DEFAULT_CLOSED'}
 
     def draw_header(self, context):
         self.layout.label(text="", icon='POSE_HLT')

@@ -367,6 +367,8 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
         if gui.last_pixels(gui.MAP_IMAGE)[1] is None:
             gui.refresh_images(scene)
         self._frame = scene.frame_current
+        arm = scene.keypose.armature
+        self._pose = selection.save_pose(arm) if arm is not None and arm.type == 'ARMATURE' else None
         self._hover = scene.keypose.hover_marker
         self._area = context.area
         self._region = next((r for r in context.area.regions if r.type == 'WINDOW'), context.region)
@@ -392,9 +394,15 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
                         texture_version=-1)
         scene = context.scene
         scene.keypose.hover_marker = ""
-        # the preview only moved the frame: put it back
-        if scene.frame_current != self._frame:
-            scene.frame_set(self._frame)
+        # undo the preview: back to the frame, re-evaluate the animation, and
+        # put back channels that no animation drives
+        scene.frame_set(self._frame)
+        arm = scene.keypose.armature
+        if self._pose is not None and arm is not None:
+            restore_needed = arm.animation_data is None or (arm.animation_data.action is None
+                                                            and not len(arm.animation_data.nla_tracks))
+            if restore_needed:
+                selection.restore_pose(arm, self._pose)
         try:
             self._area.header_text_set(None)
             self._area.tag_redraw()
@@ -428,9 +436,8 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
                 self._last_k = k
                 name = self._view.key_pose_name(k)
                 scene.keypose.hover_marker = name
-                frame = selection.key_pose_scene_frame(scene, name)
-                if frame is not None and frame != scene.frame_current:
-                    scene.frame_set(frame)
+                kp = self._view.db.key_poses[k]
+                selection.show_posture(scene, self._view, kp.clip, kp.frame)
                 _OVERLAY.update(hover_uv=self._lmap.position(k), hover_label=name)
                 self._area.tag_redraw()
             return {'RUNNING_MODAL'}

@@ -324,7 +324,14 @@ class KEYPOSE_OT_select_key_pose(bpy.types.Operator):
             self.report({'ERROR'}, f"No timeline marker named {self.marker!r}")
             return {'CANCELLED'}
         scene.keypose.key_pose_index = i
-        scene.frame_set(scene.timeline_markers[i].frame)
+        from . import gui
+        view = gui.current_build(scene)
+        k = view.key_pose_index(self.marker) if view is not None else None
+        if k is not None:
+            kp = view.db.key_poses[k]
+            show_posture(scene, view, kp.clip, kp.frame)
+        else:
+            scene.frame_set(scene.timeline_markers[i].frame)
         _refresh(context)
         return {'FINISHED'}
 
@@ -377,9 +384,58 @@ PALETTE = (
 
 
 def _preview_detail(context, item):
+    from . import gui
     scene = context.scene
-    if item.scene_frame != scene.frame_current:
-        scene.frame_set(item.scene_frame)
+    view = gui.current_build(scene)
+    if view is None or item.clip >= len(view.db.clips):
+        if item.scene_frame != scene.frame_current:
+            scene.frame_set(item.scene_frame)
+        return
+    show_posture(scene, view, item.clip, item.frame)
+
+
+# -- previewing a posture on the armature -----------------------------------
+
+def save_pose(obj):
+    """The armature's current pose-bone channels (to undo a preview)."""
+    return {pb.name: (tuple(pb.location), tuple(pb.rotation_quaternion), tuple(pb.rotation_euler),
+                      tuple(pb.rotation_axis_angle), tuple(pb.scale)) for pb in obj.pose.bones}
+
+
+def restore_pose(obj, saved):
+    for pb in obj.pose.bones:
+        vals = saved.get(pb.name)
+        if vals is not None:
+            pb.location, pb.rotation_quaternion, pb.rotation_euler, pb.rotation_axis_angle, pb.scale = vals
+
+
+def apply_posture(obj, view, clip, row):
+    """Pose the armature in row ``row`` of clip ``clip`` of the built
+    database (every bone in its own rotation mode).  This is the preview:
+    it holds until the next frame change re-evaluates the animation, so it
+    shows the source posture even when a generated action is active."""
+    from .scene_write import bone_channels
+    c = view.db.clips[clip]
+    rot = c.rotations[row]
+    loc = c.translations[row]
+    for j, name in enumerate(view.db.skeleton.names):
+        pb = obj.pose.bones.get(name)
+        if pb is None:
+            continue
+        suffix, values = bone_channels(pb.rotation_mode, rot[None, j])
+        setattr(pb, suffix, tuple(values[0]))
+        pb.location = tuple(loc[j])
+
+
+def show_posture(scene, view, clip, row):
+    """Jump to the posture's scene frame (timeline feedback) and pose the
+    armature in it exactly."""
+    frame = int(round(view.scene_frame(clip, row)))
+    if frame != scene.frame_current:
+        scene.frame_set(frame)
+    obj = scene.keypose.armature
+    if obj is not None and obj.type == 'ARMATURE' and obj.name == view.entry.armature:
+        apply_posture(obj, view, clip, row)
 
 
 class KEYPOSE_OT_detail_find(bpy.types.Operator):
