@@ -25,9 +25,9 @@ SUMMARY := $(LOGS)/summary.txt
 V ?= 4.5
 T ?=
 ARGS ?=
-# 1 once the add-on registers its sidebar panels: the GUI tier then also
+# 1 (the add-on registers its sidebar panels): the GUI tier also
 # requires the "KeyPose" tab (tests/gui/smoke.py --expect-tab).
-GUI_EXPECT_TAB ?= 0
+GUI_EXPECT_TAB ?= 1
 
 .PHONY: env build test test-core test-blender test-gui demo bench docs clean distclean
 
