@@ -152,9 +152,9 @@ def _refresh_preview(img, rgba_top_down):
     if prev is None:
         return
     h, w = rgba_top_down.shape[:2]
-    # previews are square-ish thumbnails; keep them at most 256 px wide so
-    # the icon stays crisp in the sidebar without costing much
-    step = max(1, int(np.ceil(max(w, h) / 256)))
+    # at most 512 px: the icon fills a wide sidebar and the map's small
+    # labels stay readable
+    step = max(1, int(np.ceil(max(w, h) / 512)))
     small = np.ascontiguousarray(rgba_top_down[::step, ::step][::-1])
     ph, pw = small.shape[:2]
     try:
@@ -316,7 +316,7 @@ class KEYPOSE_UL_sequence(bpy.types.UIList):
         if index > 0:
             sub = row.row(align=True)
             sub.scale_x = 0.8
-            sub.prop(item, "frames", text="")
+            sub.prop(item, "frames", text="Frames")
 
 
 class KEYPOSE_UL_key_poses(bpy.types.UIList):
@@ -341,8 +341,10 @@ class KEYPOSE_UL_key_poses(bpy.types.UIList):
         row.label(text=item.name, icon='MARKER_HLT' if item.select else 'MARKER')
         sub = row.row(align=True)
         sub.alignment = 'RIGHT'
-        sub.label(text=key_pose_type(item.name) or "?")
-        sub.label(text=str(item.frame))
+        kind = key_pose_type(item.name)
+        if kind != item.name:          # "punch.003": say its type; "punch" says it already
+            sub.label(text=kind or "(no type)")
+        sub.label(text=f"f {item.frame}")
         sub.label(text="", icon=mark)
 
     def draw_filter(self, context, layout):
@@ -438,25 +440,17 @@ class KEYPOSE_PT_source(_Sidebar, bpy.types.Panel):
         s = scene.keypose
         layout.prop(s, "armature", text="")
 
-        # actions -------------------------------------------------------
-        head = layout.row(align=True)
-        n_in = sum(1 for a in s.actions if a.include)
-        head.label(text=f"Actions ({n_in} of {len(s.actions)} included)", icon='ACTION')
-        if _op_exists("keypose.sync_actions"):
-            head.operator("keypose.sync_actions", text="", icon='FILE_REFRESH')
-        layout.template_list("KEYPOSE_UL_actions", "", s, "actions", s, "action_index", rows=3)
-
         # markers -------------------------------------------------------
         box = layout.box()
         counts = _marker_counts(scene)
         col = box.column(align=True)
         col.label(text=f"Key poses: {sum(counts.values())} markers, {len(counts)} types", icon='MARKER_HLT')
         if counts:
-            flow = col.grid_flow(row_major=True, columns=2, even_columns=True, align=True)
+            flow = col.grid_flow(row_major=True, columns=3, even_columns=True, align=True)
             for t, n in sorted(counts.items()):
-                flow.label(text=f"{t}: {n}")
+                flow.label(text=f"{t}  {n}")
         row = box.row(align=True)
-        row.prop(s, "mark_type", text="")
+        row.prop(s, "mark_type", text="", icon='OUTLINER_DATA_GP_LAYER')
         if _op_exists("keypose.mark_key_pose"):
             op = row.operator("keypose.mark_key_pose", text="Mark Key Pose", icon='MARKER_HLT')
             if hasattr(op, "type"):
@@ -464,13 +458,6 @@ class KEYPOSE_PT_source(_Sidebar, bpy.types.Panel):
 
         # build ---------------------------------------------------------
         box = layout.box()
-        col = box.column(align=True)
-        col.prop(s, "window")
-        r = col.row(align=True)
-        r.prop(s, "auto_threshold", text="Auto Threshold")
-        sub = r.row(align=True)
-        sub.active = not s.auto_threshold
-        sub.prop(s, "threshold", text="")
         view = current_build(scene)
         stale = view is not None and is_stale(scene)
         row = box.row()
@@ -488,7 +475,7 @@ class KEYPOSE_PT_source(_Sidebar, bpy.types.Panel):
             warn.alert = True
             warn.label(text="Stale: actions, markers or settings changed", icon='ERROR')
         st = view.graph.stats
-        grid = box.grid_flow(row_major=True, columns=2, even_columns=True, align=True)
+        grid = box.grid_flow(row_major=True, columns=3, even_columns=True, align=True)
         for label, key in (("Frames", "frames"), ("Kept", "frames_kept"), ("Nodes", "nodes"),
                            ("Edges", "edges"), ("Transitions", "transitions"),
                            ("Threshold", "threshold")):
@@ -503,6 +490,45 @@ class KEYPOSE_PT_source(_Sidebar, bpy.types.Panel):
             r.label(text=f"Key poses reachable: {reach} of {kp}", icon='ERROR')
         else:
             r.label(text=f"Key poses reachable: {reach} of {kp}", icon='CHECKMARK')
+
+
+class KEYPOSE_PT_source_actions(_Sidebar, bpy.types.Panel):
+    bl_idname = "KEYPOSE_PT_source_actions"
+    bl_label = "Source Actions"
+    bl_parent_id = "KEYPOSE_PT_source"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw_header(self, context):
+        s = context.scene.keypose
+        n_in = sum(1 for a in s.actions if a.include)
+        self.layout.label(text=f"{n_in}/{len(s.actions)}", icon='ACTION')
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.keypose
+        row = layout.row()
+        row.template_list("KEYPOSE_UL_actions", "", s, "actions", s, "action_index", rows=4)
+        if _op_exists("keypose.sync_actions"):
+            row.column().operator("keypose.sync_actions", text="", icon='FILE_REFRESH')
+
+
+class KEYPOSE_PT_source_settings(_Sidebar, bpy.types.Panel):
+    bl_idname = "KEYPOSE_PT_source_settings"
+    bl_label = "Graph Settings"
+    bl_parent_id = "KEYPOSE_PT_source"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.keypose
+        col = layout.column(align=True)
+        col.prop(s, "window")
+        r = col.row(align=True)
+        r.prop(s, "auto_threshold", text="Auto Threshold")
+        sub = r.row(align=True)
+        sub.active = not s.auto_threshold
+        sub.prop(s, "threshold", text="")
+        layout.prop(s, "map_size")
 
 
 class KEYPOSE_PT_latent(_Sidebar, bpy.types.Panel):
@@ -727,7 +753,8 @@ def _op_exists(idname):
 
 classes = (
     KEYPOSE_UL_actions, KEYPOSE_UL_sequence, KEYPOSE_UL_key_poses, KEYPOSE_UL_detail,
-    KEYPOSE_PT_main, KEYPOSE_PT_source, KEYPOSE_PT_latent, KEYPOSE_PT_detail,
+    KEYPOSE_PT_main, KEYPOSE_PT_source, KEYPOSE_PT_source_actions, KEYPOSE_PT_source_settings,
+    KEYPOSE_PT_latent, KEYPOSE_PT_detail,
     KEYPOSE_PT_generate, KEYPOSE_PT_graph,
 )
 PANELS = tuple(c for c in classes if issubclass(c, bpy.types.Panel))

@@ -41,7 +41,8 @@ def overlay_rect(region_width, region_height, left_inset=0, right_inset=0, *, as
     margin = 16
     usable_w = max(64, region_width - left_inset - right_inset - 2 * margin)
     usable_h = max(64, region_height - 2 * margin - 40)
-    size = int(min(usable_w, usable_h * aspect, 640))
+    # big enough to aim at, small enough to leave the character in view
+    size = int(min(usable_w, usable_h * aspect, max(320, 0.55 * region_height), 560))
     w = size
     h = int(round(size / aspect))
     return (int(left_inset + margin), margin, w, h)
@@ -73,11 +74,16 @@ def _insets(area):
     return left, right
 
 
-def ghost_positions(view, items, reference=None, mode='NEARBY', key_pose=None):
+GHOST_SPACING = 0.8   # metres between ghosts standing in a row beside the character
+
+
+def ghost_positions(view, items, reference=None, mode='NEARBY', key_pose=None, spacing=0.0):
     """World joint positions (n, J, 3) of the detail items, placed where the
     user compares them: aligned (rotation about the vertical + floor shift,
     the paper's T) onto the reference posture (the key pose for 'NEARBY', the
-    armature's current posture for 'TARGET')."""
+    armature's current posture for 'TARGET').  With ``spacing`` > 0 they
+    then stand in a row beside it (right, left, 2x right, ...), so each one
+    reads on its own instead of hiding inside the character's mesh."""
     from .core.alignment import apply_floor_transform, posture_distance
     db = view.db
     poses = np.stack([db.positions(it.clip)[it.frame] for it in items]) if len(items) else \
@@ -89,7 +95,13 @@ def ghost_positions(view, items, reference=None, mode='NEARBY', key_pose=None):
         return poses
     _, theta, x0, z0 = posture_distance(np.broadcast_to(reference, poses.shape), poses,
                                         db.joint_weights, up=db.up)
-    return apply_floor_transform(poses, theta[:, None], x0[:, None], z0[:, None], up=db.up)
+    out = apply_floor_transform(poses, theta[:, None], x0[:, None], z0[:, None], up=db.up)
+    if spacing > 0.0:
+        from .core.latent import character_frames
+        _, _, left, _ = character_frames(db, np.asarray(reference)[None])
+        slots = np.array([(g // 2 + 1) * (-1.0 if g % 2 == 0 else 1.0) for g in range(len(out))])
+        out = out + (slots * spacing)[:, None, None] * left[0][None, None, :]
+    return out
 
 
 def armature_positions(obj, names):
@@ -125,7 +137,8 @@ def _ghost_setup(scene):
             kp = view.key_pose_index(det.source)
         elif scene.keypose.armature is not None:
             ref = armature_positions(scene.keypose.armature, view.db.skeleton.names)
-        pos = ghost_positions(view, items, reference=ref, mode=det.mode, key_pose=kp)
+        pos = ghost_positions(view, items, reference=ref, mode=det.mode, key_pose=kp,
+                              spacing=GHOST_SPACING)
         _GHOST_CACHE.update(key=key, pos=pos)
     return view, pos, [tuple(it.color) for it in items], det.index
 
@@ -450,6 +463,9 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
             name = pick_at(scene, uv[0], uv[1], mode)
             if name:
                 self._picked = True
+                # what Adjust Last Operation / repeat would replay
+                self.u, self.v = uv
+                self.mode = mode
                 gui.refresh_images(scene)
                 gui.tag_redraw(context)
                 self.report({'INFO'}, f"{mode.title()}: {name}")

@@ -303,7 +303,7 @@ def test_panels_are_a_keypose_sidebar_tab_with_sub_panels(mods):
         assert registered.bl_space_type == 'VIEW_3D' and registered.bl_region_type == 'UI'
         assert registered.bl_category == "KeyPose"
         if cls.bl_idname != "KEYPOSE_PT_main":
-            assert registered.bl_parent_id == "KEYPOSE_PT_main"
+            assert registered.bl_parent_id in ids[:ids.index(cls.bl_idname)]
     assert isinstance(getattr(bpy.types, "KEYPOSE_UL_key_poses"), type)
 
 
@@ -336,7 +336,7 @@ def test_draw_marker_summary_and_lists(marked_scene, mods):
     logs = draw_all(mods.gui)
     src = labels(logs["KEYPOSE_PT_source"])
     assert "Key poses: 5 markers, 3 types" in src
-    assert "guard: 1" in src and "kick: 2" in src and "punch: 2" in src
+    assert "guard  1" in src and "kick  2" in src and "punch  2" in src
     latent = labels(logs["KEYPOSE_PT_latent"])
     # the sequence rows and the key-pose rows were drawn
     assert "Start" in latent and "End" in latent and "kick" in latent and "guard" in latent
@@ -520,7 +520,7 @@ def test_draw_built_fighter_into_real_layout(tmp_path, addon_root, addon_module)
     _require_build_ops()
     report = _run_real_layout(tmp_path, addon_root, blend=FIGHTER, build=True)
     assert report["build"] == ["FINISHED"]
-    assert len(report["panels"]) == 6
+    assert len(report["panels"]) == len(importlib.import_module(addon_module.__name__ + ".gui").PANELS)
     assert report["rows"] > 10
 
 
@@ -684,6 +684,13 @@ def test_detail_nearby_lists_ghosts_and_selecting_previews(fighter, mods):
     root = view.db.root
     floor = list(view.db.floor)
     assert np.abs(ghosts[:, root, floor] - ref[root, floor]).max() < 0.5
+    # in the viewport they stand in a row beside it, 0.8 m apart, same height
+    row = mods.picker.ghost_positions(view, list(det.items), key_pose=view.key_pose_index(name),
+                                      spacing=0.8)
+    shift = row[:, root] - ghosts[:, root]
+    np.testing.assert_allclose(np.linalg.norm(shift, axis=1), [0.8, 0.8, 1.6, 1.6, 2.4], atol=1e-9)
+    np.testing.assert_allclose(shift[:, view.db.up], 0.0, atol=1e-9)
+    assert np.dot(shift[0], shift[1]) < 0          # first two on opposite sides
     bpy.ops.keypose.detail_clear()
     assert len(det.items) == 0
 

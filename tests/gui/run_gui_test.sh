@@ -90,13 +90,19 @@ EOF
           xdotool click 1
         fi ;;
       drag)
-        xdotool mousemove "$X" "$Y"; sleep 0.2; xdotool mousedown 1; sleep 0.2
-        for f in 0.25 0.5 0.75 1.0; do
+        # hover first (Blender activates a resize zone on mouse move), then
+        # start with small steps so the drag is recognised as one
+        xdotool mousemove "$((X + 12))" "$Y"; sleep 0.2; xdotool mousemove "$X" "$Y"; sleep 0.3
+        xdotool mousedown 1; sleep 0.2
+        for f in 0.01 0.03 0.06 0.1 0.25 0.5 0.75 1.0; do
           xdotool mousemove "$(python3 -c "print(round($X + ($X2 - $X) * $f))")" "$(python3 -c "print(round($Y + ($Y2 - $Y) * $f))")"
           sleep 0.1
         done
         xdotool mouseup 1 ;;
       key) xdotool key "$KEY" ;;
+      scroll)   # X2 wheel clicks, down (>0) or up (<0)
+        xdotool mousemove "$X" "$Y"; sleep 0.2
+        if ((X2 > 0)); then xdotool click --repeat "$X2" --delay 40 5; else xdotool click --repeat "$((-X2))" --delay 40 4; fi ;;
       *) echo "run_gui_test: unknown request $DO" >&2 ;;
     esac
     echo "run_gui_test: request $n: $DO $X $Y $MODS $KEY"

@@ -196,15 +196,51 @@ def activate_tab(win, area, ui):
     raise Failed("could not bring the KeyPose tab to the front")
 
 
-def widen_sidebar(win, area, ui, width=560):
-    """Drag the sidebar's left edge so the map is big enough to use."""
-    if ui.width >= width:
-        return
-    edge_x = ui.x + 1
-    mid_y = ui.y + ui.height // 2
-    sx, sy = to_screen(win, edge_x, mid_y)
-    yield from request("drag", sx, sy, x2=sx - (width - ui.width), y2=sy)
-    yield from redraw(2)
+def widen_sidebar(width=440):
+    """Drag the sidebar's left edge so the map is big enough to use.  The
+    resize zone of the (overlapping) sidebar sits a few pixels inside the
+    region's left edge (3.4: x + 6); try a few offsets until it moves."""
+    for inset in (6, 5, 7, 4, 8):
+        win, area, main, ui = view3d()
+        if ui.width >= width - 4:
+            return
+        sx, sy = to_screen(win, ui.x + inset, ui.y + ui.height // 2)
+        yield from request("drag", sx, sy, x2=sx - (width - ui.width), y2=sy)
+        yield from redraw(1)
+
+
+def frame_character(arm, distance=1.0, select=True):
+    """A three-quarter front view on the character, ``distance`` x the
+    framed distance (room for the ghosts beside it)."""
+    import math
+    scene = bpy.context.scene
+    for ob in scene.objects:
+        ob.select_set(ob == arm or ob.parent == arm)
+    bpy.context.view_layer.objects.active = arm
+    win, area, main, ui = view3d()
+    with override():
+        bpy.ops.view3d.view_axis(type='FRONT')
+        bpy.ops.view3d.view_orbit(angle=math.radians(25), type='ORBITLEFT')
+        bpy.ops.view3d.view_orbit(angle=math.radians(12), type='ORBITUP')
+        bpy.ops.view3d.view_selected()
+    rv3d = area.spaces.active.region_3d
+    rv3d.view_distance *= distance
+    # the sidebar overlaps the viewport's right part: move the character
+    # into the middle of what stays visible
+    from mathutils import Vector
+    visible = max(1, main.width - ui.width)
+    shift_px = (main.width / 2) - visible / 2
+    width_m = 2.0 * rv3d.view_distance * 36.0 / max(area.spaces.active.lens, 1.0) * 0.5
+    right = rv3d.view_rotation @ Vector((1.0, 0.0, 0.0))
+    rv3d.view_location = rv3d.view_location + right * (shift_px / main.width) * width_m
+    if not select:
+        for ob in scene.objects:
+            ob.select_set(False)
+
+
+# wheel clicks from the top of the sidebar to the Generate / Detail panels
+SCROLL_GENERATE = 40
+SCROLL_DETAIL = 48
 
 
 def posture_match(addon, view, positions, k):
@@ -235,19 +271,14 @@ def scenario():
     yield from redraw()
     win, area, main, ui = view3d()
     RESULT["window"] = [win.x, win.y, win.width, win.height]
-    yield from widen_sidebar(win, area, ui)
+    yield from widen_sidebar()
     win, area, main, ui = view3d()
     RESULT["sidebar_width"] = ui.width
     yield from activate_tab(win, area, ui)
     check("KeyPose tab in front", STATE.get("main_draws", 0) > 0 or hasattr(ui, "active_panel_category"))
 
-    # frame the character in the viewport
     arm = s.armature
-    for ob in scene.objects:
-        ob.select_set(ob == arm or ob.parent == arm)
-    bpy.context.view_layer.objects.active = arm
-    with override():
-        bpy.ops.view3d.view_selected()
+    frame_character(arm, distance=1.6)
     yield 0.5
 
     # build ------------------------------------------------------------------
@@ -343,6 +374,11 @@ def scenario():
     yield from redraw(3)
     check("panels draw without errors after generate", not STATE["draw_errors"],
           "\n".join(STATE["draw_errors"][:2]))
+    # scroll the sidebar down to the Generate panel and its result
+    win, area, main, ui = view3d()
+    cx, cy = to_screen(win, ui.x + ui.width // 2, ui.y + ui.height // 2)
+    yield from request("scroll", cx, cy, x2=SCROLL_GENERATE)
+    yield from redraw(2)
     screenshot("generated")
     RESULT["crops"]["generated"] = rect_on_screen(win, ui.x, ui.y, ui.width, ui.height)
 
@@ -357,8 +393,8 @@ def scenario():
     # put the armature back on A (the ghosts are aligned onto it)
     kp = view.db.key_poses[a]
     selection.show_posture(scene, view, kp.clip, kp.frame)
-    with override():
-        bpy.ops.view3d.view_selected()
+    frame_character(arm, distance=2.6, select=False)
+    yield from request("scroll", cx, cy, x2=SCROLL_DETAIL - SCROLL_GENERATE)
     yield from redraw(4)
     check("ghost geometry", picker._ghost_setup(scene) is not None)
     screenshot("detail")
