@@ -205,6 +205,10 @@ def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progre
     ``scale``: 'AUTO' (centimetre data -> 0.01) or a number.  ``keyposes``:
     path of a key-pose JSON or None.  ``progress(fraction)`` optional.
     Raises ValueError with a user-facing message; on error nothing stays."""
+    if name is None and isinstance(sources, (str, os.PathLike, list, tuple)):
+        single = [sources] if isinstance(sources, (str, os.PathLike)) else list(sources)
+        if len(single) == 1 and os.path.isdir(single[0]):
+            name = os.path.basename(os.path.normpath(os.fspath(single[0])))
     paths = bvh_paths(sources)
     table = read_keyposes(keyposes) if keyposes else None
     compat.ensure_bvh_io()

@@ -8,6 +8,9 @@ def _modules():
     # Order matters: properties first (operators and panels read them).
     from . import properties
     mods = [properties]
+    # operators (issue 6): before the UI, whose panels call them
+    from . import operators
+    mods += [operators]
     # UI (issue 7): after the operators, which the panels call
     from . import selection, gui, picker
     mods += [selection, gui, picker]

@@ -108,12 +108,15 @@ def sync_actions(settings, obj=None):
     return added, removed[::-1]
 
 
-def included_actions(settings, obj):
+def included_actions(settings, obj, *, sync=True):
     """The actions to read: the toggled ones of ``settings.actions`` (synced
-    first when the list is empty)."""
+    first when the list is empty; with ``sync=False``, e.g. while drawing,
+    where data must not change, all the armature's actions instead)."""
     if settings is None:
         return armature_actions(obj)
-    if not len(settings.actions):
+    if not len(settings.actions) or (settings.armature is not None and settings.armature != obj):
+        if not sync or settings.armature != obj:
+            return armature_actions(obj)
         sync_actions(settings, obj)
     return [it.action for it in settings.actions
             if it.include and it.action is not None and not is_generated(it.action) and bone_curves(it.action, obj)]

@@ -1,0 +1,358 @@
+"""KEYPOSE_OT_* operators: thin glue over scene_read / cache / scene_write /
+bvh_import (the CLI calls the same functions).
+
+Every operator: ``poll``, ``bl_options = {'REGISTER', 'UNDO'}``, user errors
+through ``self.report({'ERROR'}, ...)`` and CANCELLED (never a traceback),
+progress through ``window_manager.progress_*``.
+
+Ids: keypose.build_graph, keypose.generate, keypose.mark_key_pose,
+keypose.import_bvh, keypose.sync_actions.  (The sequence list operators --
+keypose.sequence_set_start/_set_end/_append/_remove/_move/_swap/_clear --
+live in selection.py with the panel.)
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import traceback
+
+import bpy
+from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
+
+from . import bvh_import, cache, scene_read, scene_write
+from .core.database import key_pose_type
+
+
+def _refresh_gui(scene):
+    try:
+        from . import gui
+        gui.refresh_images(scene)
+    except Exception:  # the panel module is optional (CLI, partial installs)
+        pass
+
+
+class _Progress:
+    """window_manager progress over 0..1 fractions (a no-op without a window manager)."""
+
+    def __init__(self, context):
+        self.wm = getattr(context, "window_manager", None)
+
+    def __enter__(self):
+        if self.wm is not None:
+            self.wm.progress_begin(0, 100)
+        return self
+
+    def __call__(self, fraction):
+        if self.wm is not None:
+            self.wm.progress_update(int(max(0.0, min(1.0, fraction)) * 100))
+
+    def __exit__(self, *exc):
+        if self.wm is not None:
+            self.wm.progress_end()
+        return False
+
+
+def _fail(op, exc):
+    """Report an exception as one line; unexpected ones also print their
+    traceback to the console for bug reports."""
+    if isinstance(exc, ValueError):
+        op.report({'ERROR'}, str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__)
+    else:
+        traceback.print_exc(file=sys.stderr)
+        op.report({'ERROR'}, f"Internal error ({type(exc).__name__}: {exc}); details in the system console")
+    return {'CANCELLED'}
+
+
+def _armature(context):
+    s = context.scene.keypose
+    return s.armature
+
+
+def _report_warnings(op, warnings, limit=3):
+    for w in warnings[:limit]:
+        op.report({'WARNING'}, w)
+    if len(warnings) > limit:
+        op.report({'WARNING'}, f"... and {len(warnings) - limit} more warnings (see the system console)")
+        for w in warnings[limit:]:
+            print("KeyPose:", w, file=sys.stderr)
+
+
+# ---------------------------------------------------------------------------
+def build_for_scene(scene, obj=None, *, progress=None, force=False):
+    """Sync the action list if needed and build (or fetch) the graph."""
+    settings = scene.keypose
+    obj = obj or settings.armature
+    if obj is None:
+        raise ValueError("Choose an armature first (KeyPose panel > Armature)")
+    if settings.armature != obj:
+        settings.armature = obj
+    if not len(settings.actions):
+        scene_read.sync_actions(settings, obj)
+    return cache.build(scene, obj, settings, progress=progress, force=force)
+
+
+def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=None, blend=None, mode=None,
+                       start_frame=None, progress=None, name=None):
+    """Build if needed, search, synthesise and write the result action.
+    Returns ``(action, report, entry)``."""
+    import time
+
+    settings = scene.keypose
+    entry = build_for_scene(scene, obj, progress=progress)
+    obj = bpy.data.objects[entry.armature]
+    avoid = settings.avoid_unspecified if avoid_unspecified is None else bool(avoid_unspecified)
+    if blend is None:
+        blend = settings.blend_frames or None
+    motion, paths, timings = cache.generate(entry, keys, frames=frames, avoid_unspecified=avoid, blend=blend)
+    report = dict(motion.report)
+    t = time.perf_counter()
+    action = scene_write.write_result(scene, obj, motion, entry.db.skeleton.names,
+                                      name=name or cache.result_name(entry, keys),
+                                      mode=mode or settings.output_mode, start_frame=start_frame,
+                                      report=report)
+    timings["write"] = time.perf_counter() - t
+    report["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
+    report["action"] = action.name
+    report["start_frame"] = int(action.frame_range[0])
+    action[scene_read.REPORT_PROP] = json.dumps(report)
+    settings.last_report = json.dumps(report)
+    return action, report, entry
+
+
+def sequence_keys(settings):
+    keys = [item.marker for item in settings.sequence if item.marker]
+    frames = [item.frames or None for item in list(settings.sequence)[1:]]
+    if all(f is None for f in frames):
+        frames = None
+    return keys, frames
+
+
+# ---------------------------------------------------------------------------
+class KEYPOSE_OT_sync_actions(bpy.types.Operator):
+    """Refresh the list of source actions of the armature (keeps include toggles)"""
+    bl_idname = "keypose.sync_actions"
+    bl_label = "Refresh Source Actions"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and context.scene.keypose.armature is not None
+
+    def execute(self, context):
+        try:
+            settings = context.scene.keypose
+            added, removed = scene_read.sync_actions(settings, settings.armature)
+        except Exception as exc:
+            return _fail(self, exc)
+        n = len(settings.actions)
+        if not n:
+            self.report({'WARNING'}, f"No action animates the bones of {settings.armature.name!r}")
+        else:
+            self.report({'INFO'}, f"{n} source actions ({len(added)} new, {len(removed)} removed)")
+        return {'FINISHED'}
+
+
+class KEYPOSE_OT_build_graph(bpy.types.Operator):
+    """Read the included actions and key-pose markers and build the motion graph and the latent map"""
+    bl_idname = "keypose.build_graph"
+    bl_label = "Build Motion Graph"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    force: BoolProperty(name="Rebuild", default=False, options={'SKIP_SAVE'},
+                        description="Rebuild even when nothing changed")
+
+    @classmethod
+    def poll(cls, context):
+        s = getattr(context.scene, "keypose", None)
+        return s is not None and s.armature is not None and s.armature.type == 'ARMATURE'
+
+    def execute(self, context):
+        try:
+            with _Progress(context) as progress:
+                entry = build_for_scene(context.scene, progress=progress, force=self.force)
+        except Exception as exc:
+            return _fail(self, exc)
+        _report_warnings(self, entry.warnings)
+        st = entry.graph.stats
+        self.report({'INFO'}, f"Motion graph: {st['nodes']} nodes, {st['transitions']} transitions, "
+                              f"{st['key_poses_reachable']}/{st['key_poses']} key poses reachable")
+        _refresh_gui(context.scene)
+        return {'FINISHED'}
+
+
+class KEYPOSE_OT_generate(bpy.types.Operator):
+    """Find the path through the chosen key poses and write it as a new action"""
+    bl_idname = "keypose.generate"
+    bl_label = "Generate Motion"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    # for scripting; empty: the panel's sequence (scene.keypose.sequence)
+    from_key: StringProperty(name="From", default="", options={'SKIP_SAVE'},
+                             description="Start key pose: a marker name or a type (its first marker)")
+    to_key: StringProperty(name="To", default="", options={'SKIP_SAVE'},
+                           description="End key pose: a marker name or a type")
+    via: StringProperty(name="Via", default="", options={'SKIP_SAVE'},
+                        description="Comma-separated key poses visited in between")
+    frames: IntProperty(name="Frames", default=0, min=0, options={'SKIP_SAVE'},
+                        description="Frames of each segment (0: as fast as possible / the sequence's settings)")
+    shortest: BoolProperty(name="Shortest", default=False, options={'SKIP_SAVE'},
+                           description="Plain shortest path (do not avoid unrequested key-pose types)")
+    output: EnumProperty(name="Output", default='SETTINGS', options={'SKIP_SAVE'}, items=(
+        ('SETTINGS', "Panel Setting", "Use the Output setting of the panel"),
+        ('ACTIVE', "Active Action", "Assign as the armature's active action"),
+        ('NLA', "NLA Strip", "Add as an NLA strip at the current frame")))
+
+    @classmethod
+    def poll(cls, context):
+        s = getattr(context.scene, "keypose", None)
+        return s is not None and s.armature is not None and s.armature.type == 'ARMATURE'
+
+    def execute(self, context):
+        settings = context.scene.keypose
+        if self.from_key or self.to_key:
+            if not (self.from_key and self.to_key):
+                self.report({'ERROR'}, "Give both From and To (or neither, to use the panel's sequence)")
+                return {'CANCELLED'}
+            keys = [self.from_key] + [v.strip() for v in self.via.split(",") if v.strip()] + [self.to_key]
+            frames = self.frames or None
+        else:
+            keys, frames = sequence_keys(settings)
+            if self.frames:
+                frames = self.frames
+            if len(keys) < 2:
+                self.report({'ERROR'}, "Pick a start and an end key pose first (Latent Space panel)")
+                return {'CANCELLED'}
+        try:
+            with _Progress(context) as progress:
+                action, report, entry = generate_for_scene(
+                    context.scene, keys, frames=frames, avoid_unspecified=(False if self.shortest else None),
+                    mode=None if self.output == 'SETTINGS' else self.output, progress=progress)
+        except Exception as exc:
+            return _fail(self, exc)
+        _report_warnings(self, entry.warnings, limit=1)
+        extra = ""
+        if report.get("unspecified_types"):
+            extra = f"; passes unrequested {', '.join(report['unspecified_types'])}"
+        self.report({'INFO'}, f"{action.name}: {report['frames']} frames, {report['transitions']} transitions{extra}")
+        _refresh_gui(context.scene)
+        return {'FINISHED'}
+
+
+class KEYPOSE_OT_mark_key_pose(bpy.types.Operator):
+    """Add a timeline marker of the chosen key-pose type at the current frame"""
+    bl_idname = "keypose.mark_key_pose"
+    bl_label = "Mark Key Pose"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    type: StringProperty(name="Type", default="", options={'SKIP_SAVE'},
+                         description="Key-pose type (empty: the panel's Type)")
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and hasattr(context.scene, "keypose")
+
+    def execute(self, context):
+        scene = context.scene
+        kind = key_pose_type(self.type or scene.keypose.mark_type)
+        if not kind:
+            self.report({'ERROR'}, "Give the key pose a type name (for example 'punch')")
+            return {'CANCELLED'}
+        frame = scene.frame_current
+        there = [m.name for m in scene.timeline_markers if m.frame == frame]
+        if there:
+            self.report({'ERROR'}, f"Frame {frame} already has marker {there[0]!r}: rename or delete it instead")
+            return {'CANCELLED'}
+        names = {m.name for m in scene.timeline_markers}
+        n = 0
+        name = kind
+        while name in names:
+            n += 1
+            name = f"{kind}.{n:03d}"
+        marker = scene.timeline_markers.new(name, frame=frame)
+        for m in scene.timeline_markers:
+            m.select = m == marker
+        self.report({'INFO'}, f"Marked {name!r} at frame {frame}")
+        _refresh_gui(scene)
+        return {'FINISHED'}
+
+
+class _FileItem(bpy.types.PropertyGroup):
+    name: StringProperty()
+
+
+class KEYPOSE_OT_import_bvh(bpy.types.Operator):
+    """Import BVH files (or a folder) onto one armature, one NLA strip per file, with optional key-pose markers"""
+    bl_idname = "keypose.import_bvh"
+    bl_label = "Import BVH Clips"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filepath: StringProperty(subtype='FILE_PATH', options={'SKIP_SAVE'})
+    directory: StringProperty(subtype='DIR_PATH', options={'SKIP_SAVE'})
+    files: CollectionProperty(type=_FileItem, options={'SKIP_SAVE'})
+    filter_glob: StringProperty(default="*.bvh;*.json", options={'HIDDEN'})
+    scale_mode: EnumProperty(name="Scale", default='AUTO', items=(
+        ('AUTO', "Automatic", "Centimetre data is scaled by 0.01"),
+        ('CUSTOM', "Custom", "Use the given scale")))
+    scale: FloatProperty(name="Custom Scale", default=1.0, min=1e-6, soft_max=100.0)
+    keyposes: StringProperty(name="Key Poses JSON", subtype='FILE_PATH', default="",
+                             description="Optional key-pose JSON ({file: [{frame, type}]}): markers for the clips")
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and (context.object is None or context.object.mode == 'OBJECT')
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def _sources(self):
+        names = [f.name for f in self.files if f.name]
+        bvh = [n for n in names if n.lower().endswith(".bvh")]
+        keyposes = self.keyposes or next((os.path.join(self.directory, n) for n in names
+                                          if n.lower().endswith(".json")), "")
+        if bvh:
+            return [os.path.join(self.directory, n) for n in bvh], keyposes
+        if self.filepath and os.path.isfile(self.filepath) and self.filepath.lower().endswith(".bvh"):
+            return [self.filepath], keyposes
+        folder = self.directory or self.filepath
+        return [folder], keyposes
+
+    def execute(self, context):
+        sources, keyposes = self._sources()
+        scale = "AUTO" if self.scale_mode == 'AUTO' else self.scale
+        try:
+            with _Progress(context) as progress:
+                result = bvh_import.import_bvh(context.scene, sources, scale=scale, keyposes=keyposes or None,
+                                               progress=progress)
+            settings = context.scene.keypose
+            settings.armature = result.armature
+            settings.actions.clear()
+            scene_read.sync_actions(settings, result.armature)
+        except Exception as exc:
+            return _fail(self, exc)
+        _report_warnings(self, result.warnings)
+        self.report({'INFO'}, f"{result.armature.name}: {len(result.actions)} clips, "
+                              f"{len(result.markers)} key-pose markers (scale {result.scale:g})")
+        _refresh_gui(context.scene)
+        return {'FINISHED'}
+
+
+classes = (_FileItem, KEYPOSE_OT_sync_actions, KEYPOSE_OT_build_graph, KEYPOSE_OT_generate,
+           KEYPOSE_OT_mark_key_pose, KEYPOSE_OT_import_bvh)
+_register, _unregister = bpy.utils.register_classes_factory(classes)
+
+
+def menu_import(self, context):
+    self.layout.operator(KEYPOSE_OT_import_bvh.bl_idname, text="BVH Clips onto One Armature (KeyPose)")
+
+
+def register():
+    _register()
+    bpy.types.TOPBAR_MT_file_import.append(menu_import)
+
+
+def unregister():
+    bpy.types.TOPBAR_MT_file_import.remove(menu_import)
+    cache.clear()
+    _unregister()
