@@ -1,0 +1,482 @@
+"""Headless command line for KeyPose Motion Graph.
+
+    python -m keypose_addon.cli COMMAND [options]                 (bpy as a module)
+    blender -b [file.blend] --python keypose_addon/cli.py -- COMMAND [options]
+
+Commands:
+  import-bvh  BVH files/folder onto one armature (+ key-pose JSON markers); --out saves the .blend
+  build       read the armature's actions + markers, build the motion graph and latent map
+  generate    --from KEY --to KEY [--via KEY ...] [--frames N] [--shortest]; or --all-pairs
+              (one motion per ordered pair of key-pose types).  KEY: a marker name, or a type
+              (its first marker; with --all-pairs its first key pose the graph kept)
+  demo        sample_blends/fighter.blend -> out/demo.blend, latent_map.png, motion_graph.png,
+              demo_contact_sheet.png, demo.bvh, report.json (stance > punch > kick > guard)
+
+Input: --blend FILE, or --bvh-dir DIR [--keyposes JSON] [--scale auto|N], or the file Blender
+was started with.  Output: --out FILE.blend, --report FILE.json, --map FILE.png, --bvh PATH
+(a file; a folder with --all-pairs).  Errors: exit code 2 and one line on stderr.
+
+The commands call the same functions as the operators (operators.build_for_scene,
+operators.generate_for_scene, bvh_import.import_bvh).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+if __package__ in (None, ""):
+    # run as a script (blender --python keypose_addon/cli.py): import the package
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    __package__ = "keypose_addon"  # noqa: A001
+    import keypose_addon  # noqa: F401
+
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DEMO_SEQUENCE = ("stance", "punch", "kick", "guard")
+
+
+class CLIError(Exception):
+    """A user error: printed as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise CLIError(f"{self.prog}: {message}")
+
+
+def _parser():
+    p = _Parser(prog="keypose", description=__doc__.split("\n\n")[0],
+                epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    def common(sp, graph=True):
+        g = sp.add_argument_group("input")
+        g.add_argument("--blend", help="open this .blend first")
+        g.add_argument("--bvh-dir", help="import this folder of BVH files onto one armature")
+        g.add_argument("--keyposes", help="key-pose JSON for --bvh-dir ({file: [{frame, type}]})")
+        g.add_argument("--scale", default="auto", help="BVH scale: auto (centimetres -> 0.01) or a number")
+        g.add_argument("--armature", help="armature object (default: the panel's, else the only one)")
+        o = sp.add_argument_group("output")
+        o.add_argument("--out", help="save the .blend here")
+        o.add_argument("--report", help="write the JSON report here")
+        o.add_argument("--quiet", action="store_true", help="no summary on stdout")
+        if graph:
+            o.add_argument("--map", help="write the latent map PNG here")
+            gg = sp.add_argument_group("motion graph")
+            gg.add_argument("--window", type=int, default=None, help="transition window in frames")
+            gg.add_argument("--threshold", type=float, default=None,
+                            help="transition threshold (default: automatic)")
+
+    sp = sub.add_parser("import-bvh", help="import BVH clips onto one armature")
+    sp.add_argument("files", nargs="*", help="BVH files (or use --bvh-dir)")
+    common(sp, graph=False)
+
+    sp = sub.add_parser("build", help="build the motion graph")
+    common(sp)
+
+    def gen_opts(sp):
+        sp.add_argument("--frames", type=int, default=None, help="frames of each segment")
+        sp.add_argument("--shortest", action="store_true",
+                        help="plain shortest path (do not avoid unrequested key-pose types)")
+        sp.add_argument("--output-mode", choices=("active", "nla"), default=None,
+                        help="assign as active action or NLA strip (default: active; NLA for --all-pairs)")
+        sp.add_argument("--bvh", help="export the result as BVH (a folder for --all-pairs)")
+
+    sp = sub.add_parser("generate", help="generate motion between key poses")
+    sp.add_argument("--from", dest="from_key", help="start key pose (marker name or type)")
+    sp.add_argument("--to", dest="to_key", help="end key pose (marker name or type)")
+    sp.add_argument("--via", action="append", default=[], help="key pose visited on the way (repeatable)")
+    sp.add_argument("--all-pairs", action="store_true", help="one motion per ordered pair of types")
+    gen_opts(sp)
+    common(sp)
+
+    sp = sub.add_parser("demo", help="the sample fighter demo into out/")
+    sp.add_argument("--out-dir", default=os.path.join(ROOT, "out"), help="folder for the demo files")
+    sp.add_argument("--sequence", nargs="+", default=list(DEMO_SEQUENCE), help="key poses of the demo")
+    gen_opts(sp)
+    common(sp)
+    return p
+
+
+# ---------------------------------------------------------------------------
+def _ensure_registered():
+    if not hasattr(bpy.types.Scene, "keypose"):
+        from . import register
+        register()
+
+
+def _scale(text):
+    if str(text).lower() == "auto":
+        return "AUTO"
+    try:
+        return float(text)
+    except ValueError:
+        raise CLIError(f"--scale must be 'auto' or a number, not {text!r}") from None
+
+
+def _load_inputs(args, report):
+    """Open / import what the arguments name; returns the armature."""
+    from . import bvh_import, scene_read
+
+    t = time.perf_counter()
+    if args.blend:
+        if not os.path.isfile(args.blend):
+            raise CLIError(f"--blend: no such file: {args.blend}")
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
+    _ensure_registered()
+    scene = bpy.context.scene
+    settings = scene.keypose
+    files = list(getattr(args, "files", []) or [])
+    if args.bvh_dir or files:
+        if args.keyposes and not os.path.isfile(args.keyposes):
+            raise CLIError(f"--keyposes: no such file: {args.keyposes}")
+        if not args.blend:
+            bpy.ops.wm.read_homefile(use_empty=True)
+            _ensure_registered()
+            scene = bpy.context.scene
+            settings = scene.keypose
+        result = bvh_import.import_bvh(scene, [args.bvh_dir] if args.bvh_dir else files,
+                                       scale=_scale(args.scale), keyposes=args.keyposes)
+        settings.armature = result.armature
+        settings.actions.clear()
+        scene_read.sync_actions(settings, result.armature)
+        report["import"] = {"armature": result.armature.name, "actions": len(result.actions),
+                            "markers": len(result.markers), "scale": result.scale, "warnings": result.warnings}
+        report["_bvh_scale"] = result.scale
+    elif args.keyposes:
+        raise CLIError("--keyposes needs --bvh-dir")
+    report.setdefault("timings_s", {})["import"] = round(time.perf_counter() - t, 3)
+    obj = None
+    if args.armature:
+        obj = bpy.data.objects.get(args.armature)
+        if obj is None or obj.type != 'ARMATURE':
+            raise CLIError(f"--armature: no armature object named {args.armature!r}")
+    elif settings.armature is not None:
+        obj = settings.armature
+    else:
+        arms = [o for o in scene.objects if o.type == 'ARMATURE' and scene_read.armature_actions(o)]
+        if not arms:
+            raise CLIError("no armature with actions in the scene (use --blend or --bvh-dir)")
+        if len(arms) > 1:
+            raise CLIError(f"several armatures ({', '.join(o.name for o in arms)}): choose one with --armature")
+        obj = arms[0]
+    if settings.armature != obj:
+        settings.armature = obj
+        settings.actions.clear()
+    if not len(settings.actions):
+        scene_read.sync_actions(settings, obj)
+    if getattr(args, "window", None) is not None:
+        settings.window = args.window
+    if getattr(args, "threshold", None) is not None:
+        settings.auto_threshold = False
+        settings.threshold = args.threshold
+    return obj
+
+
+def _build(obj, report):
+    from . import operators
+
+    entry = operators.build_for_scene(bpy.context.scene, obj)
+    st = entry.graph.stats
+    report["graph"] = {k: (float(st[k]) if k == "threshold" else int(st[k]))
+                       for k in ("frames", "frames_kept", "nodes", "edges", "transitions", "key_poses",
+                                 "key_poses_reachable", "threshold", "window")}
+    report["graph"]["types"] = entry.db.types
+    report["graph"]["lost_key_poses"] = [entry.db.key_poses[k].label for k in entry.graph.lost_key_poses]
+    lm = entry.maps[None]
+    report["map"] = {"points": int(len(lm)), "stress": float(lm.stress)}
+    report["warnings"] = list(entry.warnings)
+    report.setdefault("timings_s", {}).update({k: round(v, 4) for k, v in entry.timings.items()})
+    return entry
+
+
+def _motion_entry(report):
+    keys = ("from", "to", "via", "frames", "segments", "key_poses_passed", "unspecified_types", "transitions",
+            "max_joint_jump_m", "foot_skate_m_s")
+    out = {k: report.get(k) for k in keys}
+    out["segments"] = [{"clip": s["clip"], "start": int(s["start"]), "end": int(s["end"]),
+                        **({"transition": True} if s.get("transition") else {})} for s in report.get("segments", [])]
+    out["key_poses_passed"] = [p["label"] if isinstance(p, dict) else p for p in report.get("key_poses_passed", [])]
+    for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m"):
+        if k in report:
+            out[k] = report[k]
+    return out
+
+
+def _add_timings(report, timings):
+    t = report.setdefault("timings_s", {})
+    for k in ("search", "synthesis", "write"):
+        t[k] = round(t.get(k, 0.0) + float(timings.get(k, 0.0)), 4)
+
+
+def _export_bvh(obj, action, path, bvh_scale):
+    """Export the frames of ``action`` (as it plays on ``obj``) with Blender's exporter."""
+    from . import compat
+    scene = bpy.context.scene
+    os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
+    for o in scene.objects:
+        o.select_set(o == obj)
+    bpy.context.view_layer.objects.active = obj
+    start, end = (int(round(f)) for f in action.frame_range)
+    compat.ensure_bvh_io()
+    result = bpy.ops.export_anim.bvh(filepath=os.path.abspath(path), frame_start=start, frame_end=end,
+                                     global_scale=1.0 / (bvh_scale or 1.0), rotate_mode='NATIVE',
+                                     root_transform_only=False)
+    if 'FINISHED' not in result:
+        raise CLIError(f"BVH export to {path} failed")
+
+
+def _first_reachable(entry, kind):
+    for k, kp in enumerate(entry.db.key_poses):
+        if kp.type == kind and entry.graph.key_pose_edge[k] >= 0:
+            return kp.label
+    return kind
+
+
+def _generate(args, obj, entry, report):
+    from . import operators
+
+    scene = bpy.context.scene
+    mode = (args.output_mode or ("nla" if args.all_pairs else "active")).upper()
+    motions = report.setdefault("motions", [])
+    if args.all_pairs:
+        if args.from_key or args.to_key or args.via:
+            raise CLIError("--all-pairs takes no --from/--to/--via")
+        types = entry.db.types
+        if len(types) < 2:
+            raise CLIError(f"--all-pairs needs at least two key-pose types, found {types}")
+        if args.bvh and os.path.exists(args.bvh) and not os.path.isdir(args.bvh):
+            raise CLIError("--bvh must be a folder with --all-pairs")
+        requests = [([_first_reachable(entry, a), _first_reachable(entry, b)], f"{a}_to_{b}")
+                    for a in types for b in types if a != b]
+    else:
+        if not (args.from_key and args.to_key):
+            raise CLIError("generate needs --from and --to (or --all-pairs)")
+        requests = [([args.from_key, *args.via, args.to_key], None)]
+    start = scene.frame_current
+    failures = []
+    last_action = None
+    for keys, tag in requests:
+        try:
+            action, rep, _ = operators.generate_for_scene(
+                scene, keys, obj=obj, frames=args.frames, avoid_unspecified=not args.shortest, mode=mode,
+                start_frame=start)
+        except ValueError as exc:
+            if not args.all_pairs:
+                raise CLIError(str(exc).splitlines()[0]) from None
+            failures.append(f"{' > '.join(keys)}: {exc}")
+            motions.append({"from": keys[0], "to": keys[-1], "via": keys[1:-1], "error": str(exc)})
+            continue
+        _add_timings(report, rep.get("timings_s", {}))
+        motions.append(_motion_entry(rep))
+        last_action = action
+        if args.all_pairs:
+            start = int(action.frame_range[1]) + 10   # results one after another on the results track
+        if args.bvh:
+            path = os.path.join(args.bvh, f"{tag}.bvh") if tag else args.bvh
+            _export_bvh(obj, action, path, report.get("_bvh_scale", 1.0))
+    if failures:
+        report["failures"] = failures
+    return last_action, failures
+
+
+# ---------------------------------------------------------------------------
+def contact_sheet(db, motion, *, cells=8, cell=(160, 240), start_label="START", end_label="END"):
+    """(H, W, 4) uint8 strip of stick figures of ``motion`` (core Motion), seen
+    from the front of its first frame, first and last cell marked."""
+    from .core import raster
+    from .core.database import forward_kinematics
+
+    pos = forward_kinematics(db.skeleton, motion.rotations, motion.translations)
+    n = len(pos)
+    frames = np.unique(np.linspace(0, n - 1, min(cells, n)).round().astype(int))
+    # view axis: horizontal = floor axis across the body, vertical = up
+    up = db.up
+    a, b = db.floor
+    pts = pos[frames]
+    horiz = pts[..., a]
+    depth = pts[..., b]
+    if np.ptp(horiz) < np.ptp(depth):
+        horiz = depth
+    vert = pts[..., up]
+    w, h = cell
+    span = max(np.ptp(vert), 1e-3) * 1.15
+    px = (h - 40) / span
+    canvas = raster.Canvas(w * len(frames), h, background=(28, 28, 32))
+    parents = db.skeleton.parents
+    for i, f in enumerate(frames):
+        x0 = i * w
+        cx = x0 + w / 2
+        hx = (horiz[i] - horiz[i].mean()) * px + cx
+        vy = (h - 24) - (vert[i] - vert.min()) * px
+        colour = (230, 230, 230)
+        if i == 0 or i == len(frames) - 1:
+            edge = (90, 200, 120) if i == 0 else (230, 110, 90)
+            canvas.rect_outline(x0 + 2, 2, x0 + w - 3, h - 3, edge, width=3)
+            canvas.text(cx, 8, start_label if i == 0 else end_label, edge, scale=2, anchor="tc")
+            colour = edge
+        for j, p in enumerate(parents):
+            if p >= 0 and j != 0 and not (p == 0 and db.root != 0 and j == db.root):
+                canvas.polyline(np.array([[hx[p], vy[p]], [hx[j], vy[j]]]), 3.0, colour)
+        for j in range(len(parents)):
+            canvas.disc(hx[j], vy[j], 2.5, colour, outline=None)
+        canvas.text(cx, h - 14, f"frame {int(f)}", (170, 170, 180), anchor="tc")
+    return canvas.to_rgba()
+
+
+def _demo(args, report):
+    from . import operators
+    from .core import raster
+
+    out = os.path.abspath(args.out_dir)
+    os.makedirs(out, exist_ok=True)
+    if not args.blend and not args.bvh_dir:
+        args.blend = os.path.join(ROOT, "sample_blends", "fighter.blend")
+    obj = _load_inputs(args, report)
+    entry = _build(obj, report)
+    scene = bpy.context.scene
+    seq = list(args.sequence)
+    try:
+        action, rep, entry = operators.generate_for_scene(
+            scene, seq, obj=obj, frames=args.frames, avoid_unspecified=not args.shortest,
+            mode=(args.output_mode or "active").upper())
+    except ValueError as exc:
+        raise CLIError(str(exc).splitlines()[0]) from None
+    _add_timings(report, rep.get("timings_s", {}))
+    report["motions"] = [_motion_entry(rep)]
+    files = {}
+    files["latent_map"] = os.path.join(out, "latent_map.png")
+    img = raster.render_map(entry.maps[None], entry.db, size=512,
+                            sequence=[cache_index(entry, k) for k in seq],
+                            start=cache_index(entry, seq[0]), end=cache_index(entry, seq[-1]),
+                            reachable=entry.graph)
+    raster.write_png(files["latent_map"], img)
+    files["motion_graph"] = os.path.join(out, "motion_graph.png")
+    raster.write_png(files["motion_graph"], raster.render_graph(entry.graph, entry.db, path=entry.last_paths))
+    files["contact_sheet"] = os.path.join(out, "demo_contact_sheet.png")
+    raster.write_png(files["contact_sheet"], contact_sheet(entry.db, entry.last_motion))
+    files["bvh"] = os.path.join(out, "demo.bvh")
+    _export_bvh(obj, action, files["bvh"], report.get("_bvh_scale", 1.0))
+    files["blend"] = os.path.join(out, "demo.blend")
+    scene.frame_start, scene.frame_end = (int(round(f)) for f in action.frame_range)
+    bpy.ops.wm.save_as_mainfile(filepath=files["blend"], copy=True)
+    files["report"] = os.path.join(out, "report.json")
+    report["files"] = files
+    if not args.report:
+        args.report = files["report"]
+    return action
+
+
+def cache_index(entry, key):
+    from . import cache
+    return cache.resolve_key(entry, key)
+
+
+def _summary(report, command):
+    lines = []
+    g = report.get("graph")
+    if g:
+        lines.append(f"graph: {g['frames']} frames ({g['frames_kept']} kept), {g['nodes']} nodes, "
+                     f"{g['transitions']} transitions, key poses {g['key_poses_reachable']}/{g['key_poses']} "
+                     f"reachable, threshold {g['threshold']:.4g}, window {g['window']}")
+    m = report.get("map")
+    if m:
+        lines.append(f"map: {m['points']} points, stress {m['stress']:.3f}")
+    for mo in report.get("motions", [])[:10]:
+        if "error" in mo:
+            lines.append(f"  {mo['from']} > {mo['to']}: FAILED {mo['error']}")
+            continue
+        via = "".join(f" > {v}" for v in mo["via"] or [])
+        extra = f", passes unrequested {', '.join(mo['unspecified_types'])}" if mo["unspecified_types"] else ""
+        lines.append(f"  {mo['from']}{via} > {mo['to']}: {mo['frames']} frames, {mo['transitions']} transitions, "
+                     f"max joint jump {mo['max_joint_jump_m']:.3f} m, foot skate {mo['foot_skate_m_s']:.3f} m/s"
+                     f"{extra}  [{mo.get('action', '')}]")
+    if len(report.get("motions", [])) > 10:
+        lines.append(f"  ... {len(report['motions']) - 10} more motions")
+    t = report.get("timings_s", {})
+    if t:
+        lines.append("timings: " + ", ".join(f"{k} {v:.2f}s" for k, v in t.items()))
+    for k, v in report.get("files", {}).items():
+        lines.append(f"{k}: {v}")
+    return "\n".join(lines)
+
+
+def run(argv) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if not args.command:
+        parser.print_help()
+        return 2
+    report: dict = {"command": args.command, "blender": bpy.app.version_string}
+    t0 = time.perf_counter()
+    failures = []
+    if args.command == "demo":
+        _demo(args, report)
+    else:
+        if args.command == "import-bvh" and not (args.bvh_dir or args.files):
+            raise CLIError("import-bvh needs BVH files or --bvh-dir")
+        obj = _load_inputs(args, report)
+        if args.command in ("build", "generate"):
+            entry = _build(obj, report)
+            if args.command == "generate":
+                _action, failures = _generate(args, obj, entry, report)
+            if args.map:
+                from .core import raster
+                raster.write_png(args.map, raster.render_map(entry.maps[None], entry.db, size=512,
+                                                             reachable=entry.graph))
+    if getattr(args, "out", None):
+        bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.out), copy=True)
+    report["timings_s"]["total"] = round(time.perf_counter() - t0, 3)
+    report.pop("_bvh_scale", None)
+    if args.report:
+        os.makedirs(os.path.dirname(os.path.abspath(args.report)) or ".", exist_ok=True)
+        with open(args.report, "w", encoding="utf-8") as fh:
+            json.dump(report, fh, indent=1, default=_json_default)
+    if not args.quiet:
+        print(_summary(report, args.command))
+    if failures:
+        print(f"keypose: {len(failures)} of {len(report['motions'])} motions failed; first: {failures[0]}",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def main(argv=None) -> int:
+    """Entry point; returns the exit code (0 ok, 1 some motions failed, 2 bad input)."""
+    if argv is None:
+        argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    try:
+        return run(argv)
+    except SystemExit as exc:          # --help
+        return int(exc.code or 0)
+    except (CLIError, ValueError, OSError) as exc:
+        msg = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"keypose: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("keypose: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if bpy.app.background and not getattr(bpy.app, "binary_path", ""):
+        pass
+    # Blender (blender --python) keeps running after the script: quit with the code.
+    # bpy as a module can hang or crash in its exit handlers: leave at once.
+    os._exit(code)
