@@ -147,8 +147,7 @@ class FCurveWriter:
 def new_action_for(obj, name):
     """A new empty action prepared to animate ``obj``: ``(action, writer)``."""
     action = bpy.data.actions.new(name)
-    if hasattr(action, "id_root"):
-        action.id_root = 'OBJECT'
+    action.id_root = 'OBJECT'
     return action, FCurveWriter(action, obj)
 
 
