@@ -13,7 +13,7 @@ import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
-from .windowed import WindowedDistance, window_alignment
+from .windowed import WindowedDistance, Workspace, window_alignment
 
 CLIP_EDGE = 0
 TRANSITION_EDGE = 1
@@ -98,37 +98,110 @@ def distance_weights(db) -> np.ndarray:
     return w
 
 
-def _minima_in_block(engine, r0, r1, *, radius, gap, ceiling, col_tile):
+def _minima_in_block(engine, r0, r1, *, radius, gap, ceiling, col_tile, work=None):
     """Local minima of rows ``r0 .. r1-1`` of the grid, upper triangle only
     (columns ``s >= i``).  The grid is symmetric (the windowed distance of
     (A_i, B_s) equals that of (B_s, A_i): the optimal T of one is the inverse
     of the other's), so a minimum at (i, s) is also one at (s, i); the caller
-    mirrors.  Rows and columns get a halo of ``radius`` so the neighbourhood
-    of every upper-triangle point is computed."""
+    mirrors.  Work goes tile by tile (``col_tile`` columns plus a halo of
+    ``radius`` on every side, so each point's neighbourhood is computed):
+    the scratch memory is a few tiles, whatever the number of frames."""
     n = engine.n_windows
-    cw = engine.clip_of_window
+    cw, fw = engine.clip_of_window, engine.frame_of_window
     lo, hi = max(0, r0 - radius), min(n, r1 + radius)
-    c_lo = lo
-    dist = np.empty((hi - lo, n - c_lo), dtype=engine.dtype)
-    for c0 in range(c_lo, n, col_tile):
+    work = work or Workspace()
+    valid = engine.valid[r0:r1]
+    found_r, found_c, found_v = [], [], []
+    first_col = max(0, r0 - radius)        # columns left of it hold no upper-triangle neighbourhood
+    for c0 in range(r0, n, col_tile):
         c1 = min(n, c0 + col_tile)
-        dist[:, c0 - c_lo:c1 - c_lo] = engine.tile(lo, hi, c0, c1)
-    size = 2 * radius + 1
-    low = ndimage.minimum_filter1d(dist, size, axis=1, mode="constant", cval=np.inf)
-    low = ndimage.minimum_filter1d(low, size, axis=0, mode="constant", cval=np.inf, output=low)
-    inner = dist[r0 - lo:r1 - lo]
-    is_min = inner <= low[r0 - lo:r1 - lo]
-    is_min &= inner < np.inf
-    rows, cols = np.nonzero(is_min)
-    rows += r0
-    cols += c_lo
-    keep = cols >= rows
-    keep &= ~((cw[rows] == cw[cols]) & (np.abs(rows - cols) < gap))
-    rows, cols = rows[keep], cols[keep]
-    vals = dist[rows - lo, cols - c_lo].astype(np.float64)
+        a0, a1 = max(first_col, c0 - radius), min(n, c1 + radius)
+        # pad covers rows r0-r .. r1+r and columns c0-r .. c1+r, inf outside the grid
+        pad = work.get("wm_pad", (r1 - r0 + 2 * radius, c1 - c0 + 2 * radius), engine.dtype)
+        ro, co = lo - (r0 - radius), a0 - (c0 - radius)
+        if ro:
+            pad[:ro] = np.inf
+        pad[ro + hi - lo:] = np.inf
+        if co:
+            pad[:, :co] = np.inf
+        pad[:, co + a1 - a0:] = np.inf
+        engine.tile(lo, hi, a0, a1, out=pad[ro:ro + hi - lo, co:co + a1 - a0], work=work, clamp=False)
+        low = _window_min_padded(pad, radius, work)
+        inner = pad[radius:radius + r1 - r0, radius:radius + c1 - c0]
+        is_min = work.get("is_min", inner.shape, bool)
+        np.less_equal(inner, low, out=is_min)
+        # rows of invalid windows are all inf (and so "minima"): skip them; an
+        # inf column band is narrower than the neighbourhood, and what is left
+        # is dropped by the finite test below
+        if not valid.all():
+            is_min[~valid] = False
+        rows, cols = np.nonzero(is_min)
+        vals = inner[rows, cols].astype(np.float64)
+        rows += r0
+        cols += c0
+        keep = (cols >= rows) & np.isfinite(vals)
+        keep &= ~((cw[rows] == cw[cols]) & (np.abs(fw[rows] - fw[cols]) < gap))
+        found_r.append(rows[keep])
+        found_c.append(cols[keep])
+        found_v.append(vals[keep])
+    rows, cols, vals = np.concatenate(found_r), np.concatenate(found_c), np.concatenate(found_v)
+    np.maximum(vals, 0.0, out=vals)
     smallest = float(vals.min()) if len(vals) else np.inf
     sel = vals <= ceiling
     return rows[sel], cols[sel], vals[sel], smallest
+
+
+def _padded(work, shape, radius, dtype):
+    """Scratch array of ``shape`` plus an inf border of ``radius``."""
+    rows, cols = shape
+    pad = work.get("wm_pad", (rows + 2 * radius, cols + 2 * radius), dtype)
+    pad[:radius] = np.inf
+    pad[rows + radius:] = np.inf
+    pad[:, :radius] = np.inf
+    pad[:, cols + radius:] = np.inf
+    return pad
+
+
+def _window_min_padded(pad, radius, work):
+    """min over the (2r+1)^2 neighbourhood of every entry of the interior of
+    ``pad`` (a border of ``radius`` inf around it): separable, each axis by
+    doubling (shifted np.minimum into reused buffers; scipy's
+    minimum_filter1d is 3-4x slower here)."""
+    size = 2 * radius + 1
+    a = _slide_min(pad, size, 1, work, "wm_a")          # (rows + 2r, cols)
+    return _slide_min(a, size, 0, work, "wm_b")         # (rows, cols)
+
+
+def _window_min(x, radius, work=None):
+    """Same as ``scipy.ndimage.minimum_filter(x, 2r+1, mode='constant',
+    cval=inf)``."""
+    work = work or Workspace()
+    pad = _padded(work, x.shape, radius, x.dtype)
+    pad[radius:radius + x.shape[0], radius:radius + x.shape[1]] = x
+    return _window_min_padded(pad, radius, work)
+
+
+def _slide_min(x, size, axis, work, name):
+    """Running min of ``size`` consecutive entries along ``axis`` (output
+    shorter by size - 1), by doubling."""
+    def cut(a, start, length):
+        return a[:, start:start + length] if axis == 1 else a[start:start + length]
+
+    n_out = x.shape[axis] - size + 1
+    span, cur, flip = 1, x, 0
+    while 2 * span <= size:
+        length = cur.shape[axis] - span
+        shape = (cur.shape[0], length) if axis == 1 else (length, cur.shape[1])
+        nxt = work.get(f"{name}{flip}", shape, x.dtype)
+        np.minimum(cut(cur, 0, length), cut(cur, span, length), out=nxt)
+        cur, flip, span = nxt, 1 - flip, span * 2
+    if span < size:        # cover the rest with a second, overlapping span
+        length = n_out
+        shape = (cur.shape[0], length) if axis == 1 else (length, cur.shape[1])
+        nxt = work.get(f"{name}{flip}", shape, x.dtype)
+        np.minimum(cut(cur, 0, length), cut(cur, size - span, length), out=nxt)
+        cur = nxt
+    return cut(cur, 0, n_out)
 
 
 def _blas_single_thread():
@@ -154,6 +227,7 @@ def _scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, wor
     run on ``workers`` threads (default: all cores); results are gathered
     in block order, so the output does not depend on the scheduling."""
     import os
+    import threading
     from concurrent.futures import ThreadPoolExecutor
 
     n = engine.n_windows
@@ -163,9 +237,13 @@ def _scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, wor
     workers = max(1, min(os.cpu_count() or 1, 8) if workers is None else int(workers))
     found = []
 
+    local = threading.local()
+
     def job(r0):
+        if not hasattr(local, "work"):
+            local.work = Workspace()
         return _minima_in_block(engine, r0, min(n, r0 + block), radius=radius, gap=gap, ceiling=ceiling,
-                                col_tile=col_tile)
+                                col_tile=col_tile, work=local.work)
 
     with _blas_single_thread() if workers > 1 else _nullcontext():
         with ThreadPoolExecutor(max_workers=workers) as pool:
@@ -212,57 +290,6 @@ def _cap(ca, ti, cb, *, segment, max_per_segment, max_per_pair):
         idx = np.flatnonzero(keep)
         keep[idx[_rank_within(key[idx]) >= limit]] = False
     return keep
-
-
-def _snap(db, positions, weights, window, frame_weights, ca, ti, cb, ts, d, *, q, gap, total):
-    """Move transition end points onto a lattice of every ``q``-th frame.
-
-    Neighbouring local minima (of different clip pairs) leave and arrive a
-    frame or two apart, and every distinct frame becomes a node.  Moving the
-    source row ``i`` and the arrival row ``s + k`` to the nearest multiple of
-    ``q`` (at most ``q // 2`` frames each) lets them share nodes, the way
-    snap-together motion builds hubs; the distance is recomputed exactly at
-    the moved windows (float64), so the threshold still holds for what is
-    kept.  Returns the moved candidates, deduplicated and sorted best first,
-    and how many moved."""
-    k = int(window)
-    lengths = np.array([c.n_frames for c in db.clips], dtype=np.int64)
-    ni = np.clip(q * np.round(ti / q).astype(np.int64), 0, lengths[ca] - k)
-    na = np.clip(q * np.round((ts + k) / q).astype(np.int64), k, lengths[cb])
-    # end points near a key pose stay where they are: moving them could put
-    # the key pose on the wrong side of a node, and the path search needs
-    # nodes tight around key poses to avoid unrequested types
-    near_a = _near_key_pose(db, ca, ti, q)
-    near_b = _near_key_pose(db, cb, ts + k, q)
-    ni = np.where(near_a, ti, ni)
-    na = np.where(near_b, ts + k, na)
-    ns = na - k
-    moved = (ni != ti) | (ns != ts)
-    keep = ~((ca == cb) & (np.abs(ni - ns) < gap))
-    ca, cb, ni, ns, d, moved = ca[keep], cb[keep], ni[keep], ns[keep], d[keep].copy(), moved[keep]
-    n_clips = len(lengths)
-    for pair in np.unique((ca * n_clips + cb)[moved]):
-        a, b = divmod(int(pair), n_clips)
-        m = moved & (ca == a) & (cb == b)
-        d[m] = window_alignment(positions[a], positions[b], ni[m], ns[m], weights, k, up=db.up,
-                                frame_weights=frame_weights)[0] / total
-    scale = int(lengths.max()) + 1
-    key = ((ca * scale + ni) * n_clips + cb) * scale + ns
-    order = np.lexsort((key, d))
-    _, first = np.unique(key[order], return_index=True)
-    order = order[np.sort(first)]              # best of each duplicate, still best first
-    return ca[order], ni[order], cb[order], ns[order], d[order], int(moved.sum())
-
-
-def _near_key_pose(db, clip, frame, q):
-    """Whether node (clip, frame) lies within ``q`` frames of a key pose."""
-    if not db.key_poses:
-        return np.zeros(len(clip), dtype=bool)
-    scale = max(c.n_frames for c in db.clips) + 2 * q + 2
-    kp = np.sort([kp.clip * scale + kp.frame for kp in db.key_poses])
-    key = clip * scale + frame
-    pos = np.searchsorted(kp, key - q, side="left")
-    return (pos < len(kp)) & (kp[np.minimum(pos, len(kp) - 1)] <= key + q)
 
 
 def _rank_within(keys):
@@ -526,6 +553,22 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
     }
 
 
+def _round_up(value, digits=4):
+    """``value`` rounded up to ``digits`` significant digits, as text: a
+    threshold the user can type that is not below the one meant."""
+    import math
+
+    if value <= 0 or not np.isfinite(value):
+        return f"{value:g}"
+    step = 10.0 ** (math.floor(math.log10(value)) - digits + 1)
+    up = math.ceil(value / step - 1e-9) * step
+    text = f"{up:.{digits}g}"
+    while float(text) < value:
+        up += step
+        text = f"{up:.{digits}g}"
+    return text
+
+
 def _smallest_working_threshold(db, window, minima, uncapped, cands):
     """Smallest local-minimum distance whose graph keeps a transition, or None."""
     values = np.unique(minima)
@@ -544,7 +587,7 @@ def _smallest_working_threshold(db, window, minima, uncapped, cands):
 def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, progress=None,
                        radius: int | None = None, gap: int | None = None,
                        segment: int | None = None, max_per_segment: int = 2, max_per_pair: int = 64,
-                       snap: int | None = None,
+                       stride: int | None = None,
                        coverage: float = 0.95, type_coverage: float = 0.99, max_percentile: float = 50.0,
                        frame_weights=None, dtype=np.float32, block: int = 512,
                        col_tile: int = 4096, workers: int | None = None, _failed_threshold=None) -> MotionGraph:
@@ -560,10 +603,14 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
       point** (the windowed distance divided by ``k * sum(joint weights)``);
       ``None`` picks it from the data (see ``auto_threshold``).
     * ``progress(fraction)``: called after every block of rows (0..1).
-    * ``radius``: local minima are taken over a (2r+1)^2 neighbourhood of the
-      grid; default ``k // 2`` (at most k - 1): two minima closer than half a
-      window in both clips share most of their frames, so they are one
-      transition opportunity, not two.
+    * ``stride`` (default k // 2, 3 for k = 6): windows are compared every
+      ``stride`` rows of each clip (see ``WindowedDistance``), so transitions
+      leave and arrive on shared rows (fewer nodes) and the grid costs
+      1/stride^2 of the elementwise work.  ``stride=1``: every window.
+    * ``radius`` (frames, default ``k // 2``, rounded to whole strides, at
+      least one): local minima are taken over a (2r+1)^2 neighbourhood of the
+      grid: two minima closer than half a window in both clips share most of
+      their frames, so they are one transition opportunity, not two.
     * ``gap``: in a clip against itself, matches with ``|i - s| < gap``
       (default 2k) are dropped: they are the clip itself, slightly shifted
       (trivial transitions that skip or repeat a few frames).
@@ -586,36 +633,30 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     radius = max(1, min(radius, k - 1)) if k > 1 else 1
     gap = 2 * k if gap is None else int(gap)
     segment = max(1, k // 2) if segment is None else max(1, int(segment))
-    snap = max(1, k // 2) if snap is None else max(1, int(snap))
+    uniform = frame_weights is None or np.allclose(frame_weights, np.ravel(frame_weights)[0])
+    stride = (max(1, k // 2) if stride is None else max(1, min(int(stride), k))) if uniform else 1
+    lattice_radius = max(1, int(round(radius / stride)))
     weights = distance_weights(db)
     positions = [db.positions(c) for c in range(len(db.clips))]
-    engine = WindowedDistance(positions, weights, k, up=db.up, frame_weights=frame_weights, dtype=dtype)
+    engine = WindowedDistance(positions, weights, k, up=db.up, frame_weights=frame_weights, dtype=dtype,
+                              stride=stride, separation=lattice_radius)
     total = engine.total_weight
     t_prep = time.perf_counter()
-    ceiling = np.inf if threshold is None else float(threshold) * total
-    ga, gb, dmin, smallest = _scan_minima(engine, radius=radius, gap=gap, ceiling=ceiling, block=block,
+    # the scan compares raw sums: a little slack, the exact test is on the normalised values
+    ceiling = np.inf if threshold is None else float(threshold) * total * (1 + 1e-5)
+    ga, gb, dmin, smallest = _scan_minima(engine, radius=lattice_radius, gap=gap, ceiling=ceiling, block=block,
                                           col_tile=col_tile, progress=progress, workers=workers)
     t_scan = time.perf_counter()
     dmin = dmin / total
     smallest = smallest / total
     n_minima = len(dmin)
-    offsets = engine.offsets
     order = np.lexsort((gb, ga, dmin))                       # best first, deterministic
     ga, gb, dmin = ga[order], gb[order], dmin[order]
     ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
-    ti, ts = ga - offsets[ca], gb - offsets[cb]
+    ti, ts = engine.frame_of_window[ga], engine.frame_of_window[gb]
     all_minima = dmin
     uncapped = _cap(ca, ti, cb, segment=segment, max_per_segment=max_per_segment,
                     max_per_pair=max_per_pair)
-    first_uncapped = uncapped
-    n_moved = 0
-    if snap > 1:
-        sel = uncapped if threshold is None else uncapped & (dmin <= threshold * (1 + 1e-6))
-        ca, ti, cb, ts, dmin, n_moved = _snap(db, positions, weights, k, frame_weights,
-                                              ca[sel], ti[sel], cb[sel], ts[sel], dmin[sel],
-                                              q=snap, gap=gap, total=total)
-        uncapped = _cap(ca, ti, cb, segment=segment, max_per_segment=max_per_segment,
-                        max_per_pair=max_per_pair)
     cands = (ca, ti, cb, ts)
     auto_info = {}
     rule = "given"
@@ -634,7 +675,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
         if np.isfinite(ceiling):     # only minima under the threshold were kept: look at all of them
             return build_motion_graph(db, window=k, threshold=None, radius=radius, gap=gap, segment=segment,
                                       max_per_segment=max_per_segment, max_per_pair=max_per_pair,
-                                      snap=snap, coverage=coverage, type_coverage=type_coverage,
+                                      stride=stride, coverage=coverage, type_coverage=type_coverage,
                                       max_percentile=max_percentile, frame_weights=frame_weights, dtype=dtype, block=block,
                                       col_tile=col_tile, workers=workers, _failed_threshold=threshold)
         suggestion = _smallest_working_threshold(db, k, dmin, uncapped, cands)
@@ -646,11 +687,10 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
             raise GraphError(f"no transitions under threshold {threshold:.6g} m^2 per weighted point "
                              f"(window {k}): {hint}")
         raise GraphError(f"no transitions under threshold {threshold:.6g} m^2 per weighted point (window {k}); "
-                         f"the smallest local minimum is {smallest:.6g}; a threshold of {suggestion:.6g} "
+                         f"the smallest local minimum is {smallest:.6g}; a threshold of {_round_up(suggestion)} "
                          f"or more gives a connected graph")
-    # counted on the grid's minima: under the threshold, and removed by the caps
-    n_candidates = int(np.sum(all_minima <= threshold))
-    n_capped = int(np.sum((all_minima <= threshold) & ~first_uncapped) + np.sum(below & ~uncapped))
+    n_candidates = int(below.sum())
+    n_capped = int(np.sum(below & ~uncapped))
     node_clip, node_frame, in_scc = pruned["node_clip"], pruned["node_frame"], pruned["in_scc"]
     clip_src, clip_dst, t_src, t_dst = pruned["clip_src"], pruned["clip_dst"], pruned["t_src"], pruned["t_dst"]
     new_id = np.cumsum(in_scc) - 1
@@ -696,7 +736,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
         "threshold": threshold, "threshold_units": "m^2 per weighted point", "threshold_rule": rule,
         "window": k, "radius": radius, "gap": gap,
         "local_minima": n_minima, "candidates": n_candidates,
-        "capped": n_capped, "snap": snap, "snapped": n_moved, "segment": segment, "max_per_segment": max_per_segment,
+        "capped": n_capped, "stride": stride, "segment": segment, "max_per_segment": max_per_segment,
         "max_per_pair": max_per_pair, "smallest_minimum": smallest,
         "transitions_before_pruning": int(use.sum()), **auto_info,
         "seconds_prepare": t_prep - t_start, "seconds_distance": t_scan - t_prep,

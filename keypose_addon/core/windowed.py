@@ -102,53 +102,95 @@ def windowed_distance_reference(PA, PB, weights, window: int, *, up: int = 2, fr
     return out
 
 
-def diagonal_window_sum(X, window: int, frame_weights=None):
+class Workspace:
+    """Reusable scratch arrays.  Fresh multi-megabyte numpy arrays are new
+    memory mappings, and first-touch page faults cost more than the
+    arithmetic on them (several times more inside a VM); the blockwise scan
+    reuses one workspace per thread instead."""
+
+    def __init__(self):
+        self._flat = {}
+
+    def get(self, name, shape, dtype):
+        dtype = np.dtype(dtype)
+        need = int(np.prod(shape))
+        flat = self._flat.get(name)
+        if flat is None or flat.dtype != dtype or flat.size < need:
+            flat = np.empty(max(need, 1), dtype=dtype)
+            self._flat[name] = flat
+        return flat[:need].reshape(shape)
+
+
+def diagonal_window_sum(X, window: int, frame_weights=None, *, out=None, work=None):
     """``out[r, c] = sum_t v_t X[r+t, c+t]`` for ``t < k``; X is
     (n+k-1, m+k-1), out (n, m).  Uniform weights: binary doubling,
-    about log2(k) + popcount(k) shifted adds; otherwise k adds."""
+    about log2(k) + popcount(k) shifted adds; otherwise k adds.  ``out`` and
+    ``work`` (a ``Workspace``) avoid allocations."""
     k = int(window)
     n, m = X.shape[0] - k + 1, X.shape[1] - k + 1
+    if out is None:
+        out = np.empty((n, m), dtype=X.dtype)
     if frame_weights is not None:
-        v = np.asarray(frame_weights, dtype=X.real.dtype)
-        out = X[:n, :m] * v[0]
+        v = np.asarray(frame_weights, dtype=X.dtype)
+        np.multiply(X[:n, :m], v[0], out=out)
+        tmp = (work or Workspace()).get("dws_t", (n, m), X.dtype)
         for t in range(1, k):
-            out += X[t:t + n, t:t + m] * v[t]
+            np.multiply(X[t:t + n, t:t + m], v[t], out=tmp)
+            out += tmp
         return out
-    out, owned = None, False
-    part, span, pos, rest = X, 1, 0, k
+    work = work or Workspace()
+    first = True
+    part, span, pos, rest, flip = X, 1, 0, k, 0
     while True:
         if rest & 1:
             piece = part[pos:pos + n, pos:pos + m]
-            if out is None:
-                out = piece
-            elif owned:
-                out += piece
+            if first:
+                np.copyto(out, piece)
+                first = False
             else:
-                out, owned = out + piece, True
+                out += piece
             pos += span
         rest >>= 1
         if not rest:
             break
-        part = part[:-span, :-span] + part[span:, span:]
-        span *= 2
-    return out if owned else out.copy()
+        rows, cols = part.shape[0] - span, part.shape[1] - span
+        nxt = work.get(f"dws_{flip}", (rows, cols), X.dtype)
+        np.add(part[:-span, :-span], part[span:, span:], out=nxt)
+        part, flip, span = nxt, 1 - flip, span * 2
+    return out
 
 
 class WindowedDistance:
     """Windowed distances between all windows of a list of clips, computed
-    blockwise.  Clips are concatenated into one frame sequence; a *window
-    index* is the global row of its first frame.  Windows that would cross a
-    clip boundary are invalid (``valid`` False, distance ``inf``).
+    blockwise.  Clips are concatenated into one frame sequence, each clip
+    starting at a multiple of ``stride`` and followed by at least
+    ``separation`` groups of ``stride`` padding frames.  Only windows that
+    start every ``stride`` frames of a clip are compared (the *lattice*);
+    ``tile`` indices, ``n_windows``, ``valid``, ``clip_of_window`` and
+    ``frame_of_window`` (first row of the window in its clip) are per lattice
+    window.  Windows that leave their clip are invalid (distance ``inf``).
+
+    Why a lattice: with ``q = stride`` the diagonal sum over the window's
+    ``k`` frame pairs splits into ``k // q`` groups of ``q`` consecutive
+    pairs, and one group is a single GEMM with inner size ``q * 2J`` over
+    lattice rows and columns (the q frames of a group stacked side by side),
+    so every elementwise operation runs on ``1/q^2`` of the frame-pair grid.
+    ``stride=1`` is the full grid.  Non-uniform frame weights need
+    ``stride=1`` (a group shares one weight only when they are equal).
 
     ``tile(r0, r1, c0, c1)`` returns the (r1-r0, c1-c0) block of distances
-    (weighted sums, see the module docstring) as ``dtype``.  Memory per tile
-    is a few arrays of ``(rows + k) x (cols + k)`` complex/real ``dtype``."""
+    (weighted sums, see the module docstring) as ``dtype``."""
 
     def __init__(self, clips, weights, window: int, *, up: int = 2, frame_weights=None,
-                 dtype=np.float32):
+                 dtype=np.float32, stride: int = 1, separation: int = 1):
         self.window = k = int(window)
         self.v = window_weights(k, frame_weights)
         self.uniform = frame_weights is None or bool(np.all(self.v == self.v[0]))
+        q = max(1, min(int(stride), k))
+        if not self.uniform and q > 1:
+            raise ValueError("non-uniform frame_weights need stride=1")
+        self.stride = q
+        self._groups, self._rest = divmod(k, q)
         weights = np.asarray(weights, dtype=np.float64)
         clips = [np.asarray(c, dtype=np.float64) for c in clips]
         if not clips:
@@ -159,104 +201,147 @@ class WindowedDistance:
         self.joint_weights = weights
         self.up = int(up)
         self.dtype = np.dtype(dtype)
-        lengths = np.array([c.shape[0] for c in clips], dtype=np.int64)
-        self.offsets = np.concatenate([[0], np.cumsum(lengths)])
-        n = int(self.offsets[-1])
-        self.n_frames = n
-        self.clip_of_frame = np.repeat(np.arange(len(clips)), lengths)
         self.total_weight = float(self.v.sum() * weights.sum())
+        lengths = np.array([c.shape[0] for c in clips], dtype=np.int64)
+        self.lengths = lengths
+        padded = (-(-lengths // q) + max(0, int(separation))) * q
+        self.offsets = np.concatenate([[0], np.cumsum(padded)]).astype(np.int64)   # frame offsets
+        span = int(self.offsets[-1])
+        # spare zero groups at the end: a tile reads k frames past its last window
+        n = span + (self._groups + 2) * q
+        self.n_frames = int(lengths.sum())
+        clip_of_frame = np.full(n, -1, dtype=np.int64)
+        frame_in_clip = np.zeros(n, dtype=np.int64)
+        real = np.zeros(n, dtype=bool)
+        for c, (off, length) in enumerate(zip(self.offsets[:-1], lengths)):
+            clip_of_frame[off:off + length] = c
+            frame_in_clip[off:off + length] = np.arange(length)
+            real[off:off + length] = True
 
         # Joints with zero weight contribute nothing: drop them from the GEMMs.
         keep = weights > 0
         w = weights[keep]
         wj = w.sum()
-        P = np.concatenate(clips, axis=0)[:, keep, :]
+        P = np.zeros((n, int(keep.sum()), 3))
+        P[real] = np.concatenate(clips, axis=0)[:, keep, :]
         a, b = floor_axes(up)
         z = P[..., a] + 1j * P[..., b]
         c = (z @ w) / wj                       # per-frame weighted centroid
         zb = z - c[:, None]                    # body relative to it
         u = P[..., self.up]
-        u = u - (u.T @ np.ones(n) / max(n, 1))[None, :]   # per-joint mean height removed
+        u = u - u[real].mean(axis=0)[None, :] if real.any() else u   # per-joint mean height removed
+        u[~real] = 0.0
         frame_energy = (np.abs(zb) ** 2 + u * u) @ w      # (n,)
 
-        # Windows: start g is valid if rows g .. g+k-1 are in one clip.
-        n_win = max(n - k + 1, 0)
-        self.n_windows = n_win
-        starts = np.arange(n_win)
-        self.valid = np.zeros(n_win, dtype=bool)
-        if n_win:
-            self.valid = self.clip_of_frame[starts] == self.clip_of_frame[starts + k - 1]
-        self.clip_of_window = self.clip_of_frame[:n_win].copy()
+        # frame windows: start g is valid if rows g .. g+k-1 are in one clip
+        n_fw = n - k + 1
+        g = np.arange(n_fw)
+        valid_f = real[g] & (clip_of_frame[g] == clip_of_frame[g + k - 1]) & real[g + k - 1]
         v = self.v
-        if n_win:
-            cw = np.lib.stride_tricks.sliding_window_view(c, k)          # (n_win, k)
-            cbar = cw @ v / v.sum()
-            dev = cw - cbar[:, None]                                      # centroid path in window
-            ew = np.lib.stride_tricks.sliding_window_view(frame_energy, k) @ v
-            rho = ew + wj * ((np.abs(dev) ** 2) @ v)
-        else:
-            dev = np.zeros((0, k), dtype=complex)
-            rho = np.zeros(0)
-        rho = np.where(self.valid, rho, np.inf)
-        self.rho = rho.astype(self.dtype)
+        cw = np.lib.stride_tricks.sliding_window_view(c, k)          # (n_fw, k)
+        cbar = cw @ v / v.sum()
+        dev = cw - cbar[:, None]                                      # centroid path in window
+        ew = np.lib.stride_tricks.sliding_window_view(frame_energy, k) @ v
+        rho = ew + wj * ((np.abs(dev) ** 2) @ v)
+
+        # the lattice: windows starting at frames 0, q, 2q, ... of the layout
+        n_lat = span // q
+        lat = np.arange(n_lat) * q
+        self.n_windows = n_lat
+        self.valid = valid_f[lat]
+        self.clip_of_window = np.where(self.valid, clip_of_frame[lat], -1)
+        self.frame_of_window = frame_in_clip[lat]
+        self.rho = np.where(self.valid, rho[lat], np.inf).astype(self.dtype)
 
         # GEMM factors, real arithmetic (complex GEMMs and complex elementwise
         # operations are several times slower in numpy): with z' = x + iy,
         # Re H = L1 . [x; y], Im H = L1 . [-y; x].  The factor 2 of
-        # "-2 sqrt(A^2 + B^2)" and "-2 sum uA uB" is folded into the left factors.
+        # "-2 sqrt(A^2 + B^2)" and "-2 sum uA uB" is folded into the left
+        # factors.  Each is then stacked by groups of q frames: row g' of a
+        # left factor holds frames q g' .. q g' + q - 1 side by side.
         rd = self.dtype
         x, y = zb.real, zb.imag
-        self._l1 = np.ascontiguousarray(np.concatenate([2 * x * w, 2 * y * w], axis=1), dtype=rd)  # (n, 2J')
-        self._r1 = np.ascontiguousarray(np.concatenate([x, y], axis=1).T, dtype=rd)               # (2J', n)
-        self._r1i = np.ascontiguousarray(np.concatenate([-y, x], axis=1).T, dtype=rd)
-        self._ul = np.ascontiguousarray(-2.0 * u * w, dtype=rd)                                   # (n, J')
-        self._ur = np.ascontiguousarray(u.T, dtype=rd)
-        dx, dy = dev.real, dev.imag                                                               # (n_win, k)
+        groups = n // q
+
+        def left(f):          # (n, d) -> (n / q, q d)
+            return np.ascontiguousarray(f.reshape(groups, q * f.shape[1]), dtype=rd)
+
+        def right(f):         # (n, d) -> (q d, n / q), matching ``left``
+            return np.ascontiguousarray(f.reshape(groups, q, f.shape[1]).transpose(1, 2, 0)
+                                        .reshape(q * f.shape[1], groups), dtype=rd)
+
+        self._l1 = left(np.concatenate([2 * x * w, 2 * y * w], axis=1))
+        self._r1 = right(np.concatenate([x, y], axis=1))
+        self._r1i = right(np.concatenate([-y, x], axis=1))
+        self._ul = left(-2.0 * u * w)
+        self._ur = right(u)
+        self._width = (2 * len(w), 2 * len(w), len(w))      # per-frame inner sizes of the three GEMMs
+        dx, dy = dev[lat].real, dev[lat].imag                                                    # (n_lat, k)
         self._dl = np.ascontiguousarray(np.concatenate([2 * wj * dx * v, 2 * wj * dy * v], axis=1), dtype=rd)
-        self._dr = np.ascontiguousarray(np.concatenate([dx, dy], axis=1).T, dtype=rd)             # (2k, n_win)
+        self._dr = np.ascontiguousarray(np.concatenate([dx, dy], axis=1).T, dtype=rd)            # (2k, n_lat)
         self._dri = np.ascontiguousarray(np.concatenate([-dy, dx], axis=1).T, dtype=rd)
 
-    def tile(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
-        """Distances of windows ``r0 .. r1-1`` (rows) against ``c0 .. c1-1``."""
-        k = self.window
+    def tile(self, r0: int, r1: int, c0: int, c1: int, *, out=None, work=None, clamp=True) -> np.ndarray:
+        """Distances of lattice windows ``r0 .. r1-1`` (rows) against
+        ``c0 .. c1-1``, into ``out`` ((r1-r0, c1-c0), may be a view) if given;
+        ``work``: a ``Workspace`` to reuse scratch memory between calls;
+        ``clamp``: clip float rounding below zero (the scan skips it)."""
+        m, rest = self._groups, self._rest
+        work = work or Workspace()
         fv = None if self.uniform else self.v
         nr, nc = r1 - r0, c1 - c0
-        ext = nc + k - 1
-        rows, cols = slice(r0, r1 + k - 1), slice(c0, c1 + k - 1)
+        ext = nc + m - 1
+        rows, cols = slice(r0, r1 + m - 1), slice(c0, c1 + m - 1)
         # one buffer [Re H | Im H | U] per row: a single pass of shifted adds
-        # makes all three window sums (the k-1 spare columns of each part
+        # makes all three window sums (the m-1 spare columns of each part
         # absorb the shift across the part boundaries)
-        buf = np.empty((nr + k - 1, 3 * ext), dtype=self.dtype)
+        buf = work.get("buf", (nr + m - 1, 3 * ext), self.dtype)
         np.matmul(self._l1[rows], self._r1[:, cols], out=buf[:, :ext])
         np.matmul(self._l1[rows], self._r1i[:, cols], out=buf[:, ext:2 * ext])
         np.matmul(self._ul[rows], self._ur[:, cols], out=buf[:, 2 * ext:])
-        win = diagonal_window_sum(buf, k, fv)              # (nr, 3*ext - k + 1)
+        win = diagonal_window_sum(buf, m, fv, out=work.get("win", (nr, 3 * ext - m + 1), self.dtype), work=work)
         if self.uniform and self.v[0] != 1.0:
             win *= self.v[0]
         hr, hi, d = win[:, :nc], win[:, ext:ext + nc], win[:, 2 * ext:2 * ext + nc]
-        hr += self._dl[r0:r1] @ self._dr[:, c0:c1]
-        hi += self._dl[r0:r1] @ self._dri[:, c0:c1]
+        corr = work.get("corr", (nr, nc), self.dtype)
+        if rest:             # the first ``rest`` frames of the group after the m full ones
+            prow, pcol = slice(r0 + m, r1 + m), slice(c0 + m, c1 + m)
+            w1, _, wu = self._width
+            scale = self.v[0] if self.uniform else 1.0
+            for part, lf, rf, width in ((hr, self._l1, self._r1, w1), (hi, self._l1, self._r1i, w1),
+                                        (d, self._ul, self._ur, wu)):
+                np.matmul(lf[prow, :rest * width], rf[:rest * width, pcol], out=corr)
+                if scale != 1.0:
+                    corr *= scale
+                part += corr
+        hr += np.matmul(self._dl[r0:r1], self._dr[:, c0:c1], out=corr)
+        hi += np.matmul(self._dl[r0:r1], self._dri[:, c0:c1], out=corr)
         np.multiply(hr, hr, out=hr)
         np.multiply(hi, hi, out=hi)
         hr += hi
         np.sqrt(hr, out=hr)
-        d -= hr
-        d += self.rho[r0:r1, None]
-        d += self.rho[None, c0:c1]
-        out = np.maximum(d, 0.0)       # rounding can dip just below zero
+        if out is None:
+            out = np.empty((nr, nc), dtype=self.dtype)
+        np.subtract(d, hr, out=out)
+        out += self.rho[r0:r1, None]
+        out += self.rho[None, c0:c1]
+        if clamp:
+            np.maximum(out, 0.0, out=out)       # rounding can dip just below zero
         return out
 
     def clip_window_range(self, clip: int):
-        """(first, stop) window indices of one clip's valid windows."""
-        lo = int(self.offsets[clip])
-        return lo, max(lo, int(self.offsets[clip + 1]) - self.window + 1)
-
+        """(first, stop) lattice indices of one clip's windows (all valid)."""
+        lo = int(self.offsets[clip]) // self.stride
+        count = max(0, -(-(int(self.lengths[clip]) - self.window + 1) // self.stride))
+        return lo, lo + count
 
 def windowed_distance(PA, PB, weights, window: int, *, up: int = 2, frame_weights=None,
-                      dtype=np.float32, block: int = 1024):
+                      dtype=np.float32, block: int = 1024, stride: int = 1):
     """Dense windowed distance grid between two clips, (FA-k+1, FB-k+1),
-    computed with GEMMs in blocks of ``block`` rows."""
-    eng = WindowedDistance([PA, PB], weights, window, up=up, frame_weights=frame_weights, dtype=dtype)
+    computed with GEMMs in blocks of ``block`` rows; with ``stride`` q only
+    the windows starting at rows 0, q, 2q, ... (the ``[::q, ::q]`` part)."""
+    eng = WindowedDistance([PA, PB], weights, window, up=up, frame_weights=frame_weights, dtype=dtype,
+                           stride=stride)
     ra, rb = eng.clip_window_range(0), eng.clip_window_range(1)
     out = np.empty((ra[1] - ra[0], rb[1] - rb[0]), dtype=eng.dtype)
     for r in range(ra[0], ra[1], block):

@@ -229,3 +229,16 @@ def test_explicit_threshold_is_kept(fight_db):
     g = build_motion_graph(fight_db, threshold=0.005)
     check_structure(g, fight_db)
     assert g.threshold == 0.005 and g.stats["threshold_rule"] == "given"
+
+
+@pytest.mark.parametrize("radius", [1, 2, 3, 5, 7])
+def test_window_minimum_matches_scipy(radius):
+    from scipy import ndimage
+
+    from keypose_addon.core.graph import _window_min
+
+    x = np.random.default_rng(radius).random((41, 67)).astype(np.float32)
+    x[7] = np.inf
+    x[:, 30:33] = np.inf
+    ref = ndimage.minimum_filter(x, size=2 * radius + 1, mode="constant", cval=np.inf)
+    assert np.array_equal(_window_min(x, radius), ref)

@@ -71,20 +71,39 @@ def test_float32_matches_float64_relative_to_window_energy():
     assert np.allclose(d64, windowed_distance_reference(A, B, w, 10), rtol=1e-9)
 
 
-def test_windows_crossing_clips_are_invalid():
+@pytest.mark.parametrize("stride,separation", [(1, 0), (1, 1), (2, 1), (3, 2)])
+def test_windows_crossing_clips_are_invalid(stride, separation):
     rng = np.random.default_rng(5)
     clips = [random_clip(rng, 12), random_clip(rng, 3), random_clip(rng, 9)]
-    eng = WindowedDistance(clips, np.ones(5), 4)
-    assert eng.n_windows == 24 - 4 + 1
-    expect = np.zeros(21, dtype=bool)
-    expect[0:9] = True        # clip 0: starts 0..8
-    expect[15:21] = True      # clip 2: starts 15..20 (clip 1 is shorter than the window)
+    eng = WindowedDistance(clips, np.ones(5), 4, stride=stride, separation=separation)
+    ranges = [eng.clip_window_range(c) for c in range(3)]
+    assert [b - a for a, b in ranges] == [len(range(0, 9, stride)), 0, len(range(0, 6, stride))]
+    expect = np.zeros(eng.n_windows, dtype=bool)
+    for c, (a, b) in enumerate(ranges):
+        expect[a:b] = True
+        assert np.all(eng.clip_of_window[a:b] == c)
+        assert np.array_equal(eng.frame_of_window[a:b], np.arange(0, 12, stride)[:b - a])
     assert np.array_equal(eng.valid, expect)
-    d = eng.tile(0, 21, 0, 21)
+    d = eng.tile(0, eng.n_windows, 0, eng.n_windows)
     assert np.all(np.isinf(d[~expect])) and np.all(np.isinf(d[:, ~expect]))
     assert np.all(np.isfinite(d[np.ix_(expect, expect)]))
-    ref = windowed_distance_reference(clips[0], clips[2], np.ones(5), 4)
-    assert np.allclose(d[0:9, 15:21], ref, rtol=2e-5, atol=1e-6)
+    ref = windowed_distance_reference(clips[0], clips[2], np.ones(5), 4)[::stride, ::stride]
+    (a0, a1), (b0, b1) = ranges[0], ranges[2]
+    assert np.allclose(d[a0:a1, b0:b1], ref, rtol=2e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("k,stride", [(6, 3), (6, 2), (7, 3), (10, 4), (5, 5), (4, 3)])
+def test_lattice_equals_the_full_grid_subsampled(k, stride):
+    """The grouped GEMMs (q frames stacked per inner row) give exactly the
+    full grid at the lattice points, also when q does not divide k."""
+    rng = np.random.default_rng(k * 10 + stride)
+    A = random_clip(rng, 41, drift=(0.03, 0.0))
+    B = random_clip(rng, 33, drift=(0.0, 0.02)) + [3.0, 1.0, 0.0]
+    w = rng.uniform(0.5, 2.0, 5)
+    full = windowed_distance(A, B, w, k, dtype=np.float64)
+    lattice = windowed_distance(A, B, w, k, dtype=np.float64, stride=stride)
+    assert np.allclose(lattice, full[::stride, ::stride], rtol=1e-10, atol=1e-12)
+    assert np.allclose(lattice, windowed_distance_reference(A, B, w, k)[::stride, ::stride], rtol=1e-9)
 
 
 def test_alignment_recovers_a_moved_copy():

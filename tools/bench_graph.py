@@ -1,0 +1,184 @@
+"""Benchmark of the windowed distance + motion graph (core/windowed.py, core/graph.py).
+
+``run(report)`` fills ``report["graph"]`` (seconds are medians of 3) on the
+12-minute locomotion set (145 clips, 21,791 frames):
+
+* ``build_s``: ``build_motion_graph(db)`` end to end (distance grid, minima,
+  automatic threshold, pruning, alignments), with ``distance_s`` and
+  ``graph_s`` (everything after the grid) from ``graph.stats``;
+* ``gemm_s``: the bare matrix products of the same shapes, issued in the
+  same blocks on the same threads, and ``ratio = build_s / gemm_s``;
+* ``cpu_s``: process CPU time of one build (the machine may be shared:
+  wall time then says little, CPU time still does);
+* ``peak_rss_mb`` (ru_maxrss, whole process, includes loading the BVH files)
+  and ``rss_before_mb`` (after loading, before building);
+* ``scaling``: build time on the first 1, 2, 4, 8, 12 minutes of clips and
+  the fitted exponent of time ~ frames^p (the grid is quadratic).
+
+Goals (asserted by the later ``tools/bench.py``): build <= 15 s,
+ratio <= 1.5, peak RSS < 1.5 GB.  Run alone: ``python3 tools/bench_graph.py``
+(reads ../shared/mocap, or $KEYPOSE_MOCAP; skips with a message when absent).
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import resource
+import statistics
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from keypose_addon.core import graph as graph_module  # noqa: E402
+from keypose_addon.core.bvh import load_motion_set  # noqa: E402
+from keypose_addon.core.database import MotionDatabase  # noqa: E402
+from keypose_addon.core.windowed import WindowedDistance, Workspace  # noqa: E402
+
+MOCAP = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "mocap"))
+GOALS = {"build_s": 15.0, "ratio": 1.5, "peak_rss_mb": 1536.0}
+MINUTES = (1, 2, 4, 8, 12)
+
+
+def _rss_mb() -> float:
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _median(fn, reps=3):
+    times, result = [], None
+    for _ in range(reps):
+        t = time.perf_counter()
+        result = fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), result
+
+
+def _subset(db, frames):
+    """The first clips of ``db`` holding at least ``frames`` frames."""
+    lengths = np.cumsum([c.n_frames for c in db.clips])
+    n = int(np.searchsorted(lengths, frames) + 1)
+    return MotionDatabase(db.skeleton, db.clips[:n], (), up_axis=db.up_axis, root=db.root,
+                          joint_weights=db.joint_weights)
+
+
+def bare_gemms(db, window=6, block=512, col_tile=4096, workers=None):
+    """The matrix products ``build_motion_graph`` issues (same factors, same
+    tile shapes, same upper-triangle blocks, same threads and BLAS setting),
+    and nothing else."""
+    from concurrent.futures import ThreadPoolExecutor
+    import threading
+
+    eng = WindowedDistance([db.positions(c) for c in range(len(db.clips))],
+                           graph_module.distance_weights(db), window, up=db.up)
+    k, n = eng.window, eng.n_windows
+    radius = max(1, min(window // 2, window - 1))
+    workers = max(1, min(os.cpu_count() or 1, 8) if workers is None else workers)
+    local = threading.local()
+
+    def job(r0):
+        if not hasattr(local, "work"):
+            local.work = Workspace()
+        work = local.work
+        r1 = min(n, r0 + block)
+        lo, hi = max(0, r0 - radius), min(n, r1 + radius)
+        for c0 in range(lo, n, col_tile):
+            c1 = min(n, c0 + col_tile)
+            nr, nc = hi - lo, c1 - c0
+            ext = nc + k - 1
+            rows, cols = slice(lo, hi + k - 1), slice(c0, c1 + k - 1)
+            buf = work.get("buf", (nr + k - 1, 3 * ext), eng.dtype)
+            np.matmul(eng._l1[rows], eng._r1[:, cols], out=buf[:, :ext])
+            np.matmul(eng._l1[rows], eng._r1i[:, cols], out=buf[:, ext:2 * ext])
+            np.matmul(eng._ul[rows], eng._ur[:, cols], out=buf[:, 2 * ext:])
+            corr = work.get("corr", (nr, nc), eng.dtype)
+            np.matmul(eng._dl[lo:hi], eng._dr[:, c0:c1], out=corr)
+            np.matmul(eng._dl[lo:hi], eng._dri[:, c0:c1], out=corr)
+        return 0
+
+    with graph_module._blas_single_thread() if workers > 1 else graph_module._nullcontext():
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            list(pool.map(job, range(0, n, block)))
+
+
+def run(report: dict) -> dict:
+    out = report.setdefault("graph", {})
+    folder = MOCAP / "bandai_locomotion"
+    if not folder.is_dir():
+        out["skipped"] = f"real mocap not found at {folder}"
+        return report
+    db = load_motion_set(folder, None)
+    for c in range(len(db.clips)):
+        db.positions(c)
+    out["frames"] = db.n_frames
+    out["clips"] = len(db.clips)
+    out["rss_before_mb"] = round(_rss_mb(), 1)
+    c0 = time.process_time()
+    graph = graph_module.build_motion_graph(db)
+    out["cpu_s"] = round(time.process_time() - c0, 3)
+    build_s, graph = _median(lambda: graph_module.build_motion_graph(db), reps=2)
+    times = [build_s]
+    t = time.perf_counter()
+    graph = graph_module.build_motion_graph(db)
+    times.append(time.perf_counter() - t)
+    out["build_s"] = round(statistics.median(times + [build_s]), 3)
+    out["distance_s"] = round(graph.stats["seconds_distance"], 3)
+    out["graph_s"] = round(graph.stats["seconds_graph"] + graph.stats["seconds_prepare"], 3)
+    gemm_s, _ = _median(lambda: bare_gemms(db, window=graph.window))
+    out["gemm_s"] = round(gemm_s, 3)
+    out["ratio"] = round(out["build_s"] / gemm_s, 2)
+    out["distance_ratio"] = round(out["distance_s"] / gemm_s, 2)
+    out["peak_rss_mb"] = round(_peak_mb(), 1)
+    out["graph"] = {key: graph.stats[key] for key in ("nodes", "edges", "transitions", "threshold",
+                                                       "frames_kept", "local_minima", "candidates", "capped")}
+    out["load_average"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    rows = []
+    for minutes in MINUTES:
+        sub = db if minutes * 60 * 30 >= db.n_frames else _subset(db, minutes * 60 * 30)
+        reps = 3 if sub.n_frames < db.n_frames else 1
+        secs, _ = (_median(lambda: graph_module.build_motion_graph(sub), reps=reps)
+                   if sub is not db else (out["build_s"], None))
+        rows.append({"minutes": minutes, "frames": sub.n_frames, "seconds": round(secs, 3)})
+    frames = np.array([r["frames"] for r in rows], dtype=float)
+    secs = np.array([r["seconds"] for r in rows], dtype=float)
+    big = frames >= 4 * 60 * 30           # fit where the quadratic grid dominates fixed costs
+    out["scaling"] = rows
+    out["growth_exponent"] = round(float(np.polyfit(np.log(frames[big]), np.log(secs[big]), 1)[0]), 2)
+    out["goals"] = GOALS
+    return report
+
+
+def main():
+    report = run({})
+    g = report["graph"]
+    if "skipped" in g:
+        print("skipped:", g["skipped"])
+        return
+    print(f"frames {g['frames']} ({g['clips']} clips): build {g['build_s']:.2f} s "
+          f"(distance {g['distance_s']:.2f} s, rest {g['graph_s']:.2f} s), bare GEMMs {g['gemm_s']:.2f} s, "
+          f"ratio {g['ratio']:.2f} (distance only {g['distance_ratio']:.2f}), one build {g['cpu_s']:.1f} s CPU, "
+          f"peak RSS {g['peak_rss_mb']:.0f} MB (after loading {g['rss_before_mb']:.0f} MB), "
+          f"load average {g['load_average']}")
+    for r in g["scaling"]:
+        print(f"  {r['minutes']:>2} min  {r['frames']:>6} frames  {r['seconds']:.3f} s")
+    print(f"  growth exponent (>= 4 min) {g['growth_exponent']}")
+    print(json.dumps(report, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
