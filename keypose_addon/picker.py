@@ -164,7 +164,10 @@ def _map_texture():
         h, w = rgba.shape[:2]
         flat = (np.ascontiguousarray(rgba[::-1], dtype=np.float32) / 255.0).reshape(-1)
         buf = gpu.types.Buffer('FLOAT', len(flat), flat)
-        _OVERLAY["texture"] = gpu.types.GPUTexture((w, h), format='RGBA8', data=buf)
+        # the picture is sRGB (as in the panel); an sRGB texture is decoded
+        # to linear when sampled and encoded again on display, so the
+        # overlay shows the same colours instead of a washed-out map
+        _OVERLAY["texture"] = gpu.types.GPUTexture((w, h), format='SRGB8_A8', data=buf)
         _OVERLAY["texture_version"] = version
     return _OVERLAY["texture"]
 

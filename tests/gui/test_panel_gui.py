@@ -209,7 +209,7 @@ def widen_sidebar(width=440):
         yield from redraw(1)
 
 
-def frame_character(arm, distance=1.0, select=True):
+def frame_character(arm, distance=1.0, select=True, target_x=None):
     """A three-quarter front view on the character, ``distance`` x the
     framed distance (room for the ghosts beside it)."""
     import math
@@ -225,14 +225,19 @@ def frame_character(arm, distance=1.0, select=True):
         bpy.ops.view3d.view_selected()
     rv3d = area.spaces.active.region_3d
     rv3d.view_distance *= distance
-    # the sidebar overlaps the viewport's right part: move the character
-    # into the middle of what stays visible
+    # the sidebar overlaps the viewport's right part: move the character to
+    # ``target_x`` (default: the middle of what stays visible)
+    from bpy_extras.view3d_utils import region_2d_to_location_3d
     from mathutils import Vector
-    visible = max(1, main.width - ui.width)
-    shift_px = (main.width / 2) - visible / 2
-    width_m = 2.0 * rv3d.view_distance * 36.0 / max(area.spaces.active.lens, 1.0) * 0.5
+    if target_x is None:
+        target_x = (main.width - ui.width) / 2
+    cx, cy = main.width / 2, main.height / 2
+    depth = rv3d.view_location
+    a = region_2d_to_location_3d(main, rv3d, (cx, cy), depth)
+    b = region_2d_to_location_3d(main, rv3d, (cx + 100, cy), depth)
+    metres_per_px = (b - a).length / 100.0
     right = rv3d.view_rotation @ Vector((1.0, 0.0, 0.0))
-    rv3d.view_location = rv3d.view_location + right * (shift_px / main.width) * width_m
+    rv3d.view_location = rv3d.view_location + right * (cx - target_x) * metres_per_px
     if not select:
         for ob in scene.objects:
             ob.select_set(False)
@@ -309,6 +314,10 @@ def scenario():
     frame0 = scene.frame_current
 
     # picker ------------------------------------------------------------------
+    # character between the map overlay (bottom-left) and the sidebar
+    left, right_inset = picker._insets(area)
+    ox, oy, ow, oh = picker.overlay_rect(main.width, main.height, left, right_inset)
+    frame_character(arm, distance=1.5, target_x=(ox + ow + ui.x - main.x) / 2)
     with override():
         res = bpy.ops.keypose.pick_pose('INVOKE_DEFAULT')
     check("pick_pose modal started", res == {'RUNNING_MODAL'}, str(res))
@@ -378,6 +387,8 @@ def scenario():
     win, area, main, ui = view3d()
     cx, cy = to_screen(win, ui.x + ui.width // 2, ui.y + ui.height // 2)
     yield from request("scroll", cx, cy, x2=SCROLL_GENERATE)
+    px, py = to_screen(win, main.x + 40, main.y + 40)
+    yield from request("move", px, py)
     yield from redraw(2)
     screenshot("generated")
     RESULT["crops"]["generated"] = rect_on_screen(win, ui.x, ui.y, ui.width, ui.height)
@@ -395,6 +406,9 @@ def scenario():
     selection.show_posture(scene, view, kp.clip, kp.frame)
     frame_character(arm, distance=2.6, select=False)
     yield from request("scroll", cx, cy, x2=SCROLL_DETAIL - SCROLL_GENERATE)
+    # park the pointer on empty floor: no tooltip, no hover highlight
+    px, py = to_screen(win, main.x + 40, main.y + 40)
+    yield from request("move", px, py)
     yield from redraw(4)
     check("ghost geometry", picker._ghost_setup(scene) is not None)
     screenshot("detail")
