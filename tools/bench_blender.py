@@ -16,6 +16,7 @@ import argparse
 import json
 import os
 import pathlib
+import statistics
 import sys
 import time
 
@@ -77,7 +78,7 @@ def bench_write(report: dict, *, frames: int = 1800, insert_frames: int | None =
         action, _slot = scene_write.write_action(obj, rot, trans, BONES, name="bulk", start_frame=1)
         runs.append(time.perf_counter() - t)
         bpy.data.actions.remove(action)
-    bulk = min(runs)
+    bulk = statistics.median(runs)   # median of 3, like every other figure
 
     n_ins = frames if insert_frames is None else min(int(insert_frames), frames)
     obj.animation_data_create()
