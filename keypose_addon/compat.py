@@ -36,6 +36,8 @@ VERSION = tuple(bpy.app.version)
 SLOTTED_ACTIONS = VERSION >= (4, 4, 0)
 LEGACY_ACTION_FCURVES = hasattr(bpy.types.Action, "fcurves")
 GPU_PREFIXED_SHADERS = VERSION < (4, 0, 0)
+# checked on the RNA type: reading it on a 3.4 action whose id_root is unset warns
+HAS_ACTION_ID_ROOT = "id_root" in bpy.types.Action.bl_rna.properties
 
 
 # ---------------------------------------------------------------------------
@@ -147,7 +149,8 @@ class FCurveWriter:
 def new_action_for(obj, name):
     """A new empty action prepared to animate ``obj``: ``(action, writer)``."""
     action = bpy.data.actions.new(name)
-    action.id_root = 'OBJECT'
+    if HAS_ACTION_ID_ROOT:   # gone in 5.0 (slots carry the ID type)
+        action.id_root = 'OBJECT'
     return action, FCurveWriter(action, obj)
 
 

@@ -277,7 +277,7 @@ class KEYPOSE_OT_mark_key_pose(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class _FileItem(bpy.types.PropertyGroup):
+class KEYPOSE_PG_bvh_file(bpy.types.PropertyGroup):
     name: StringProperty()
 
 
@@ -289,7 +289,7 @@ class KEYPOSE_OT_import_bvh(bpy.types.Operator):
 
     filepath: StringProperty(subtype='FILE_PATH', options={'SKIP_SAVE'})
     directory: StringProperty(subtype='DIR_PATH', options={'SKIP_SAVE'})
-    files: CollectionProperty(type=_FileItem, options={'SKIP_SAVE'})
+    files: CollectionProperty(type=KEYPOSE_PG_bvh_file, options={'SKIP_SAVE'})
     filter_glob: StringProperty(default="*.bvh;*.json", options={'HIDDEN'})
     scale_mode: EnumProperty(name="Scale", default='AUTO', items=(
         ('AUTO', "Automatic", "Centimetre data is scaled by 0.01"),
@@ -338,7 +338,7 @@ class KEYPOSE_OT_import_bvh(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (_FileItem, KEYPOSE_OT_sync_actions, KEYPOSE_OT_build_graph, KEYPOSE_OT_generate,
+classes = (KEYPOSE_PG_bvh_file, KEYPOSE_OT_sync_actions, KEYPOSE_OT_build_graph, KEYPOSE_OT_generate,
            KEYPOSE_OT_mark_key_pose, KEYPOSE_OT_import_bvh)
 _register, _unregister = bpy.utils.register_classes_factory(classes)
 
