@@ -77,18 +77,20 @@ def _subset(db, frames):
                           joint_weights=db.joint_weights)
 
 
-def bare_gemms(db, window=6, block=512, col_tile=4096, workers=None):
+def bare_gemms(db, window=6, block=512, col_tile=2048, workers=None, stride=None):
     """The matrix products ``build_motion_graph`` issues (same factors, same
     tile shapes, same upper-triangle blocks, same threads and BLAS setting),
     and nothing else."""
     from concurrent.futures import ThreadPoolExecutor
     import threading
 
+    stride = max(1, window // 2) if stride is None else stride
+    radius = max(1, int(round(max(1, min(window // 2, window - 1)) / stride)))
     eng = WindowedDistance([db.positions(c) for c in range(len(db.clips))],
-                           graph_module.distance_weights(db), window, up=db.up)
-    k, n = eng.window, eng.n_windows
-    radius = max(1, min(window // 2, window - 1))
-    workers = max(1, min(os.cpu_count() or 1, 8) if workers is None else workers)
+                           graph_module.distance_weights(db), window, up=db.up, stride=stride,
+                           separation=radius)
+    m, rest, n = eng._groups, eng._rest, eng.n_windows
+    workers = max(1, min(os.cpu_count() or 1, 4) if workers is None else workers)
     local = threading.local()
 
     def job(r0):
@@ -97,18 +99,25 @@ def bare_gemms(db, window=6, block=512, col_tile=4096, workers=None):
         work = local.work
         r1 = min(n, r0 + block)
         lo, hi = max(0, r0 - radius), min(n, r1 + radius)
-        for c0 in range(lo, n, col_tile):
+        for c0 in range(r0, n, col_tile):         # the upper-triangle tiles with their halo
             c1 = min(n, c0 + col_tile)
-            nr, nc = hi - lo, c1 - c0
-            ext = nc + k - 1
-            rows, cols = slice(lo, hi + k - 1), slice(c0, c1 + k - 1)
-            buf = work.get("buf", (nr + k - 1, 3 * ext), eng.dtype)
+            a0, a1 = max(lo, c0 - radius), min(n, c1 + radius)
+            nr, nc = hi - lo, a1 - a0
+            ext = nc + m - 1
+            rows, cols = slice(lo, hi + m - 1), slice(a0, a1 + m - 1)
+            buf = work.get("buf", (nr + m - 1, 3 * ext), eng.dtype)
             np.matmul(eng._l1[rows], eng._r1[:, cols], out=buf[:, :ext])
             np.matmul(eng._l1[rows], eng._r1i[:, cols], out=buf[:, ext:2 * ext])
             np.matmul(eng._ul[rows], eng._ur[:, cols], out=buf[:, 2 * ext:])
             corr = work.get("corr", (nr, nc), eng.dtype)
-            np.matmul(eng._dl[lo:hi], eng._dr[:, c0:c1], out=corr)
-            np.matmul(eng._dl[lo:hi], eng._dri[:, c0:c1], out=corr)
+            if rest:
+                w1, _, wu = eng._width
+                prow, pcol = slice(lo + m, hi + m), slice(a0 + m, a1 + m)
+                np.matmul(eng._l1[prow, :rest * w1], eng._r1[:rest * w1, pcol], out=corr)
+                np.matmul(eng._l1[prow, :rest * w1], eng._r1i[:rest * w1, pcol], out=corr)
+                np.matmul(eng._ul[prow, :rest * wu], eng._ur[:rest * wu, pcol], out=corr)
+            np.matmul(eng._dl[lo:hi], eng._dr[:, a0:a1], out=corr)
+            np.matmul(eng._dl[lo:hi], eng._dri[:, a0:a1], out=corr)
         return 0
 
     with graph_module._blas_single_thread() if workers > 1 else graph_module._nullcontext():
@@ -128,31 +137,31 @@ def run(report: dict) -> dict:
     out["frames"] = db.n_frames
     out["clips"] = len(db.clips)
     out["rss_before_mb"] = round(_rss_mb(), 1)
-    c0 = time.process_time()
-    graph = graph_module.build_motion_graph(db)
-    out["cpu_s"] = round(time.process_time() - c0, 3)
-    build_s, graph = _median(lambda: graph_module.build_motion_graph(db), reps=2)
-    times = [build_s]
-    t = time.perf_counter()
-    graph = graph_module.build_motion_graph(db)
-    times.append(time.perf_counter() - t)
-    out["build_s"] = round(statistics.median(times + [build_s]), 3)
+    cpu, wall = [], []
+    for _ in range(3):
+        c0, t0 = time.process_time(), time.perf_counter()
+        graph = graph_module.build_motion_graph(db)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    out["build_s"] = round(statistics.median(wall), 3)
+    out["cpu_s"] = round(statistics.median(cpu), 3)
     out["distance_s"] = round(graph.stats["seconds_distance"], 3)
     out["graph_s"] = round(graph.stats["seconds_graph"] + graph.stats["seconds_prepare"], 3)
-    gemm_s, _ = _median(lambda: bare_gemms(db, window=graph.window))
+    gemm_s, _ = _median(lambda: bare_gemms(db, window=graph.window, stride=graph.stats["stride"]))
     out["gemm_s"] = round(gemm_s, 3)
     out["ratio"] = round(out["build_s"] / gemm_s, 2)
     out["distance_ratio"] = round(out["distance_s"] / gemm_s, 2)
     out["peak_rss_mb"] = round(_peak_mb(), 1)
-    out["graph"] = {key: graph.stats[key] for key in ("nodes", "edges", "transitions", "threshold",
+    out["graph"] = {key: graph.stats[key] for key in ("nodes", "edges", "transitions", "threshold", "stride",
                                                        "frames_kept", "local_minima", "candidates", "capped")}
     out["load_average"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     rows = []
     for minutes in MINUTES:
-        sub = db if minutes * 60 * 30 >= db.n_frames else _subset(db, minutes * 60 * 30)
-        reps = 3 if sub.n_frames < db.n_frames else 1
-        secs, _ = (_median(lambda: graph_module.build_motion_graph(sub), reps=reps)
-                   if sub is not db else (out["build_s"], None))
+        sub = _subset(db, minutes * 60 * 30)
+        if sub.n_frames >= 0.99 * db.n_frames:      # "12 minutes" is the whole set: measured above
+            rows.append({"minutes": minutes, "frames": db.n_frames, "seconds": out["build_s"]})
+            continue
+        secs, _ = _median(lambda: graph_module.build_motion_graph(sub), reps=3)
         rows.append({"minutes": minutes, "frames": sub.n_frames, "seconds": round(secs, 3)})
     frames = np.array([r["frames"] for r in rows], dtype=float)
     secs = np.array([r["seconds"] for r in rows], dtype=float)

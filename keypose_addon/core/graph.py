@@ -4,6 +4,27 @@ Nodes sit between frames: node ``(c, f)`` is "just before row f of clip c".
 A clip edge plays rows ``start .. end-1`` of one clip; a transition edge
 ``A_i -> B_j`` blends rows ``A[i .. i+k-1]`` with ``B[j-k+1 .. j]`` over ``k``
 frames, leaves node ``(A, i)`` and arrives at node ``(B, j+1)``.
+
+``build_motion_graph`` (see its docstring for every option):
+
+1. windowed distance of every pair of windows (``windowed.WindowedDistance``:
+   all clips as one frame sequence, blockwise GEMMs in float32, on a lattice
+   of every ``stride``-th window, the upper triangle only since the grid is
+   symmetric, one block per core);
+2. local minima of the grid in a 3x3-lattice neighbourhood, blockwise, not
+   crossing clip pairs; self matches closer than ``gap`` frames dropped;
+3. caps that keep the graph linear in the data (``_cap``);
+4. the threshold: given, or automatic (``auto_threshold``: the smallest one
+   whose pruned graph holds the key poses and joins the key-pose types
+   without passing third types);
+5. nodes, clip edges, transition edges, pruning to the largest strongly
+   connected component, key pose -> (clip edge, offset), exact float64
+   distance and alignment of every kept transition.
+
+Threshold units: **m^2 per weighted point** -- the windowed distance (a sum
+over the k x J weighted points of the window cloud) divided by the total
+weight ``k * sum(joint weights)``; sqrt of it is an RMS distance in metres
+(0.02 is about 14 cm).
 """
 from __future__ import annotations
 
@@ -234,7 +255,7 @@ def _scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, wor
     starts = list(range(0, n, block))
     # row blocks near the top have more columns (upper triangle): cut
     # smaller blocks there so the threads stay balanced
-    workers = max(1, min(os.cpu_count() or 1, 8) if workers is None else int(workers))
+    workers = max(1, min(os.cpu_count() or 1, 4) if workers is None else int(workers))
     found = []
 
     local = threading.local()
@@ -472,7 +493,7 @@ def structurally_reachable(db, window: int) -> np.ndarray:
 
 
 def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_coverage=0.99,
-                   max_percentile=50.0, all_minima=None):
+                   max_percentile=50.0, ceiling=None):
     """The automatic threshold (m^2 per weighted point).
 
     Candidate values ``t`` are 64 quantiles of the distinct local-minimum
@@ -495,10 +516,8 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
     minima = np.asarray(minima, dtype=np.float64)
     if len(minima) == 0:
         return np.inf, {"threshold_rule": "auto: no local minima"}
-    # the ceiling comes from every local minimum of the grid (``all_minima``),
-    # not only from the capped candidates, which are the better ones
-    basis = np.unique(minima if all_minima is None else all_minima)   # exact repeats would pile up at 0
-    ceiling = float(np.percentile(basis, max_percentile))
+    if ceiling is None:      # exact repeats (looped takes) would pile up at 0: distinct values
+        ceiling = float(np.percentile(np.unique(minima), max_percentile))
     values = np.unique(minima)
     values = values[values <= ceiling]
     if len(values) == 0:
@@ -590,7 +609,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
                        stride: int | None = None,
                        coverage: float = 0.95, type_coverage: float = 0.99, max_percentile: float = 50.0,
                        frame_weights=None, dtype=np.float32, block: int = 512,
-                       col_tile: int = 4096, workers: int | None = None, _failed_threshold=None) -> MotionGraph:
+                       col_tile: int = 2048, workers: int | None = None, _failed_threshold=None) -> MotionGraph:
     """Build and prune the motion graph of ``db``.
 
     * ``window``: k, frames per transition window (and per blended transition).
@@ -650,11 +669,18 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     dmin = dmin / total
     smallest = smallest / total
     n_minima = len(dmin)
-    order = np.lexsort((gb, ga, dmin))                       # best first, deterministic
+    auto_ceiling = None
+    if threshold is None and _failed_threshold is None and len(dmin):
+        # the automatic threshold never exceeds this; drop what lies above before sorting
+        auto_ceiling = float(np.percentile(np.unique(dmin), max_percentile))
+        keep = dmin <= auto_ceiling
+        ga, gb, dmin = ga[keep], gb[keep], dmin[keep]
+    # best first; ties by (source, destination): deterministic whatever the thread timing
+    order = np.argsort(ga * engine.n_windows + gb, kind="stable")
+    order = order[np.argsort(dmin[order], kind="stable")]
     ga, gb, dmin = ga[order], gb[order], dmin[order]
     ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
     ti, ts = engine.frame_of_window[ga], engine.frame_of_window[gb]
-    all_minima = dmin
     uncapped = _cap(ca, ti, cb, segment=segment, max_per_segment=max_per_segment,
                     max_per_pair=max_per_pair)
     cands = (ca, ti, cb, ts)
@@ -665,7 +691,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     elif threshold is None:
         threshold, auto_info = auto_threshold(db, k, dmin, uncapped, cands, coverage=coverage,
                                               type_coverage=type_coverage, max_percentile=max_percentile,
-                                              all_minima=all_minima)
+                                              ceiling=auto_ceiling)
         rule = auto_info.pop("threshold_rule")
     threshold = float(threshold)
     below = dmin <= threshold
@@ -698,15 +724,17 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     ca, cb, ti, ts, dmin = ca[sel], cb[sel], ti[sel], ts[sel], dmin[sel]
 
     # Exact float64 alignment, only for the kept transitions.
+    # (one batched call over all clip pairs: windows indexed in the concatenated frames)
+    frames_all = np.concatenate(positions, axis=0)
+    starts = np.concatenate([[0], np.cumsum([len(p) for p in positions])])
     align = np.zeros((len(ti), 3))
     dist_exact = np.zeros(len(ti))
-    for pair in np.unique(ca * len(db.clips) + cb):
-        a, b = divmod(int(pair), len(db.clips))
-        m = (ca == a) & (cb == b)
-        dd, th, x0, z0 = window_alignment(positions[a], positions[b], ti[m], ts[m], weights, k,
-                                          up=db.up, frame_weights=frame_weights)
-        align[m] = np.stack([th, x0, z0], axis=1)
-        dist_exact[m] = dd / total
+    for lo in range(0, len(ti), 4096):       # bounded temporaries
+        sl = slice(lo, lo + 4096)
+        dd, th, x0, z0 = window_alignment(frames_all, frames_all, starts[ca[sl]] + ti[sl], starts[cb[sl]] + ts[sl],
+                                          weights, k, up=db.up, frame_weights=frame_weights)
+        align[sl] = np.stack([th, x0, z0], axis=1)
+        dist_exact[sl] = dd / total
 
     n_clip_edges, n_trans = len(clip_src), len(t_src)
     e_clip = np.concatenate([node_clip[clip_src], ca])
@@ -734,7 +762,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
         "key_poses": len(db.key_poses),
         "key_poses_reachable": int(np.sum(graph.key_pose_edge >= 0)),
         "threshold": threshold, "threshold_units": "m^2 per weighted point", "threshold_rule": rule,
-        "window": k, "radius": radius, "gap": gap,
+        "window": k, "radius": radius, "lattice_radius": lattice_radius, "gap": gap,
         "local_minima": n_minima, "candidates": n_candidates,
         "capped": n_capped, "stride": stride, "segment": segment, "max_per_segment": max_per_segment,
         "max_per_pair": max_per_pair, "smallest_minimum": smallest,

@@ -24,9 +24,12 @@ body ``z' = z - c`` (``sum_j w_j z'_j = 0``).  With the window centroid
     Spp = sum_t v_t (sum_j w_j |z'_{a_t,j}|^2 + Wj |dA_t|^2)
 
 (``Wj = sum_j w_j``; ``u`` is the height minus a per-joint constant, which
-cancels in ``uA - uB``.)  So per block: two GEMMs of per-frame factors, a
-window sum along diagonals (log2(k) shifted adds), one small GEMM of the
-window centroid paths (inner k) and a few elementwise operations.
+cancels in ``uA - uB``.)  So per block: three GEMMs of per-frame factors
+(real arithmetic: Re H, Im H, U), a window sum along diagonals (log2(k)
+shifted adds), two small GEMMs of the window centroid paths (inner 2k) and
+a few elementwise operations.  With ``stride`` q > 1 only every q-th window
+of each clip is compared and q consecutive frames are stacked into one GEMM
+row (``WindowedDistance``): the same sums, on 1/q^2 of the grid.
 
 Accuracy in float32: every factor is body-sized (joint offsets from the
 frame centroid, heights minus the mean height, centroid motion within a

@@ -170,7 +170,7 @@ def test_fight_graph_is_sane(fight_db, fight_graph):
     assert s["window"] == 6 and s["threshold_rule"].startswith("auto")
     # the quality target of the path search: >= 95% of the 114 key poses
     assert s["key_poses_reachable"] >= 0.95 * len(fight_db.key_poses)
-    assert 50 <= s["nodes"] <= 2000 and s["transitions"] >= 50
+    assert 50 <= s["nodes"] <= 1000 and s["transitions"] >= 50
     assert s["frames_kept"] >= 0.85 * s["frames"]
     # all 8 types are there, and at least 10 of the 11 takes
     assert {fight_db.key_poses[q].type for q in np.flatnonzero(g.key_pose_edge >= 0)} == set(fight_db.types)
@@ -242,3 +242,20 @@ def test_window_minimum_matches_scipy(radius):
     x[:, 30:33] = np.inf
     ref = ndimage.minimum_filter(x, size=2 * radius + 1, mode="constant", cval=np.inf)
     assert np.array_equal(_window_min(x, radius), ref)
+
+
+def test_threads_and_blocks_do_not_change_the_graph(fight_db, fight_graph):
+    g, _ = fight_graph
+    calls = []
+    other = build_motion_graph(fight_db, workers=1, block=64, col_tile=300, progress=calls.append)
+    for name in ("node_clip", "node_frame", "edge_src", "edge_dst", "edge_kind", "edge_start", "edge_end",
+                 "edge_to_clip", "edge_to_frame", "edge_align", "key_pose_edge"):
+        assert np.array_equal(getattr(g, name), getattr(other, name)), name
+    assert len(calls) > 5 and calls == sorted(calls) and calls[-1] == 1.0
+
+
+def test_full_resolution_graph_is_sane(fight_db):
+    g = build_motion_graph(fight_db, stride=1)
+    check_structure(g, fight_db)
+    assert g.stats["stride"] == 1
+    assert g.stats["key_poses_reachable"] >= 0.95 * len(fight_db.key_poses)
