@@ -77,18 +77,23 @@ def _subset(db, frames):
                           joint_weights=db.joint_weights)
 
 
-def bare_gemms(db, window=6, block=512, col_tile=2048, workers=None, stride=None):
+def gemm_engine(db, window=6, stride=None):
+    """The windowed-distance engine ``build_motion_graph`` uses (same factors)."""
+    stride = max(1, window // 2) if stride is None else stride
+    radius = max(1, int(round(max(1, min(window // 2, window - 1)) / stride)))
+    eng = WindowedDistance([db.positions(c) for c in range(len(db.clips))],
+                           graph_module.distance_weights(db), window, up=db.up, stride=stride,
+                           separation=radius)
+    return eng, radius
+
+
+def bare_gemms(eng, radius, block=512, col_tile=2048, workers=None):
     """The matrix products ``build_motion_graph`` issues (same factors, same
     tile shapes, same upper-triangle blocks, same threads and BLAS setting),
     and nothing else."""
     from concurrent.futures import ThreadPoolExecutor
     import threading
 
-    stride = max(1, window // 2) if stride is None else stride
-    radius = max(1, int(round(max(1, min(window // 2, window - 1)) / stride)))
-    eng = WindowedDistance([db.positions(c) for c in range(len(db.clips))],
-                           graph_module.distance_weights(db), window, up=db.up, stride=stride,
-                           separation=radius)
     m, rest, n = eng._groups, eng._rest, eng.n_windows
     workers = max(1, min(os.cpu_count() or 1, 4) if workers is None else workers)
     local = threading.local()
@@ -147,7 +152,9 @@ def run(report: dict) -> dict:
     out["cpu_s"] = round(statistics.median(cpu), 3)
     out["distance_s"] = round(graph.stats["seconds_distance"], 3)
     out["graph_s"] = round(graph.stats["seconds_graph"] + graph.stats["seconds_prepare"], 3)
-    gemm_s, _ = _median(lambda: bare_gemms(db, window=graph.window, stride=graph.stats["stride"]))
+    eng, radius = gemm_engine(db, window=graph.window, stride=graph.stats["stride"])
+    gemm_s, _ = _median(lambda: bare_gemms(eng, radius))
+    del eng
     out["gemm_s"] = round(gemm_s, 3)
     out["ratio"] = round(out["build_s"] / gemm_s, 2)
     out["distance_ratio"] = round(out["distance_s"] / gemm_s, 2)

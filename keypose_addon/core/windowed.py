@@ -142,24 +142,38 @@ def diagonal_window_sum(X, window: int, frame_weights=None, *, out=None, work=No
             out += tmp
         return out
     work = work or Workspace()
-    first = True
-    part, span, pos, rest, flip = X, 1, 0, k, 0
+    if k == 1:
+        np.copyto(out, X)
+        return out
+    # doubling: part[r, c] = sum over ``span`` consecutive diagonal entries;
+    # the set bits of k pick the pieces.  The first piece is not copied: it
+    # is added to the second straight into ``out`` (for a power of two, the
+    # last doubling step writes into ``out``).
+    pending = None
+    part, span, pos, rest = X, 1, 0, k
     while True:
         if rest & 1:
             piece = part[pos:pos + n, pos:pos + m]
-            if first:
-                np.copyto(out, piece)
-                first = False
+            if pending is None:
+                pending = piece
+            elif pending is not out:
+                np.add(pending, piece, out=out)
+                pending = out
             else:
                 out += piece
             pos += span
         rest >>= 1
         if not rest:
             break
+        if rest == 1 and pending is None:        # k is a power of two: last step into out
+            np.add(part[:n, :m], part[span:span + n, span:span + m], out=out)
+            return out
         rows, cols = part.shape[0] - span, part.shape[1] - span
-        nxt = work.get(f"dws_{flip}", (rows, cols), X.dtype)
+        nxt = work.get(f"dws_{span}", (rows, cols), X.dtype)    # one buffer per level: pending may view one
         np.add(part[:-span, :-span], part[span:, span:], out=nxt)
-        part, flip, span = nxt, 1 - flip, span * 2
+        part, span = nxt, span * 2
+    if pending is not out:
+        np.copyto(out, pending)
     return out
 
 
