@@ -236,7 +236,8 @@ def _blas_single_thread():
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def _scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, workers=None):
+def _scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, workers=None,
+                 max_minima: int = 4_000_000):
     """Local minima of the whole windowed distance grid, blockwise over rows.
 
     Returns ``(ga, gb, d, smallest)``: window indices (rows = A side, columns =
@@ -245,16 +246,17 @@ def _scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, wor
     ceiling (for the error message).  Invalid windows are ``inf``, and the
     ``k - 1`` invalid windows between two clips keep the neighbourhood
     (radius <= k - 1) of one clip pair from reaching into another.  Blocks
-    run on ``workers`` threads (default: all cores); results are gathered
-    in block order, so the output does not depend on the scheduling."""
+    run on ``workers`` threads (default: all cores, at most 4); results are
+    gathered in block order, so the output does not depend on the
+    scheduling.  Memory bound: when more than ``max_minima`` minima (upper
+    triangle) pile up, only the ``max_minima`` smallest are kept (ties
+    included); ``stats['minima_dropped']`` says how many went."""
     import os
     import threading
     from concurrent.futures import ThreadPoolExecutor
 
     n = engine.n_windows
     starts = list(range(0, n, block))
-    # row blocks near the top have more columns (upper triangle): cut
-    # smaller blocks there so the threads stay balanced
     workers = max(1, min(os.cpu_count() or 1, 4) if workers is None else int(workers))
     found = []
 
@@ -268,20 +270,43 @@ def _scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, wor
 
     with _blas_single_thread() if workers > 1 else _nullcontext():
         with ThreadPoolExecutor(max_workers=workers) as pool:
+            held, dropped = 0, 0
             for done, result in enumerate(pool.map(job, starts), 1):
                 found.append(result)
+                held += len(result[2])
+                if held > 2 * max_minima:
+                    found, cut = _keep_smallest(found, max_minima)
+                    held -= cut
+                    dropped += cut
                 if progress is not None:
                     progress(0.9 * done / len(starts))
     if not found:
         z = np.zeros(0, np.int64)
-        return z, z.copy(), np.zeros(0), np.inf
+        return z, z.copy(), np.zeros(0), np.inf, 0
+    if held > max_minima:
+        found, cut = _keep_smallest(found, max_minima)
+        dropped += cut
     ga = np.concatenate([f[0] for f in found])
     gb = np.concatenate([f[1] for f in found])
     d = np.concatenate([f[2] for f in found])
     smallest = min(f[3] for f in found)
     mirror = gb != ga
     return (np.concatenate([ga, gb[mirror]]), np.concatenate([gb, ga[mirror]]),
-            np.concatenate([d, d[mirror]]), smallest)
+            np.concatenate([d, d[mirror]]), smallest, 2 * dropped)
+
+
+def _keep_smallest(found, count):
+    """The block results with only the ``count`` smallest distances (and
+    their ties) left; returns (results, number dropped)."""
+    d = np.concatenate([f[2] for f in found])
+    if len(d) <= count:
+        return found, 0
+    limit = np.partition(d, count - 1)[count - 1]
+    out = []
+    for ga, gb, dd, smallest in found:
+        keep = dd <= limit
+        out.append((ga[keep], gb[keep], dd[keep], smallest))
+    return out, int(len(d) - sum(len(f[2]) for f in out))
 
 
 def _nullcontext():
@@ -663,8 +688,9 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     t_prep = time.perf_counter()
     # the scan compares raw sums: a little slack, the exact test is on the normalised values
     ceiling = np.inf if threshold is None else float(threshold) * total * (1 + 1e-5)
-    ga, gb, dmin, smallest = _scan_minima(engine, radius=lattice_radius, gap=gap, ceiling=ceiling, block=block,
-                                          col_tile=col_tile, progress=progress, workers=workers)
+    ga, gb, dmin, smallest, n_dropped = _scan_minima(engine, radius=lattice_radius, gap=gap, ceiling=ceiling,
+                                                     block=block, col_tile=col_tile, progress=progress,
+                                                     workers=workers)
     t_scan = time.perf_counter()
     dmin = dmin / total
     smallest = smallest / total
@@ -763,7 +789,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
         "key_poses_reachable": int(np.sum(graph.key_pose_edge >= 0)),
         "threshold": threshold, "threshold_units": "m^2 per weighted point", "threshold_rule": rule,
         "window": k, "radius": radius, "lattice_radius": lattice_radius, "gap": gap,
-        "local_minima": n_minima, "candidates": n_candidates,
+        "local_minima": n_minima, "minima_dropped": n_dropped, "candidates": n_candidates,
         "capped": n_capped, "stride": stride, "segment": segment, "max_per_segment": max_per_segment,
         "max_per_pair": max_per_pair, "smallest_minimum": smallest,
         "transitions_before_pruning": int(use.sum()), **auto_info,

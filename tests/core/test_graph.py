@@ -259,3 +259,20 @@ def test_full_resolution_graph_is_sane(fight_db):
     check_structure(g, fight_db)
     assert g.stats["stride"] == 1
     assert g.stats["key_poses_reachable"] >= 0.95 * len(fight_db.key_poses)
+
+
+def test_minima_memory_bound_keeps_the_smallest(fight_db):
+    from keypose_addon.core.graph import _scan_minima
+    from keypose_addon.core.windowed import WindowedDistance
+
+    eng = WindowedDistance([fight_db.positions(c) for c in range(len(fight_db.clips))],
+                           distance_weights(fight_db), 6, up=fight_db.up, stride=3)
+    kw = dict(radius=1, gap=12, ceiling=np.inf, block=64, col_tile=256, progress=None)
+    ga, gb, d, smallest, dropped = _scan_minima(eng, **kw)
+    ga2, gb2, d2, smallest2, dropped2 = _scan_minima(eng, max_minima=300, **kw)
+    assert dropped == 0 and dropped2 > 0 and len(d2) + dropped2 == len(d)
+    assert smallest2 == smallest == d.min()
+    assert len(d2) <= 2 * 300 + 10 and d2.max() <= np.sort(d)[len(d2) - 1] + 1e-9
+    # the minima are symmetric: (i, s) and (s, i) both present
+    pairs = set(zip(ga.tolist(), gb.tolist()))
+    assert all((b, a) in pairs for a, b in list(pairs)[:500])
