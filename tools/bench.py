@@ -124,9 +124,23 @@ def environment() -> dict:
 # ---------------------------------------------------------------------------
 # 1. graph build scaling (one subprocess per size)
 # ---------------------------------------------------------------------------
-def _load_locomotion():
-    from keypose_addon.core.bvh import load_motion_set
-    return load_motion_set(LOCOMOTION, None)
+def _load_locomotion(frames=None):
+    """bandai_locomotion, or (``frames``) the same subset as
+    bench_graph._subset -- the first clips (sorted by name) holding at least
+    ``frames`` frames -- reading only those files, so a small size's peak
+    memory is not that of loading the whole set."""
+    from keypose_addon.core.bvh import load_bvh_folder
+    from keypose_addon.core.database import MotionDatabase
+
+    files = sorted(f for f in os.listdir(LOCOMOTION) if f.lower().endswith(".bvh"))
+    if frames is not None:
+        counts = []
+        for f in files:
+            with open(LOCOMOTION / f, encoding="utf-8", errors="replace") as fh:
+                counts.append(next(int(ln.split(":")[1]) for ln in fh if ln.strip().startswith("Frames:")))
+        files = files[:int(np.searchsorted(np.cumsum(counts), frames) + 1)]
+    skeleton, clips = load_bvh_folder([LOCOMOTION / f for f in files], scale=0.01)
+    return MotionDatabase(skeleton, clips, (), up_axis="Z")
 
 
 def graph_worker(minutes, reps, budget):
@@ -139,9 +153,7 @@ def graph_worker(minutes, reps, budget):
 
     rss_start = _rss_now_mb()
     t = time.perf_counter()
-    full = _load_locomotion()
-    db = full if minutes * 60 * FPS >= full.n_frames else bench_graph._subset(full, minutes * 60 * FPS)
-    del full
+    db = _load_locomotion(minutes * 60 * FPS)
     for c in range(len(db.clips)):
         db.positions(c)
     load_s = time.perf_counter() - t
@@ -276,15 +288,13 @@ def profile_scan(report, minutes=12):
     import cProfile
     import pstats
 
-    import bench_graph
     from keypose_addon.core import graph as graph_mod
 
     out = report.setdefault("profile", {})
     if not LOCOMOTION.is_dir():
         out["skipped"] = f"real mocap not found at {LOCOMOTION}"
         return
-    full = _load_locomotion()
-    db = full if minutes * 60 * FPS >= full.n_frames else bench_graph._subset(full, minutes * 60 * FPS)
+    db = _load_locomotion(minutes * 60 * FPS)
     for c in range(len(db.clips)):
         db.positions(c)
     saved = concurrent.futures.ThreadPoolExecutor
@@ -665,6 +675,27 @@ def print_tables(report):
         print(f"  {t['status']:4}  {t['label']:<40} {vs:>10} {t['op']} {t['limit']:g}")
 
 
+def _quiet(log, fn):
+    """Run ``fn`` with file descriptors 1 and 2 appended to ``log`` (the BVH
+    importer and operator reports print a line per file / call)."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    with open(log, "a") as fh:
+        os.dup2(fh.fileno(), 1)
+        os.dup2(fh.fileno(), 2)
+        try:
+            return fn()
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", default=str(ROOT / "out" / "bench.json"))
@@ -725,11 +756,12 @@ def main(argv=None):
         step("query (core)", lambda: section_query_core(report, reps))
     if "map" in only:
         step("map", lambda: section_map(report))
+    blender_log = ROOT / "out" / "bench_blender.log"
     if "write" in only:
-        step("write", lambda: section_write(report, args.insert_frames))
+        step("write", lambda: _quiet(blender_log, lambda: section_write(report, args.insert_frames)))
     if "query" in only or "read" in only:
         step("blender (import/read/generate)",
-             lambda: section_blender(report, reps, "query" in only, "read" in only))
+             lambda: _quiet(blender_log, lambda: section_blender(report, reps, "query" in only, "read" in only)))
 
     check_targets(report)
     report["runtime_s"] = time.perf_counter() - t_start
