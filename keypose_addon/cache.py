@@ -48,7 +48,7 @@ _STALE_MEMO: dict = {}   # armature name -> (time, fingerprint) to keep panel re
 def graph_settings(settings) -> dict:
     """The settings that change the graph (not the generation options)."""
     if settings is None:
-        return {"window": 10, "threshold": None}
+        return {"window": 6, "threshold": None}
     return {"window": int(settings.window),
             "threshold": None if settings.auto_threshold else float(settings.threshold)}
 

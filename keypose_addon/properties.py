@@ -36,7 +36,7 @@ class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
     action_index: IntProperty(default=0)
 
     # motion graph
-    window: IntProperty(name="Transition Window", default=10, min=2, max=60,
+    window: IntProperty(name="Transition Window", default=6, min=2, max=60,
                         description="Frames compared (and blended) at a transition")
     auto_threshold: BoolProperty(name="Automatic Threshold", default=True,
                                  description="Derive the transition threshold from the data")
