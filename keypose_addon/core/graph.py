@@ -738,9 +738,17 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
                     "add motion that returns to earlier poses, or lower the window")
             raise GraphError(f"no transitions under threshold {threshold:.6g} m^2 per weighted point "
                              f"(window {k}): {hint}")
+        auto = ""
+        try:
+            t_auto, _ = auto_threshold(db, k, dmin, uncapped, cands, coverage=coverage,
+                                       type_coverage=type_coverage, max_percentile=max_percentile)
+            if np.isfinite(t_auto) and t_auto > suggestion:
+                auto = f" (the automatic threshold would be {_round_up(t_auto)})"
+        except (ValueError, IndexError):       # no usable candidate steps: keep the basic message
+            pass
         raise GraphError(f"no transitions under threshold {threshold:.6g} m^2 per weighted point (window {k}); "
                          f"the smallest local minimum is {smallest:.6g}; a threshold of {_round_up(suggestion)} "
-                         f"or more gives a connected graph")
+                         f"or more keeps a loop of transitions{auto}")
     n_candidates = int(below.sum())
     n_capped = int(np.sum(below & ~uncapped))
     node_clip, node_frame, in_scc = pruned["node_clip"], pruned["node_frame"], pruned["in_scc"]

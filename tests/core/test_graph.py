@@ -219,6 +219,7 @@ def test_fight_tiny_threshold_suggests_a_working_one(fight_db):
         build_motion_graph(fight_db, threshold=1e-9)
     msg = str(err.value)
     assert "m^2 per weighted point" in msg and "smallest local minimum" in msg
+    assert "automatic threshold would be" in msg
     suggested = float(msg.split("a threshold of ")[1].split()[0])
     g = build_motion_graph(fight_db, threshold=suggested)
     assert g.stats["transitions"] >= 1
