@@ -236,7 +236,8 @@ def refresh_graph(scene):
         path = cache.last_paths(view.entry)
     except (ImportError, AttributeError):
         path = None
-    rgba = raster.render_graph(view.graph, view.db, size=(1024, 512), path=path)
+    # near-square: the panel shows it through a (square) preview icon
+    rgba = raster.render_graph(view.graph, view.db, size=(800, 720), path=path)
     return set_image_pixels(GRAPH_IMAGE, rgba)
 
 
@@ -713,7 +714,6 @@ class KEYPOSE_PT_graph(_Sidebar, bpy.types.Panel):
     bl_idname = "KEYPOSE_PT_graph"
     bl_label = "Graph"
     bl_parent_id = "KEYPOSE_PT_main"
-    bl_options = {'DEFAULT_CLOSED'}
 
     def draw_header(self, context):
         self.layout.label(text="", icon='NODETREE')

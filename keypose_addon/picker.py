@@ -229,6 +229,13 @@ def _draw_overlay():
     gpu.state.blend_set('NONE')
 
 
+def srgb_to_linear(c):
+    """Display (sRGB) colour -> the linear value the viewport's colour
+    management turns back into it (same treatment as the sRGB map texture)."""
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
 def _draw_ghosts():
     import gpu
     from gpu_extras.batch import batch_for_shader
@@ -255,7 +262,8 @@ def _draw_ghosts():
         batch = batch_for_shader(shader, 'LINES', {"pos": lines})
         shader.bind()
         alpha = 1.0 if (active < 0 or g == active) else 0.55
-        shader.uniform_float("color", (col[0], col[1], col[2], alpha))
+        lin = srgb_to_linear(col[:3])
+        shader.uniform_float("color", (float(lin[0]), float(lin[1]), float(lin[2]), alpha))
         batch.draw(shader)
         # joints as points
         gpu.state.point_size_set(6.0 if g == active else 4.0)

@@ -352,7 +352,9 @@ class KEYPOSE_PG_detail_item(bpy.types.PropertyGroup):
     scene_frame: IntProperty(name="Scene Frame", default=0)
     distance: FloatProperty(name="Distance", default=0.0, precision=4,
                             description="Posture distance to the selected key pose, or target distance (m)")
-    color: FloatVectorProperty(name="Colour", subtype='COLOR', size=3, min=0.0, max=1.0,
+    # COLOR_GAMMA: the value is an sRGB display colour (the map's), so the
+    # list swatch shows exactly the colour of the ghost and the map ring
+    color: FloatVectorProperty(name="Colour", subtype='COLOR_GAMMA', size=3, min=0.0, max=1.0,
                                default=(1.0, 1.0, 1.0))
 
 

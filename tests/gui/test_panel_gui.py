@@ -244,8 +244,8 @@ def frame_character(arm, distance=1.0, select=True, target_x=None):
 
 
 # wheel clicks from the top of the sidebar to the Generate / Detail panels
-SCROLL_GENERATE = 40
-SCROLL_DETAIL = 48
+SCROLL_GENERATE = 200   # to the bottom: Generate result + Graph
+SCROLL_DETAIL = 22
 
 
 def posture_match(addon, view, positions, k):
@@ -383,16 +383,6 @@ def scenario():
     yield from redraw(3)
     check("panels draw without errors after generate", not STATE["draw_errors"],
           "\n".join(STATE["draw_errors"][:2]))
-    # scroll the sidebar down to the Generate panel and its result
-    win, area, main, ui = view3d()
-    cx, cy = to_screen(win, ui.x + ui.width // 2, ui.y + ui.height // 2)
-    yield from request("scroll", cx, cy, x2=SCROLL_GENERATE)
-    px, py = to_screen(win, main.x + 40, main.y + 40)
-    yield from request("move", px, py)
-    yield from redraw(2)
-    screenshot("generated")
-    RESULT["crops"]["generated"] = rect_on_screen(win, ui.x, ui.y, ui.width, ui.height)
-
     # detail ghosts ---------------------------------------------------------------
     s.key_pose_index = scene.timeline_markers.find(name_a)
     s.detail_count = 5
@@ -405,7 +395,11 @@ def scenario():
     kp = view.db.key_poses[a]
     selection.show_posture(scene, view, kp.clip, kp.frame)
     frame_character(arm, distance=2.6, select=False)
-    yield from request("scroll", cx, cy, x2=SCROLL_DETAIL - SCROLL_GENERATE)
+    win, area, main, ui = view3d()
+    # wheel in the sidebar's right margin (over a UI list it would scroll the
+    # list); only downwards from the top: wheel-up was unreliable under Xvfb
+    cx, cy = to_screen(win, ui.x + ui.width - 22, ui.y + ui.height // 2)
+    yield from request("scroll", cx, cy, x2=SCROLL_DETAIL)
     # park the pointer on empty floor: no tooltip, no hover highlight
     px, py = to_screen(win, main.x + 40, main.y + 40)
     yield from request("move", px, py)
@@ -413,6 +407,14 @@ def scenario():
     check("ghost geometry", picker._ghost_setup(scene) is not None)
     screenshot("detail")
     RESULT["crops"]["detail"] = rect_on_screen(win, area.x, area.y, area.width, area.height)
+    # scroll the sidebar down to the Generate panel and its result
+    yield from request("scroll", cx, cy, x2=SCROLL_GENERATE - SCROLL_DETAIL)
+    px, py = to_screen(win, main.x + 40, main.y + 40)
+    yield from request("move", px, py)
+    yield from redraw(2)
+    screenshot("generated")
+    RESULT["crops"]["generated"] = rect_on_screen(win, ui.x, ui.y, ui.width, ui.height)
+
     check("no draw errors at the end", not STATE["draw_errors"], "\n".join(STATE["draw_errors"][:2]))
 
 
