@@ -94,9 +94,10 @@ def bare_gemms(eng, radius, block=512, col_tile=2048, workers=None):
     from concurrent.futures import ThreadPoolExecutor
     import threading
 
-    m, rest, n = eng._groups, eng._rest, eng.n_windows
+    n = eng.n_windows
     workers = max(1, min(os.cpu_count() or 1, 4) if workers is None else workers)
     local = threading.local()
+    k = eng.window
 
     def job(r0):
         if not hasattr(local, "work"):
@@ -108,19 +109,20 @@ def bare_gemms(eng, radius, block=512, col_tile=2048, workers=None):
             c1 = min(n, c0 + col_tile)
             a0, a1 = max(lo, c0 - radius), min(n, c1 + radius)
             nr, nc = hi - lo, a1 - a0
-            ext = nc + m - 1
-            rows, cols = slice(lo, hi + m - 1), slice(a0, a1 + m - 1)
-            buf = work.get("buf", (nr + m - 1, 3 * ext), eng.dtype)
+            if eng.stride > 1:
+                h = work.get("h2", (nr, 2 * nc), eng.dtype)
+                np.matmul(eng._lh[lo:hi], eng._rh[:, a0:a1], out=h[:, :nc])
+                np.matmul(eng._lh[lo:hi], eng._rhi[:, a0:a1], out=h[:, nc:])
+                out = work.get("out", (nr, nc), eng.dtype)
+                np.matmul(eng._lu[lo:hi], eng._ru[:, a0:a1], out=out)
+                continue
+            ext = nc + k - 1
+            rows, cols = slice(lo, hi + k - 1), slice(a0, a1 + k - 1)
+            buf = work.get("buf", (nr + k - 1, 3 * ext), eng.dtype)
             np.matmul(eng._l1[rows], eng._r1[:, cols], out=buf[:, :ext])
             np.matmul(eng._l1[rows], eng._r1i[:, cols], out=buf[:, ext:2 * ext])
             np.matmul(eng._ul[rows], eng._ur[:, cols], out=buf[:, 2 * ext:])
             corr = work.get("corr", (nr, nc), eng.dtype)
-            if rest:
-                w1, _, wu = eng._width
-                prow, pcol = slice(lo + m, hi + m), slice(a0 + m, a1 + m)
-                np.matmul(eng._l1[prow, :rest * w1], eng._r1[:rest * w1, pcol], out=corr)
-                np.matmul(eng._l1[prow, :rest * w1], eng._r1i[:rest * w1, pcol], out=corr)
-                np.matmul(eng._ul[prow, :rest * wu], eng._ur[:rest * wu, pcol], out=corr)
             np.matmul(eng._dl[lo:hi], eng._dr[:, a0:a1], out=corr)
             np.matmul(eng._dl[lo:hi], eng._dri[:, a0:a1], out=corr)
         return 0

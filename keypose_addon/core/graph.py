@@ -677,8 +677,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     radius = max(1, min(radius, k - 1)) if k > 1 else 1
     gap = 2 * k if gap is None else int(gap)
     segment = max(1, k // 2) if segment is None else max(1, int(segment))
-    uniform = frame_weights is None or np.allclose(frame_weights, np.ravel(frame_weights)[0])
-    stride = (max(1, k // 2) if stride is None else max(1, min(int(stride), k))) if uniform else 1
+    stride = max(1, k // 2) if stride is None else max(1, min(int(stride), k))
     lattice_radius = max(1, int(round(radius / stride)))
     weights = distance_weights(db)
     positions = [db.positions(c) for c in range(len(db.clips))]

@@ -28,8 +28,8 @@ cancels in ``uA - uB``.)  So per block: three GEMMs of per-frame factors
 (real arithmetic: Re H, Im H, U), a window sum along diagonals (log2(k)
 shifted adds), two small GEMMs of the window centroid paths (inner 2k) and
 a few elementwise operations.  With ``stride`` q > 1 only every q-th window
-of each clip is compared and q consecutive frames are stacked into one GEMM
-row (``WindowedDistance``): the same sums, on 1/q^2 of the grid.
+of each clip is compared and each window's k frames are stacked into one
+GEMM row (``WindowedDistance``): the same sums, on 1/q^2 of the grid.
 
 Accuracy in float32: every factor is body-sized (joint offsets from the
 frame centroid, heights minus the mean height, centroid motion within a
@@ -187,13 +187,13 @@ class WindowedDistance:
     ``frame_of_window`` (first row of the window in its clip) are per lattice
     window.  Windows that leave their clip are invalid (distance ``inf``).
 
-    Why a lattice: with ``q = stride`` the diagonal sum over the window's
-    ``k`` frame pairs splits into ``k // q`` groups of ``q`` consecutive
-    pairs, and one group is a single GEMM with inner size ``q * 2J`` over
-    lattice rows and columns (the q frames of a group stacked side by side),
-    so every elementwise operation runs on ``1/q^2`` of the frame-pair grid.
-    ``stride=1`` is the full grid.  Non-uniform frame weights need
-    ``stride=1`` (a group shares one weight only when they are equal).
+    Two ways to the window sums.  ``stride=1`` (every window): per-frame
+    GEMMs (inner J or 2J) and the sums along diagonals by shifted adds
+    (``diagonal_window_sum``).  ``stride`` q > 1: consecutive lattice
+    windows overlap, so each window's k frames are stacked side by side into
+    one factor row (inner k*2J plus the centroid-path and energy terms), and
+    three GEMMs give the finished sums on 1/q^2 of the frame-pair grid; the
+    elementwise work left is |A + iB| and one subtraction.
 
     ``tile(r0, r1, c0, c1)`` returns the (r1-r0, c1-c0) block of distances
     (weighted sums, see the module docstring) as ``dtype``."""
@@ -204,10 +204,7 @@ class WindowedDistance:
         self.v = window_weights(k, frame_weights)
         self.uniform = frame_weights is None or bool(np.all(self.v == self.v[0]))
         q = max(1, min(int(stride), k))
-        if not self.uniform and q > 1:
-            raise ValueError("non-uniform frame_weights need stride=1")
         self.stride = q
-        self._groups, self._rest = divmod(k, q)
         weights = np.asarray(weights, dtype=np.float64)
         clips = [np.asarray(c, dtype=np.float64) for c in clips]
         if not clips:
@@ -224,8 +221,8 @@ class WindowedDistance:
         padded = (-(-lengths // q) + max(0, int(separation))) * q
         self.offsets = np.concatenate([[0], np.cumsum(padded)]).astype(np.int64)   # frame offsets
         span = int(self.offsets[-1])
-        # spare zero groups at the end: a tile reads k frames past its last window
-        n = span + (self._groups + 2) * q
+        # spare zero frames at the end: a tile reads k frames past its last window
+        n = span + k + q
         self.n_frames = int(lengths.sum())
         clip_of_frame = np.full(n, -1, dtype=np.int64)
         frame_in_clip = np.zeros(n, dtype=np.int64)
@@ -274,63 +271,97 @@ class WindowedDistance:
         # operations are several times slower in numpy): with z' = x + iy,
         # Re H = L1 . [x; y], Im H = L1 . [-y; x].  The factor 2 of
         # "-2 sqrt(A^2 + B^2)" and "-2 sum uA uB" is folded into the left
-        # factors.  Each is then stacked by groups of q frames: row g' of a
-        # left factor holds frames q g' .. q g' + q - 1 side by side.
+        # factors.
         rd = self.dtype
         x, y = zb.real, zb.imag
-        groups = n // q
-
-        def left(f):          # (n, d) -> (n / q, q d)
-            return np.ascontiguousarray(f.reshape(groups, q * f.shape[1]), dtype=rd)
-
-        def right(f):         # (n, d) -> (q d, n / q), matching ``left``
-            return np.ascontiguousarray(f.reshape(groups, q, f.shape[1]).transpose(1, 2, 0)
-                                        .reshape(q * f.shape[1], groups), dtype=rd)
-
-        self._l1 = left(np.concatenate([2 * x * w, 2 * y * w], axis=1))
-        self._r1 = right(np.concatenate([x, y], axis=1))
-        self._r1i = right(np.concatenate([-y, x], axis=1))
-        self._ul = left(-2.0 * u * w)
-        self._ur = right(u)
-        self._width = (2 * len(w), 2 * len(w), len(w))      # per-frame inner sizes of the three GEMMs
+        l1 = np.concatenate([2 * x * w, 2 * y * w], axis=1)
+        r1 = np.concatenate([x, y], axis=1)
+        r1i = np.concatenate([-y, x], axis=1)
+        ul, ur = -2.0 * u * w, u
         dx, dy = dev[lat].real, dev[lat].imag                                                    # (n_lat, k)
-        self._dl = np.ascontiguousarray(np.concatenate([2 * wj * dx * v, 2 * wj * dy * v], axis=1), dtype=rd)
-        self._dr = np.ascontiguousarray(np.concatenate([dx, dy], axis=1).T, dtype=rd)            # (2k, n_lat)
-        self._dri = np.ascontiguousarray(np.concatenate([-dy, dx], axis=1).T, dtype=rd)
+        dl = np.concatenate([2 * wj * dx * v, 2 * wj * dy * v], axis=1)
+        dr = np.concatenate([dx, dy], axis=1).T                                                 # (2k, n_lat)
+        dri = np.concatenate([-dy, dx], axis=1).T
+        self._stacked = q > 1
+        if self._stacked:
+            # Windows every q frames overlap (k > q): stack all k frames of
+            # each window side by side (frame weights folded in), and append
+            # the centroid-path terms (2k) and, for U, the window energies
+            # [rho_i, 1] . [1, rho_s]: one GEMM per part gives the whole
+            # window sum, no shifted adds, no corrections afterwards.
+            def stack(f, weighted):
+                return np.concatenate([f[lat + t] * (v[t] if weighted else 1.0) for t in range(k)], axis=1)
+
+            rho0 = np.where(self.valid, rho[lat], 0.0)      # finite: invalid rows/columns are masked later
+            ones = np.ones((n_lat, 1))
+            self._lh = np.ascontiguousarray(np.concatenate([stack(l1, True), dl], axis=1), dtype=rd)
+            self._rh = np.ascontiguousarray(np.concatenate([stack(r1, False), dr.T], axis=1).T, dtype=rd)
+            self._rhi = np.ascontiguousarray(np.concatenate([stack(r1i, False), dri.T], axis=1).T, dtype=rd)
+            self._lu = np.ascontiguousarray(np.concatenate([stack(ul, True), rho0[:, None], ones], axis=1),
+                                            dtype=rd)
+            self._ru = np.ascontiguousarray(np.concatenate([stack(ur, False), ones, rho0[:, None]], axis=1).T,
+                                            dtype=rd)
+            self._invalid = np.flatnonzero(~self.valid)
+        else:
+            self._l1 = np.ascontiguousarray(l1, dtype=rd)              # (n, 2J')
+            self._r1 = np.ascontiguousarray(r1.T, dtype=rd)            # (2J', n)
+            self._r1i = np.ascontiguousarray(r1i.T, dtype=rd)
+            self._ul = np.ascontiguousarray(ul, dtype=rd)              # (n, J')
+            self._ur = np.ascontiguousarray(ur.T, dtype=rd)
+            self._dl = np.ascontiguousarray(dl, dtype=rd)
+            self._dr = np.ascontiguousarray(dr, dtype=rd)
+            self._dri = np.ascontiguousarray(dri, dtype=rd)
+
+    def _tile_stacked(self, r0, r1, c0, c1, out, work, clamp):
+        nr, nc = r1 - r0, c1 - c0
+        h = work.get("h2", (nr, 2 * nc), self.dtype)
+        np.matmul(self._lh[r0:r1], self._rh[:, c0:c1], out=h[:, :nc])
+        np.matmul(self._lh[r0:r1], self._rhi[:, c0:c1], out=h[:, nc:])
+        np.square(h, out=h)
+        hr = h[:, :nc]
+        hr += h[:, nc:]
+        np.sqrt(hr, out=hr)
+        if out is None:
+            out = np.empty((nr, nc), dtype=self.dtype)
+        np.matmul(self._lu[r0:r1], self._ru[:, c0:c1], out=out)
+        out -= hr
+        if len(self._invalid):
+            bad = self._invalid
+            rows = bad[(bad >= r0) & (bad < r1)] - r0
+            cols = bad[(bad >= c0) & (bad < c1)] - c0
+            if len(rows):
+                out[rows] = np.inf
+            if len(cols):
+                out[:, cols] = np.inf
+        if clamp:
+            np.maximum(out, 0.0, out=out)
+        return out
 
     def tile(self, r0: int, r1: int, c0: int, c1: int, *, out=None, work=None, clamp=True) -> np.ndarray:
         """Distances of lattice windows ``r0 .. r1-1`` (rows) against
         ``c0 .. c1-1``, into ``out`` ((r1-r0, c1-c0), may be a view) if given;
         ``work``: a ``Workspace`` to reuse scratch memory between calls;
         ``clamp``: clip float rounding below zero (the scan skips it)."""
-        m, rest = self._groups, self._rest
         work = work or Workspace()
+        if self._stacked:
+            return self._tile_stacked(r0, r1, c0, c1, out, work, clamp)
+        k = self.window
         fv = None if self.uniform else self.v
         nr, nc = r1 - r0, c1 - c0
-        ext = nc + m - 1
-        rows, cols = slice(r0, r1 + m - 1), slice(c0, c1 + m - 1)
+        ext = nc + k - 1
+        rows, cols = slice(r0, r1 + k - 1), slice(c0, c1 + k - 1)
         # one buffer [Re H | Im H | U] per row: a single pass of shifted adds
-        # makes all three window sums (the m-1 spare columns of each part
+        # makes all three window sums (the k-1 spare columns of each part
         # absorb the shift across the part boundaries)
-        buf = work.get("buf", (nr + m - 1, 3 * ext), self.dtype)
+        buf = work.get("buf", (nr + k - 1, 3 * ext), self.dtype)
         np.matmul(self._l1[rows], self._r1[:, cols], out=buf[:, :ext])
         np.matmul(self._l1[rows], self._r1i[:, cols], out=buf[:, ext:2 * ext])
         np.matmul(self._ul[rows], self._ur[:, cols], out=buf[:, 2 * ext:])
-        win = diagonal_window_sum(buf, m, fv, out=work.get("win", (nr, 3 * ext - m + 1), self.dtype), work=work)
+        win = diagonal_window_sum(buf, k, fv, out=work.get("win", (nr, 3 * ext - k + 1), self.dtype), work=work)
         if self.uniform and self.v[0] != 1.0:
             win *= self.v[0]
         hr, hi, d = win[:, :nc], win[:, ext:ext + nc], win[:, 2 * ext:2 * ext + nc]
         corr = work.get("corr", (nr, nc), self.dtype)
-        if rest:             # the first ``rest`` frames of the group after the m full ones
-            prow, pcol = slice(r0 + m, r1 + m), slice(c0 + m, c1 + m)
-            w1, _, wu = self._width
-            scale = self.v[0] if self.uniform else 1.0
-            for part, lf, rf, width in ((hr, self._l1, self._r1, w1), (hi, self._l1, self._r1i, w1),
-                                        (d, self._ul, self._ur, wu)):
-                np.matmul(lf[prow, :rest * width], rf[:rest * width, pcol], out=corr)
-                if scale != 1.0:
-                    corr *= scale
-                part += corr
         hr += np.matmul(self._dl[r0:r1], self._dr[:, c0:c1], out=corr)
         hi += np.matmul(self._dl[r0:r1], self._dri[:, c0:c1], out=corr)
         np.multiply(hr, hr, out=hr)

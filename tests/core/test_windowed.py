@@ -53,22 +53,25 @@ def test_frame_weights_match_reference():
     assert total_weight(w, 5, v) == pytest.approx(v.sum() * w.sum())
 
 
-def test_float32_matches_float64_relative_to_window_energy():
+@pytest.mark.parametrize("stride", [1, 3, 5])
+def test_float32_matches_float64_relative_to_window_energy(stride):
     """float32 GEMMs: the error is bounded by a small multiple of eps32
     (6e-8) times the window energies (sum of weighted squared body-relative
-    coordinates), whatever the position on the floor (clips placed 30 m away)."""
+    coordinates), whatever the position on the floor (clips placed 30 m
+    away): nothing of the size of a floor position enters the GEMMs.  The
+    bound 2e-6 is ~30 eps32, room for sums of k*J products."""
     rng = np.random.default_rng(4)
     A = random_clip(rng, 120, drift=(0.04, 0.0)) + [30.0, 30.0, 0.0]
     B = random_clip(rng, 90, drift=(0.0, -0.05))
     w = rng.uniform(0.5, 2.0, 5)
-    eng64 = WindowedDistance([A, B], w, 10, dtype=np.float64)
-    eng32 = WindowedDistance([A, B], w, 10, dtype=np.float32)
+    eng64 = WindowedDistance([A, B], w, 10, dtype=np.float64, stride=stride)
+    eng32 = WindowedDistance([A, B], w, 10, dtype=np.float32, stride=stride)
     (a0, a1), (b0, b1) = eng64.clip_window_range(0), eng64.clip_window_range(1)
     d64 = eng64.tile(a0, a1, b0, b1)
     d32 = eng32.tile(a0, a1, b0, b1).astype(np.float64)
     energy = eng64.rho[a0:a1, None] + eng64.rho[None, b0:b1]
     assert np.max(np.abs(d32 - d64) / energy) < 2e-6
-    assert np.allclose(d64, windowed_distance_reference(A, B, w, 10), rtol=1e-9)
+    assert np.allclose(d64, windowed_distance_reference(A, B, w, 10)[::stride, ::stride], rtol=1e-9)
 
 
 @pytest.mark.parametrize("stride,separation", [(1, 0), (1, 1), (2, 1), (3, 2)])
@@ -128,16 +131,31 @@ def test_alignment_recovers_a_moved_copy():
     assert np.allclose(np.diag(grid), 0.0, atol=1e-9)
 
 
-def test_real_fight_clips_match_reference(fight_db):
+@pytest.mark.parametrize("stride", [1, 3])
+def test_real_fight_clips_match_reference(fight_db, stride):
     """Real mocap (2 clips, 60-frame subsets): GEMM path (float32 and
-    float64) against the per-pair reference."""
+    float64) against the per-pair reference; float32 within 1e-4 relative
+    (the smallest distances here are ~1e-3 of the window energy, and the
+    float32 error is ~1e-7 of it)."""
     from keypose_addon.core.graph import distance_weights
 
     w = distance_weights(fight_db)
     A = fight_db.positions(0)[100:160]
     B = fight_db.positions(10)[50:110]
-    ref = windowed_distance_reference(A, B, w, 10, up=fight_db.up)
-    d64 = windowed_distance(A, B, w, 10, up=fight_db.up, dtype=np.float64, block=16)
-    d32 = windowed_distance(A, B, w, 10, up=fight_db.up, dtype=np.float32, block=16)
+    ref = windowed_distance_reference(A, B, w, 10, up=fight_db.up)[::stride, ::stride]
+    d64 = windowed_distance(A, B, w, 10, up=fight_db.up, dtype=np.float64, block=16, stride=stride)
+    d32 = windowed_distance(A, B, w, 10, up=fight_db.up, dtype=np.float32, block=16, stride=stride)
     assert np.allclose(d64, ref, rtol=1e-10)
     assert np.max(np.abs(d32 - ref) / ref) < 1e-4
+
+
+def test_lattice_with_frame_weights_matches_reference():
+    rng = np.random.default_rng(8)
+    A, B = random_clip(rng, 30), random_clip(rng, 26)
+    w = rng.uniform(0.5, 2.0, 5)
+    v = np.array([0.2, 0.6, 1.0, 1.0, 0.6, 0.2])
+    ref = windowed_distance_reference(A, B, w, 6, frame_weights=v)[::3, ::3]
+    got = windowed_distance(A, B, w, 6, frame_weights=v, dtype=np.float64, stride=3)
+    assert np.allclose(got, ref, rtol=1e-10, atol=1e-12)
+    got32 = windowed_distance(A, B, w, 6, frame_weights=v, stride=3)
+    assert np.allclose(got32, ref, rtol=1e-4, atol=1e-5 * ref.max())
