@@ -7,11 +7,12 @@
 #   make test-blender V=4.5 [T=tests/blender/test_x.py] [ARGS="-k name -x"]
 #                                 V = 4.2 | 4.5 | 5.0 (bpy venvs, add-on from the zip)
 #                                     3.4 (Debian's blender, legacy add-on)
+#   make test-gui-panel           panel + picker clicks + generate in a real window (Xvfb)
 #   make test-gui [GUI_EXPECT_TAB=1]    real window under Xvfb, screenshot check;
 #                                 with 1 the "KeyPose" sidebar tab must be registered and shown
 #   make demo ARGS="..."          headless demo (keypose_addon/cli.py)
 #   make bench ARGS="..."         benchmarks (tools/bench.py)
-#   make docs                     sidebar screenshot (KeyPose tab) into out/screenshots/
+#   make docs                     refresh docs/screenshot_*.png from the real-window GUI test
 #   make clean                    build/, dist/, out/ (keeps .venvs; `make distclean` drops them)
 
 SHELL := /bin/bash
@@ -29,7 +30,7 @@ ARGS ?=
 # requires the "KeyPose" tab (tests/gui/smoke.py --expect-tab).
 GUI_EXPECT_TAB ?= 1
 
-.PHONY: env build test test-core test-blender test-gui demo bench docs clean distclean
+.PHONY: env build test test-core test-blender test-gui test-gui-panel demo bench docs clean distclean
 
 env:
 	@tools/setup_env.sh
@@ -44,7 +45,7 @@ define run_tier
 	@mkdir -p $(LOGS); start=$$(date +%s); \
 	( $(2) ) 2>&1 | tee $(LOGS)/$(1).log; rc=$${PIPESTATUS[0]}; \
 	secs=$$(( $$(date +%s) - start )); \
-	last="$$(grep -E ' in [0-9.]+s( \([0-9:]+\))?( =+)?$$|no tests ran|^gui_smoke: (ok|FAILED|SKIP)|^SKIP' $(LOGS)/$(1).log | tail -1 | sed -E 's/^=+ | =+$$//g')"; \
+	last="$$(grep -E ' in [0-9.]+s( \([0-9:]+\))?( =+)?$$|no tests ran|^gui_smoke: (ok|FAILED|SKIP)|^run_gui_test: ([0-9]+ passed|FAIL|SKIP)|^SKIP' $(LOGS)/$(1).log | tail -1 | sed -E 's/^=+ | =+$$//g')"; \
 	case $$rc in \
 	  0) status=passed;; \
 	  5) status="passed, but RAN NO TESTS"; rc=0;; \
@@ -62,6 +63,7 @@ test: env build
 	  $(MAKE) --no-print-directory test-blender V=$$v T= ARGS= NOBUILD=1 || fail=1; \
 	done; \
 	$(MAKE) --no-print-directory test-gui ARGS= || fail=1; \
+	$(MAKE) --no-print-directory test-gui-panel ARGS= || fail=1; \
 	echo; echo "== test summary (logs in $(LOGS)/)"; cat $(SUMMARY); \
 	awk '{ s = $$0; while (match(s, /[0-9]+ (passed|failed|skipped|errors?)/)) { split(substr(s, RSTART, RLENGTH), a, " "); c[a[2]] += a[1]; s = substr(s, RSTART + RLENGTH) } } \
 	  /gui_smoke: ok/ { c["passed"]++ } /gui_smoke: FAILED/ { c["failed"]++ } \
@@ -84,6 +86,10 @@ endif
 test-gui:
 	$(call run_tier,gui,KEYPOSE_GUI_EXPECT_TAB=$(GUI_EXPECT_TAB) tools/gui_smoke.sh $(ARGS))
 
+# the panel, the map picker (xdotool clicks) and generate in a real window
+test-gui-panel:
+	$(call run_tier,gui-panel,bash tests/gui/run_gui_test.sh $(ARGS))
+
 demo: env
 	@if [[ -f keypose_addon/cli.py ]]; then \
 	  $(VENVS)/bpy-4.5/bin/python -m keypose_addon.cli demo $(ARGS); \
@@ -95,7 +101,7 @@ bench: env
 	else echo "bench not available yet: tools/bench.py missing"; exit 1; fi
 
 docs:
-	@tools/gui_smoke.sh --expect-tab --out out/screenshots/sidebar.png $(ARGS)
+	@bash tools/make_screenshots.sh $(ARGS)
 
 clean:
 	rm -rf build dist out .pytest_cache
