@@ -338,6 +338,23 @@ def _cap(ca, ti, cb, *, segment, max_per_segment, max_per_pair):
     return keep
 
 
+def _best_first(d, key):
+    """Order by ``d``, ties by ``key``: the same order whatever the scan's
+    block and thread layout.  A quick sort, then only the (rare) runs of
+    equal distances are sorted by key."""
+    order = np.argsort(d)
+    ds = d[order]
+    tie = np.flatnonzero(ds[1:] == ds[:-1])
+    if len(tie):
+        run = np.zeros(len(d), dtype=bool)
+        run[tie] = True
+        run[tie + 1] = True
+        idx = np.flatnonzero(run)
+        sub = order[idx]
+        order[idx] = sub[np.lexsort((key[sub], d[sub]))]
+    return order
+
+
 def _rank_within(keys):
     """For a sequence already in priority order, the 0-based rank of each
     item among the items with the same key."""
@@ -700,9 +717,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
         auto_ceiling = float(np.percentile(np.unique(dmin), max_percentile))
         keep = dmin <= auto_ceiling
         ga, gb, dmin = ga[keep], gb[keep], dmin[keep]
-    # best first; ties by (source, destination): deterministic whatever the thread timing
-    order = np.argsort(ga * engine.n_windows + gb, kind="stable")
-    order = order[np.argsort(dmin[order], kind="stable")]
+    order = _best_first(dmin, ga * engine.n_windows + gb)
     ga, gb, dmin = ga[order], gb[order], dmin[order]
     ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
     ti, ts = engine.frame_of_window[ga], engine.frame_of_window[gb]

@@ -277,3 +277,12 @@ def test_minima_memory_bound_keeps_the_smallest(fight_db):
     # the minima are symmetric: (i, s) and (s, i) both present
     pairs = set(zip(ga.tolist(), gb.tolist()))
     assert all((b, a) in pairs for a, b in list(pairs)[:500])
+
+
+def test_best_first_breaks_ties_by_key():
+    from keypose_addon.core.graph import _best_first
+
+    rng = np.random.default_rng(0)
+    d = rng.integers(0, 50, 1000).astype(float)
+    key = rng.permutation(1000)
+    assert np.array_equal(_best_first(d, key), np.lexsort((key, d)))
