@@ -247,25 +247,24 @@ class WindowedDistance:
         u[~real] = 0.0
         frame_energy = (np.abs(zb) ** 2 + u * u) @ w      # (n,)
 
-        # frame windows: start g is valid if rows g .. g+k-1 are in one clip
-        n_fw = n - k + 1
-        g = np.arange(n_fw)
-        valid_f = real[g] & (clip_of_frame[g] == clip_of_frame[g + k - 1]) & real[g + k - 1]
-        v = self.v
-        cw = np.lib.stride_tricks.sliding_window_view(c, k)          # (n_fw, k)
-        cbar = cw @ v / v.sum()
-        dev = cw - cbar[:, None]                                      # centroid path in window
-        ew = np.lib.stride_tricks.sliding_window_view(frame_energy, k) @ v
-        rho = ew + wj * ((np.abs(dev) ** 2) @ v)
-
-        # the lattice: windows starting at frames 0, q, 2q, ... of the layout
+        # the lattice: windows starting at frames 0, q, 2q, ... of the layout;
+        # start g is valid if rows g .. g+k-1 are in one clip
         n_lat = span // q
         lat = np.arange(n_lat) * q
+        last = lat + k - 1
+        valid = real[lat] & real[last] & (clip_of_frame[lat] == clip_of_frame[last])
+        v = self.v
+        frames = lat[:, None] + np.arange(k)[None, :]                # (n_lat, k)
+        cw = c[frames]
+        cbar = cw @ v / v.sum()
+        dev = cw - cbar[:, None]                                      # centroid path in window
+        rho = frame_energy[frames] @ v + wj * ((np.abs(dev) ** 2) @ v)
         self.n_windows = n_lat
-        self.valid = valid_f[lat]
-        self.clip_of_window = np.where(self.valid, clip_of_frame[lat], -1)
+        self.valid = valid
+        self.clip_of_window = np.where(valid, clip_of_frame[lat], -1)
         self.frame_of_window = frame_in_clip[lat]
-        self.rho = np.where(self.valid, rho[lat], np.inf).astype(self.dtype)
+        rho = np.where(valid, rho, np.inf)
+        self.rho = rho.astype(self.dtype)
 
         # GEMM factors, real arithmetic (complex GEMMs and complex elementwise
         # operations are several times slower in numpy): with z' = x + iy,
@@ -278,7 +277,7 @@ class WindowedDistance:
         r1 = np.concatenate([x, y], axis=1)
         r1i = np.concatenate([-y, x], axis=1)
         ul, ur = -2.0 * u * w, u
-        dx, dy = dev[lat].real, dev[lat].imag                                                    # (n_lat, k)
+        dx, dy = dev.real, dev.imag                                                              # (n_lat, k)
         dl = np.concatenate([2 * wj * dx * v, 2 * wj * dy * v], axis=1)
         dr = np.concatenate([dx, dy], axis=1).T                                                 # (2k, n_lat)
         dri = np.concatenate([-dy, dx], axis=1).T
@@ -289,10 +288,13 @@ class WindowedDistance:
             # the centroid-path terms (2k) and, for U, the window energies
             # [rho_i, 1] . [1, rho_s]: one GEMM per part gives the whole
             # window sum, no shifted adds, no corrections afterwards.
-            def stack(f, weighted):
-                return np.concatenate([f[lat + t] * (v[t] if weighted else 1.0) for t in range(k)], axis=1)
+            def stack(f, weighted):            # (n, d) -> (n_lat, k d): frame t of the window at t d .. t d + d
+                rows = f[frames]
+                if weighted:
+                    rows = rows * v[None, :, None]
+                return rows.reshape(n_lat, -1)
 
-            rho0 = np.where(self.valid, rho[lat], 0.0)      # finite: invalid rows/columns are masked later
+            rho0 = np.where(valid, rho, 0.0)      # finite: invalid rows/columns are masked later
             ones = np.ones((n_lat, 1))
             self._lh = np.ascontiguousarray(np.concatenate([stack(l1, True), dl], axis=1), dtype=rd)
             self._rh = np.ascontiguousarray(np.concatenate([stack(r1, False), dr.T], axis=1).T, dtype=rd)
