@@ -87,12 +87,28 @@ def gemm_engine(db, window=6, stride=None):
     return eng, radius
 
 
-def bare_gemms(eng, radius, block=512, col_tile=2048, workers=None):
+_ENGINES: dict = {}
+
+
+def bare_gemms(db_or_engine, radius=None, *, window=6, stride=None, block=512, col_tile=2048, workers=None):
     """The matrix products ``build_motion_graph`` issues (same factors, same
     tile shapes, same upper-triangle blocks, same threads and BLAS setting),
-    and nothing else."""
+    and nothing else.  Pass an engine from ``gemm_engine`` (and its radius),
+    or a database with ``window``/``stride``: its engine is built on the
+    first call and reused, so repeated timings measure the products only."""
     from concurrent.futures import ThreadPoolExecutor
     import threading
+
+    if isinstance(db_or_engine, WindowedDistance):
+        eng = db_or_engine
+        if radius is None:
+            raise ValueError("bare_gemms(engine, radius): the radius in lattice windows is needed")
+    else:
+        key = (id(db_or_engine), window, stride)
+        if key not in _ENGINES:
+            _ENGINES.clear()
+            _ENGINES[key] = gemm_engine(db_or_engine, window=window, stride=stride)
+        eng, radius = _ENGINES[key]
 
     n = eng.n_windows
     workers = max(1, min(os.cpu_count() or 1, 4) if workers is None else workers)
