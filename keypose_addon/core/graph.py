@@ -675,12 +675,24 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     * ``gap``: in a clip against itself, matches with ``|i - s| < gap``
       (default 2k) are dropped: they are the clip itself, slightly shifted
       (trivial transitions that skip or repeat a few frames).
-    * ``segment`` (default k // 2) / ``max_per_segment`` / ``max_per_pair``:
-      caps, best distances first (see ``_cap``): per run of ``segment``
-      source windows one transition per destination clip and
-      ``max_per_segment`` in all; ``max_per_pair`` per ordered clip pair.
+    * ``segment`` (frames, default k // 2) / ``max_per_segment`` (2) /
+      ``max_per_pair`` (64): caps, best distances first (see ``_cap``): per
+      run of ``segment`` source frames one transition per destination clip
+      and ``max_per_segment`` in all; ``max_per_pair`` per ordered clip pair.
       They keep the graph linear in the data whatever the threshold;
       ``stats['capped']`` counts the candidates they removed.
+    * ``coverage`` / ``type_coverage`` / ``max_percentile``: the automatic
+      threshold rule (``auto_threshold``).
+    * ``frame_weights``: per-frame window weights (k,), default uniform.
+    * ``dtype`` (float32) / ``block`` / ``col_tile`` (lattice windows per
+      tile) / ``workers`` (threads, default all cores up to 4): how the grid
+      is computed; they do not change the result (ties included).
+
+    Raises ``GraphError`` when no transition survives, naming a threshold
+    that keeps one and the automatic one.  ``graph.stats`` holds the counts
+    (frames, frames_kept, nodes, edges, transitions, key_poses,
+    key_poses_reachable, threshold, window, local_minima, candidates,
+    capped, ...) and timings (seconds_prepare / _distance / _graph).
     """
     import time
 
