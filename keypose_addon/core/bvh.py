@@ -25,6 +25,11 @@ class BVHError(ValueError):
     """A BVH file that cannot be read; the message names the file and line."""
 
 
+def _show(tok: str) -> str:
+    """A token for an error message: garbled files can hold one huge token."""
+    return repr(tok) if len(tok) <= 32 else repr(tok[:32]) + "..."
+
+
 def _tokens(text: str):
     for line_no, line in enumerate(text.splitlines(), 1):
         for tok in line.split():
@@ -59,7 +64,7 @@ def _parse(text, name, scale, y_up):
         line, tok = toks[pos]
         pos += 1
         if expected is not None and tok.upper() != expected.upper():
-            raise BVHError(f"line {line}: expected {expected!r}, found {tok!r}")
+            raise BVHError(f"line {line}: expected {expected!r}, found {_show(tok)}")
         return line, tok
 
     def number():
@@ -67,9 +72,9 @@ def _parse(text, name, scale, y_up):
         try:
             value = float(tok)
         except ValueError:
-            raise BVHError(f"line {line}: expected a number, found {tok!r}") from None
+            raise BVHError(f"line {line}: expected a number, found {_show(tok)}") from None
         if not np.isfinite(value):
-            raise BVHError(f"line {line}: value {tok!r} is not finite")
+            raise BVHError(f"line {line}: value {_show(tok)} is not finite")
         return value
 
     names, parents, offsets, channels = [], [], [], []
@@ -93,7 +98,7 @@ def _parse(text, name, scale, y_up):
         chans = [take()[1] for _ in range(int(count))]
         for c in chans:
             if c.lower() not in {"xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation"}:
-                raise BVHError(f"line {line}: unknown channel {c!r}")
+                raise BVHError(f"line {line}: unknown channel {_show(c)}")
         channels.append(chans)
         while True:
             line, tok = take()
@@ -109,7 +114,7 @@ def _parse(text, name, scale, y_up):
             elif key == "}":
                 return
             else:
-                raise BVHError(f"line {line}: unexpected {tok!r} in joint {jname!r}")
+                raise BVHError(f"line {line}: unexpected {_show(tok)} in joint {jname!r}")
 
     take("ROOT")
     joint(-1)
