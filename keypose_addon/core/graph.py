@@ -34,7 +34,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from .windowed import WindowedDistance, Workspace, window_alignment
+from .windowed import INVALID, WindowedDistance, Workspace, window_alignment
 
 CLIP_EDGE = 0
 TRANSITION_EDGE = 1
@@ -151,16 +151,15 @@ def _minima_in_block(engine, r0, r1, *, radius, gap, ceiling, col_tile, work=Non
         inner = pad[radius:radius + r1 - r0, radius:radius + c1 - c0]
         is_min = work.get("is_min", inner.shape, bool)
         np.less_equal(inner, low, out=is_min)
-        # rows of invalid windows are all inf (and so "minima"): skip them; an
-        # inf column band is narrower than the neighbourhood, and what is left
-        # is dropped by the finite test below
+        # rows of invalid windows are all inf or >= INVALID (and so "minima"):
+        # skip them; what invalid columns leave is dropped by the INVALID test
         if not valid.all():
             is_min[~valid] = False
         rows, cols = np.nonzero(is_min)
         vals = inner[rows, cols].astype(np.float64)
         rows += r0
         cols += c0
-        keep = (cols >= rows) & np.isfinite(vals)
+        keep = (cols >= rows) & (vals < INVALID)
         keep &= ~((cw[rows] == cw[cols]) & (np.abs(fw[rows] - fw[cols]) < gap))
         found_r.append(rows[keep])
         found_c.append(cols[keep])

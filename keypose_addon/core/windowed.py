@@ -105,6 +105,11 @@ def windowed_distance_reference(PA, PB, weights, window: int, *, up: int = 2, fr
     return out
 
 
+# Windowed distances at or above this mark invalid windows in tiles computed
+# with ``clamp=False`` (the scan); with ``clamp=True`` they are ``inf``.
+INVALID = 1e30
+
+
 class Workspace:
     """Reusable scratch arrays.  Fresh multi-megabyte numpy arrays are new
     memory mappings, and first-touch page faults cost more than the
@@ -294,7 +299,9 @@ class WindowedDistance:
                     rows = rows * v[None, :, None]
                 return rows.reshape(n_lat, -1)
 
-            rho0 = np.where(valid, rho, 0.0)      # finite: invalid rows/columns are masked later
+            # invalid windows get a huge (finite: no inf * 0) energy, so their
+            # rows and columns come out >= INVALID without a masking pass
+            rho0 = np.where(valid, rho, 2.0 * INVALID)
             ones = np.ones((n_lat, 1))
             self._lh = np.ascontiguousarray(np.concatenate([stack(l1, True), dl], axis=1), dtype=rd)
             self._rh = np.ascontiguousarray(np.concatenate([stack(r1, False), dr.T], axis=1).T, dtype=rd)
@@ -327,15 +334,15 @@ class WindowedDistance:
             out = np.empty((nr, nc), dtype=self.dtype)
         np.matmul(self._lu[r0:r1], self._ru[:, c0:c1], out=out)
         out -= hr
-        if len(self._invalid):
-            bad = self._invalid
-            rows = bad[(bad >= r0) & (bad < r1)] - r0
-            cols = bad[(bad >= c0) & (bad < c1)] - c0
-            if len(rows):
-                out[rows] = np.inf
-            if len(cols):
-                out[:, cols] = np.inf
-        if clamp:
+        if clamp:                   # the public contract: invalid = inf, no rounding below zero
+            if len(self._invalid):
+                bad = self._invalid
+                rows = bad[(bad >= r0) & (bad < r1)] - r0
+                cols = bad[(bad >= c0) & (bad < c1)] - c0
+                if len(rows):
+                    out[rows] = np.inf
+                if len(cols):
+                    out[:, cols] = np.inf
             np.maximum(out, 0.0, out=out)
         return out
 
@@ -343,7 +350,8 @@ class WindowedDistance:
         """Distances of lattice windows ``r0 .. r1-1`` (rows) against
         ``c0 .. c1-1``, into ``out`` ((r1-r0, c1-c0), may be a view) if given;
         ``work``: a ``Workspace`` to reuse scratch memory between calls;
-        ``clamp``: clip float rounding below zero (the scan skips it)."""
+        ``clamp``: clip float rounding below zero and set invalid windows to
+        ``inf`` (the scan skips both: there invalid windows are ``>= INVALID``)."""
         work = work or Workspace()
         if self._stacked:
             return self._tile_stacked(r0, r1, c0, c1, out, work, clamp)
