@@ -289,6 +289,11 @@ class MotionDatabase:
         """Rough memory the core needs for this database (positions and the
         per-block work of the windowed distance), for refusing oversized input
         before allocating it."""
-        n = self.n_frames
-        joints = self.skeleton.n_joints
-        return int(n * joints * (3 * 8 + 4 * 8 + 3 * 8) + n * 3 * joints * 4 * 4)
+        return estimate_database_bytes(self.n_frames, self.skeleton.n_joints, window)
+
+
+def estimate_database_bytes(n_frames: int, n_joints: int, window: int = 1) -> int:
+    """``MotionDatabase.estimate_bytes`` from sizes alone, so the glue can
+    refuse oversized input before reading it."""
+    n, joints = int(n_frames), int(n_joints)
+    return int(n * joints * (3 * 8 + 4 * 8 + 3 * 8) + n * 3 * joints * 4 * 4)
