@@ -232,7 +232,44 @@ def read_action(action, obj, names):
         # Blender ignores the location of a connected bone
         if not bones[name].use_connect and (name, "location") in curves:
             translations[:, j] = _channel(curves, (name, "location"), n, first)
+        for what, values in (("rotation", rotations[:, j]), ("location", translations[:, j])):
+            bad = np.flatnonzero(~np.all(np.isfinite(values), axis=1))
+            if len(bad):
+                raise ValueError(f"Action {action.name!r}: bone {name!r} has {what} values that are not "
+                                 f"finite numbers (NaN or infinite) at frame {first + int(bad[0])}"
+                                 f"{f' and {len(bad) - 1} more' if len(bad) > 1 else ''}; "
+                                 f"fix those keys or exclude the action")
     return rotations, translations, first
+
+
+def memory_limit_bytes() -> int:
+    """Most memory a build may need: ``KEYPOSE_MEMORY_LIMIT_MB`` if set, else
+    half the physical RAM (8 GiB where that is unknown)."""
+    import os
+    text = os.environ.get("KEYPOSE_MEMORY_LIMIT_MB", "").strip()
+    if text:
+        try:
+            return int(float(text) * 2**20)
+        except ValueError:
+            pass
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")) // 2
+    except (ValueError, OSError, AttributeError):
+        return 8 * 2**30
+
+
+def check_memory(actions, n_joints, window=10):
+    """Refuse input whose database would exceed ``memory_limit_bytes`` before
+    reading (allocating) it; the message gives the estimate."""
+    from .core.database import estimate_database_bytes
+    frames = sum(action_rows(a)[1] for a in actions)
+    need = estimate_database_bytes(frames, n_joints, window)
+    limit = memory_limit_bytes()
+    if need > limit:
+        raise ValueError(f"Source motion too large: {frames:,} frames x {n_joints} bones needs about "
+                         f"{need / 2**20:,.0f} MB, over the limit of {limit / 2**20:,.0f} MB; exclude some "
+                         f"actions (or set KEYPOSE_MEMORY_LIMIT_MB)")
+    return need
 
 
 # ---------------------------------------------------------------------------
@@ -328,6 +365,7 @@ def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
     if not actions:
         raise ValueError(f"No source actions: no included action animates the bones of {obj.name!r}")
     skeleton = read_skeleton(obj)
+    check_memory(actions, skeleton.n_joints, int(getattr(settings, "window", 10) or 10))
     fps = compat.scene_fps(scene)
     warnings = []
     clips = []
