@@ -338,9 +338,16 @@ def _cap(ca, ti, cb, *, segment, max_per_segment, max_per_pair):
 
 
 def _best_first(d, key):
-    """Order by ``d``, ties by ``key``: the same order whatever the scan's
-    block and thread layout.  A quick sort, then only the (rare) runs of
-    equal distances are sorted by key."""
+    """Order by ``d`` (non-negative), ties by ``key`` (non-negative ints):
+    the same order whatever the scan's block and thread layout.  The
+    distances come from float32 tiles, so they are exact float32 values:
+    their bit patterns order like the values, and with the key below them
+    one integer sort does it."""
+    d = np.asarray(d)
+    d32 = d.astype(np.float32)
+    if len(d) and key.max() < 2 ** 32 and np.array_equal(d32.astype(d.dtype), d) and d32.min() >= 0:
+        combined = (d32.view(np.int32).astype(np.int64) << 32) | key.astype(np.int64)
+        return np.argsort(combined)
     order = np.argsort(d)
     ds = d[order]
     tie = np.flatnonzero(ds[1:] == ds[:-1])
@@ -719,6 +726,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
                                                      block=block, col_tile=col_tile, progress=progress,
                                                      workers=workers)
     t_scan = time.perf_counter()
+    raw = dmin                       # exact float32 values (for the ordering)
     dmin = dmin / total
     smallest = smallest / total
     n_minima = len(dmin)
@@ -727,8 +735,8 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
         # the automatic threshold never exceeds this; drop what lies above before sorting
         auto_ceiling = float(np.percentile(np.unique(dmin), max_percentile))
         keep = dmin <= auto_ceiling
-        ga, gb, dmin = ga[keep], gb[keep], dmin[keep]
-    order = _best_first(dmin, ga * engine.n_windows + gb)
+        ga, gb, dmin, raw = ga[keep], gb[keep], dmin[keep], raw[keep]
+    order = _best_first(raw, ga * engine.n_windows + gb)
     ga, gb, dmin = ga[order], gb[order], dmin[order]
     ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
     ti, ts = engine.frame_of_window[ga], engine.frame_of_window[gb]

@@ -283,6 +283,9 @@ def test_best_first_breaks_ties_by_key():
     from keypose_addon.core.graph import _best_first
 
     rng = np.random.default_rng(0)
-    d = rng.integers(0, 50, 1000).astype(float)
     key = rng.permutation(1000)
+    d = rng.integers(0, 50, 1000).astype(np.float32).astype(float) * 0.37    # float32 values: integer path
+    assert np.array_equal(_best_first(d, key), np.lexsort((key, d)))
+    d = rng.random(1000)                                                      # general floats
+    d[::7] = d[0]
     assert np.array_equal(_best_first(d, key), np.lexsort((key, d)))
