@@ -64,6 +64,20 @@ def _fail(op, exc):
     return {'CANCELLED'}
 
 
+def _poll_armature(cls, context):
+    """Poll of the operators that need the panel's armature; the reason goes
+    to the tooltip and to the error of a scripted call."""
+    s = getattr(context.scene, "keypose", None)
+    obj = s.armature if s is not None else None
+    if obj is not None and obj.type == 'ARMATURE':
+        return True
+    why = ("Choose an armature first (KeyPose panel > Armature)" if obj is None else
+           f"{obj.name!r} is not an armature: choose an armature (KeyPose panel > Armature)")
+    if hasattr(cls, "poll_message_set"):
+        cls.poll_message_set(why)
+    return False
+
+
 def _armature(context):
     s = context.scene.keypose
     return s.armature
@@ -164,8 +178,7 @@ class KEYPOSE_OT_build_graph(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        s = getattr(context.scene, "keypose", None)
-        return s is not None and s.armature is not None and s.armature.type == 'ARMATURE'
+        return _poll_armature(cls, context)
 
     def execute(self, context):
         try:
@@ -205,8 +218,7 @@ class KEYPOSE_OT_generate(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        s = getattr(context.scene, "keypose", None)
-        return s is not None and s.armature is not None and s.armature.type == 'ARMATURE'
+        return _poll_armature(cls, context)
 
     def execute(self, context):
         settings = context.scene.keypose
