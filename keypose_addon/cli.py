@@ -127,7 +127,10 @@ def _load_inputs(args, report):
     if args.blend:
         if not os.path.isfile(args.blend):
             raise CLIError(f"--blend: no such file: {args.blend}")
-        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
+        try:
+            bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
+        except RuntimeError as exc:   # not a .blend, or a damaged one
+            raise CLIError(f"--blend: cannot open {args.blend}: {_op_message(exc)}") from None
     _ensure_registered()
     scene = bpy.context.scene
     settings = scene.keypose
@@ -171,11 +174,23 @@ def _load_inputs(args, report):
     if not len(settings.actions):
         scene_read.sync_actions(settings, obj)
     if getattr(args, "window", None) is not None:
+        # the setting clamps silently: say so instead of using another window
+        lo, hi = settings.bl_rna.properties["window"].hard_min, settings.bl_rna.properties["window"].hard_max
+        if not lo <= args.window <= hi:
+            raise CLIError(f"--window must be {lo} to {hi} frames, not {args.window}")
         settings.window = args.window
     if getattr(args, "threshold", None) is not None:
+        if not (np.isfinite(args.threshold) and args.threshold > 0):
+            raise CLIError(f"--threshold must be a positive number (m^2 per weighted point), not {args.threshold}")
         settings.auto_threshold = False
         settings.threshold = args.threshold
     return obj
+
+
+def _op_message(exc) -> str:
+    """The report text of a failed Blender operator (its RuntimeError)."""
+    text = " ".join(str(exc).split())
+    return text[len("Error: "):] if text.startswith("Error: ") else text
 
 
 def _build(obj, report):
@@ -430,7 +445,11 @@ def run(argv) -> int:
                 raster.write_png(args.map, raster.render_map(entry.maps[None], entry.db, size=512,
                                                              reachable=entry.graph))
     if getattr(args, "out", None):
-        bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.out), copy=True)
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)) or ".", exist_ok=True)
+        try:
+            bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.out), copy=True)
+        except RuntimeError as exc:
+            raise CLIError(f"--out: cannot save {args.out}: {_op_message(exc)}") from None
     report["timings_s"]["total"] = round(time.perf_counter() - t0, 3)
     report.pop("_bvh_scale", None)
     if args.report:
