@@ -88,7 +88,8 @@ def test_no_armature_chosen_refuses_build_and_generate(scene, compat, mods):
     assert scene.keypose.armature is None
     for op in (bpy.ops.keypose.build_graph, bpy.ops.keypose.generate):
         assert not op.poll()
-    op_error(compat, bpy.ops.keypose.build_graph, match="poll")
+    op_error(compat, bpy.ops.keypose.build_graph, match=r"Choose an armature first \(KeyPose panel > Armature\)")
+    op_error(compat, bpy.ops.keypose.generate, from_key="punch", to_key="kick", match=r"Choose an armature first")
     with pytest.raises(ValueError, match=r"Choose an armature first"):
         mods["operators"].build_for_scene(scene)
 
@@ -100,6 +101,7 @@ def test_object_that_is_not_an_armature_is_refused(scene, compat, mods):
     # Python can bypass the pointer's poll; the operators must still refuse
     scene.keypose.armature = mesh
     assert not bpy.ops.keypose.build_graph.poll() and not bpy.ops.keypose.generate.poll()
+    op_error(compat, bpy.ops.keypose.build_graph, match=r"'Cube' is not an armature: choose an armature")
     with pytest.raises(ValueError, match=r"Choose an armature first"):
         mods["cache"].build(scene, mesh, scene.keypose)
     with pytest.raises(ValueError, match=r"Choose an armature first"):
