@@ -540,36 +540,52 @@ def structurally_reachable(db, window: int) -> np.ndarray:
     return np.array([k <= kp.frame < db.clips[kp.clip].n_frames - k for kp in db.key_poses], dtype=bool)
 
 
+# Window pairs closer than this (m^2 per weighted point, 1 mm RMS) are
+# repeats of the same motion (looped takes, duplicated frames), not matches.
+REPEAT = 1e-6
+
+
+def _ceiling(minima, percentile):
+    """The ``percentile`` of the local-minimum distances, repeats left out
+    (a looped take would otherwise pull it to zero)."""
+    minima = np.asarray(minima, dtype=np.float64)
+    basis = minima[minima > REPEAT]
+    if len(basis) == 0:
+        return float(minima.max()) if len(minima) else np.inf
+    return float(np.percentile(basis, percentile))
+
+
 def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_coverage=0.99,
                    max_percentile=50.0, ceiling=None):
     """The automatic threshold (m^2 per weighted point).
 
-    Candidate values ``t`` are 64 quantiles of the distinct local-minimum
-    distances up to their ``max_percentile`` percentile (a typical, not a
-    good, match: the threshold never goes above it).  The rule picks the
-    smallest ``t`` whose pruned graph (all capped minima ``<= t``)
+    Candidate values ``t`` are 64 quantiles of the local-minimum distances up
+    to the ``max_percentile`` percentile of the minima above ``REPEAT``
+    (``ceiling`` if the caller computed it): a typical, not a good, match,
+    and the threshold never goes above it.  The rule picks the smallest
+    ``t`` whose pruned graph (all capped minima ``<= t``)
 
     * holds at least ``coverage`` of the key poses it could hold at all
-      (``structurally_reachable``), or of the frames (less the first and last
-      k of every clip) when there are no key poses, and
-    * with two or more key-pose types, lets at least ``coverage`` of the
-      pairs of key poses of different types be joined without passing a key
-      pose of a third type (``type_connectivity``): the path search avoids unrequested
-      types only if such walks exist.
+      (``structurally_reachable``) -- or of the frames, less the first and
+      last k of every clip, when there are no key poses -- or as many as the
+      largest candidate holds, if that is fewer, and
+    * with two or more key-pose types, joins at least ``type_coverage`` of
+      the pairs of key poses of different types that the largest candidate
+      joins without passing a key pose of a third type
+      (``type_connectivity``): the path search avoids unrequested types only
+      if such walks exist.
 
     Both counts grow with ``t`` (more transitions only add walks), so the
-    smallest such ``t`` is found by bisection.  If even the largest candidate
-    misses the goal, the smallest ``t`` with the best counts found is used.
+    smallest such ``t`` is found by bisection (about 7 graph assemblies).
     Returns ``(threshold, info)``; ``info`` goes into ``graph.stats``."""
     minima = np.asarray(minima, dtype=np.float64)
     if len(minima) == 0:
         return np.inf, {"threshold_rule": "auto: no local minima"}
-    if ceiling is None:      # exact repeats (looped takes) would pile up at 0: distinct values
-        ceiling = float(np.percentile(np.unique(minima), max_percentile))
-    values = np.unique(minima)
-    values = values[values <= ceiling]
+    if ceiling is None:
+        ceiling = _ceiling(minima, max_percentile)
+    values = minima[minima <= ceiling]
     if len(values) == 0:
-        values = np.unique(minima)[:1]
+        values = minima[:1] if len(minima) else np.zeros(1)
     steps = np.unique(np.quantile(values, np.linspace(0.0, 1.0, 64)))
     if db.key_poses:
         possible = int(structurally_reachable(db, window).sum())
@@ -611,7 +627,7 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
             f"it can hold" + (f" and joins >= {type_coverage:.0%} of the pairs of key poses of different "
                               f"types (without passing a third type) that the largest candidate joins"
                               if asked else "")
-            + f"; at most the {max_percentile:g}th percentile of distinct minima ({ceiling:.6g})")
+            + f"; at most the {max_percentile:g}th percentile of the local minima ({ceiling:.6g})")
     return float(steps[best]), {
         "threshold_rule": rule, "auto_target": kp_target, "auto_reached": held,
         "type_pairs_joined": yes, "type_pairs_asked": asked, "type_pairs_target": type_target,
@@ -733,7 +749,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     auto_ceiling = None
     if threshold is None and _failed_threshold is None and len(dmin):
         # the automatic threshold never exceeds this; drop what lies above before sorting
-        auto_ceiling = float(np.percentile(np.unique(dmin), max_percentile))
+        auto_ceiling = _ceiling(dmin, max_percentile)
         keep = dmin <= auto_ceiling
         ga, gb, dmin, raw = ga[keep], gb[keep], dmin[keep], raw[keep]
     order = _best_first(raw, ga * engine.n_windows + gb)

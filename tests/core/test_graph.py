@@ -289,3 +289,18 @@ def test_best_first_breaks_ties_by_key():
     d = rng.random(1000)                                                      # general floats
     d[::7] = d[0]
     assert np.array_equal(_best_first(d, key), np.lexsort((key, d)))
+
+
+def test_float32_grid_gives_the_float64_graph(fight_db, fight_graph):
+    """The float32 GEMMs change distances by ~1e-7 of the window energy:
+    the graph (threshold, nodes, transitions) is the float64 one."""
+    g, _ = fight_graph
+    g64 = build_motion_graph(fight_db, dtype=np.float64)
+    assert g64.threshold == pytest.approx(g.threshold, rel=1e-4)
+    for name in ("node_clip", "node_frame"):
+        assert np.array_equal(getattr(g, name), getattr(g64, name)), name
+
+    def edges(graph):      # transitions are listed best first: the order may differ in the last digit
+        return sorted(zip(graph.edge_src.tolist(), graph.edge_dst.tolist(), graph.edge_kind.tolist(),
+                          graph.edge_start.tolist(), graph.edge_to_frame.tolist()))
+    assert edges(g) == edges(g64)
