@@ -90,7 +90,13 @@ def gemm_engine(db, window=6, stride=None):
 _ENGINES: dict = {}
 
 
-def bare_gemms(db_or_engine, radius=None, *, window=6, stride=None, block=512, col_tile=2048, workers=None):
+def _build_default(name):
+    import inspect
+
+    return inspect.signature(graph_module.build_motion_graph).parameters[name].default
+
+
+def bare_gemms(db_or_engine, radius=None, *, window=6, stride=None, block=None, col_tile=None, workers=None):
     """The matrix products ``build_motion_graph`` issues (same factors, same
     tile shapes, same upper-triangle blocks, same threads and BLAS setting),
     and nothing else.  Pass an engine from ``gemm_engine`` (and its radius),
@@ -99,6 +105,8 @@ def bare_gemms(db_or_engine, radius=None, *, window=6, stride=None, block=512, c
     from concurrent.futures import ThreadPoolExecutor
     import threading
 
+    block = _build_default("block") if block is None else block          # the tiles the build uses
+    col_tile = _build_default("col_tile") if col_tile is None else col_tile
     if isinstance(db_or_engine, WindowedDistance):
         eng = db_or_engine
         if radius is None:

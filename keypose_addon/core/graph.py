@@ -672,8 +672,8 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
                        segment: int | None = None, max_per_segment: int = 2, max_per_pair: int = 64,
                        stride: int | None = None,
                        coverage: float = 0.95, type_coverage: float = 0.99, max_percentile: float = 50.0,
-                       frame_weights=None, dtype=np.float32, block: int = 512,
-                       col_tile: int = 2048, workers: int | None = None, _failed_threshold=None) -> MotionGraph:
+                       frame_weights=None, dtype=np.float32, block: int = 256,
+                       col_tile: int = 1024, workers: int | None = None, _failed_threshold=None) -> MotionGraph:
     """Build and prune the motion graph of ``db``.
 
     * ``window``: k, frames per transition window (and per blended transition).
