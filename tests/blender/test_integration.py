@@ -118,13 +118,18 @@ def test_build_and_generate_hits_the_key_poses_and_keeps_sources(mods, fight_ble
         scene.frame_set(frame)
         return np.array([tuple(mw @ obj.pose.bones[n].head) for n in names])
 
-    want_a = db.positions(db.key_poses[start].clip)[db.key_poses[start].frame]
-    want_b = db.positions(db.key_poses[end].clip)[db.key_poses[end].frame]
-    got_a, got_b = evaluated(first), evaluated(last)
+    # The body: the pelvis (db.root) and everything below it.  Bones above
+    # it (Bandai's static joint_Root at the origin) stay at rest in a result
+    # and do not move with the floor alignment of the transitions.
+    body = [j for j in range(len(names)) if _below(db.skeleton.parents, j, db.root)]
+    assert len(body) == len(names) - 1
+    want_a = db.positions(db.key_poses[start].clip)[db.key_poses[start].frame][body]
+    want_b = db.positions(db.key_poses[end].clip)[db.key_poses[end].frame][body]
+    got_a, got_b = evaluated(first)[body], evaluated(last)[body]
     # the start stays where the key pose is in the source
     assert np.abs(got_a - want_a).max() < MM
     # the end is the key pose, moved on the floor by the path's transitions
-    _d, theta, x0, z0 = posture_distance(got_b, want_b, np.ones(len(names)), up=db.up)
+    _d, theta, x0, z0 = posture_distance(got_b, want_b, np.ones(len(body)), up=db.up)
     aligned = apply_floor_transform(want_b, theta, x0, z0, up=db.up)
     assert np.abs(aligned - got_b).max() < MM
     # sources and markers untouched
@@ -134,6 +139,14 @@ def test_build_and_generate_hits_the_key_poses_and_keeps_sources(mods, fight_ble
     import json
     report = json.loads(result[scene_read.REPORT_PROP])
     assert report["from"] == a_label and report["to"] == b_label and report["frames"] == last - first + 1
+
+
+def _below(parents, j, root):
+    while j >= 0:
+        if j == root:
+            return True
+        j = parents[j]
+    return False
 
 
 def test_generate_errors_are_one_clear_line(mods, fight_blend):
