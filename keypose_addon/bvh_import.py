@@ -73,16 +73,25 @@ def detect_scale(path) -> float:
 
 def _import_one(path, scale, update_fps):
     before = set(bpy.data.objects)
-    with compat.bvh_importer_fixed():
-        result = bpy.ops.import_anim.bvh(filepath=path, global_scale=scale, frame_start=1, use_fps_scale=False,
-                                         update_scene_fps=update_fps, update_scene_duration=False,
-                                         rotate_mode='NATIVE', axis_forward='-Z', axis_up='Y')
+    try:
+        with compat.bvh_importer_fixed():
+            result = bpy.ops.import_anim.bvh(filepath=path, global_scale=scale, frame_start=1,
+                                             use_fps_scale=False, update_scene_fps=update_fps,
+                                             update_scene_duration=False, rotate_mode='NATIVE',
+                                             axis_forward='-Z', axis_up='Y')
+    except RuntimeError as exc:   # the importer's own traceback, as an operator error
+        result = set()
+        detail = str(exc).strip().splitlines()[-1:] or [""]
+        print(f"KeyPose: BVH importer failed on {path}: {exc}")
+        why = f": {detail[0][:200]}" if detail[0] else ""
+    else:
+        why = ""
     new = [o for o in bpy.data.objects if o not in before]
     arm = [o for o in new if o.type == 'ARMATURE']
     if 'FINISHED' not in result or len(arm) != 1:
         for o in new:
             _remove_object(o)
-        raise ValueError(f"Blender's BVH importer could not read {os.path.basename(path)}")
+        raise ValueError(f"Blender's BVH importer could not read {os.path.basename(path)}{why}")
     return arm[0]
 
 
@@ -211,6 +220,11 @@ def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progre
             name = os.path.basename(os.path.normpath(os.fspath(single[0])))
     paths = bvh_paths(sources)
     table = read_keyposes(keyposes) if keyposes else None
+    # the strict reader first: a broken file is refused with its line before
+    # Blender's importer (which fails with a traceback) sees it
+    from .core.bvh import read_bvh
+    for path in paths:
+        read_bvh(path, scale=1.0, y_up=False)
     compat.ensure_bvh_io()
     if isinstance(scale, str):
         if scale.upper() != "AUTO":
