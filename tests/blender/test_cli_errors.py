@@ -122,6 +122,7 @@ def test_lost_key_pose_names_a_replacement(cli, files):
     ("empty_dir", ("--bvh-dir", "{root}/empty ü"), r"No \.bvh files in folder .*empty ü"),
     ("missing_dir", ("--bvh-dir", "{root}/gone"), r"No such file or folder: .*gone"),
     ("malformed", ("--bvh-dir", "{root}/bad"), r"x ü\.bvh: unexpected end of file"),
+    ("malformed_scaled", ("--bvh-dir", "{root}/bad", "--scale", "0.01"), r"x ü\.bvh: unexpected end of file"),
     ("skeleton", ("--bvh-dir", "{root}/diff"), r"b\.bvh: bones differ from a\.bvh \(missing Spine; extra Chest\)"),
     ("bad_json", ("--bvh-dir", "{root}/ok ü", "--keyposes", "{root}/kp.json"), r"Cannot read key poses from .*kp\.json"),
     ("no_json", ("--bvh-dir", "{root}/ok ü", "--keyposes", "{root}/none.json"), r"--keyposes: no such file: .*none\.json"),

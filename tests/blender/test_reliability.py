@@ -427,9 +427,10 @@ def test_malformed_bvh_is_one_line_and_leaves_nothing(scene, compat, odd_dir, na
     text = {"header": tiny.split("MOTION")[0], "truncated": tiny[:-40], "halfway": tiny[:len(tiny) // 2],
             "nan": tiny.replace("0 90 5 0", "0 90 nan 0")}.get(name, text)
     (odd_dir / f"{name} ü.bvh").write_text(text, encoding="utf-8")
-    msg = op_error(compat, bpy.ops.keypose.import_bvh, directory=str(odd_dir), match=message)
-    assert len(msg.strip().splitlines()) == 1 and len(msg) < 400
-    assert len(bpy.data.objects) == 0 and len(bpy.data.actions) == 0 and len(bpy.data.armatures) == 0
+    for how in ({}, {"scale_mode": 'CUSTOM', "scale": 0.01}):    # custom scale: no auto-detection read
+        msg = op_error(compat, bpy.ops.keypose.import_bvh, directory=str(odd_dir), match=message, **how)
+        assert len(msg.strip().splitlines()) == 1 and len(msg) < 400
+        assert len(bpy.data.objects) == 0 and len(bpy.data.actions) == 0 and len(bpy.data.armatures) == 0
 
 
 def test_bvh_with_a_different_skeleton_names_the_bones(scene, compat, odd_dir):
