@@ -357,7 +357,7 @@ def section_reference(report, reps, frames=100):
     import inspect
     db = load_motion_set(folder, folder / "keyposes.json")
     k = int(inspect.signature(graph_mod.build_motion_graph).parameters["window"].default)
-    w = graph_mod.distance_weights(db)
+    w = db.joint_weights
     pa = db.positions(0)[:frames]
     pb = db.positions(1)[:frames]
     t_ref, _ = median_time(lambda: windowed.windowed_distance_reference(pa, pb, w, k, up=db.up), reps)

@@ -82,7 +82,7 @@ def gemm_engine(db, window=6, stride=None):
     stride = max(1, window // 2) if stride is None else stride
     radius = max(1, int(round(max(1, min(window // 2, window - 1)) / stride)))
     eng = WindowedDistance([db.positions(c) for c in range(len(db.clips))],
-                           graph_module.distance_weights(db), window, up=db.up, stride=stride,
+                           db.joint_weights, window, up=db.up, stride=stride,
                            separation=radius)
     return eng, radius
 

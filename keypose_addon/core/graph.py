@@ -102,23 +102,6 @@ class GraphError(ValueError):
     """No usable motion graph; the message says what to change."""
 
 
-def distance_weights(db) -> np.ndarray:
-    """Joint weights for the windowed distance: ``db.joint_weights`` with the
-    strict ancestors of ``db.root`` set to zero.  Those joints (a static
-    ``joint_Root`` above the hips, say) do not move with the body: they only
-    record where the take was shot, so in the point cloud they would act as
-    a penalty on the floor translation rather than a pose difference."""
-    w = np.asarray(db.joint_weights, dtype=np.float64).copy()
-    parents = db.skeleton.parents
-    j = int(parents[db.root]) if db.root is not None else -1
-    while j >= 0:
-        w[j] = 0.0
-        j = int(parents[j])
-    if w.sum() <= 0:
-        return np.asarray(db.joint_weights, dtype=np.float64).copy()
-    return w
-
-
 def _minima_in_block(engine, r0, r1, *, radius, gap, ceiling, col_tile, work=None):
     """Local minima of rows ``r0 .. r1-1`` of the grid, upper triangle only
     (columns ``s >= i``).  The grid is symmetric (the windowed distance of
@@ -730,7 +713,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     segment = max(1, k // 2) if segment is None else max(1, int(segment))
     stride = max(1, k // 2) if stride is None else max(1, min(int(stride), k))
     lattice_radius = max(1, int(round(radius / stride)))
-    weights = distance_weights(db)
+    weights = db.joint_weights
     positions = [db.positions(c) for c in range(len(db.clips))]
     engine = WindowedDistance(positions, weights, k, up=db.up, frame_weights=frame_weights, dtype=dtype,
                               stride=stride, separation=lattice_radius)

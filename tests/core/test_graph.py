@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 from keypose_addon.core.alignment import posture_distance
 from keypose_addon.core.database import Clip, KeyPose, MotionDatabase, Skeleton
 from keypose_addon.core.graph import (CLIP_EDGE, TRANSITION_EDGE, GraphError, build_motion_graph,
-                                      distance_weights, structurally_reachable)
+                                      structurally_reachable)
 
 
 # ---------------------------------------------------------------------------
@@ -147,7 +147,7 @@ def test_static_root_ancestor_does_not_count():
                     offsets=[[0, 0, 0], [0, 0, 1], [0, 0, -1], [0, 0, 0.5]])
     db = MotionDatabase(skel, [Clip("c", np.tile([0, 0, 0, 1.0], (5, 4, 1)))])
     assert db.root == 1
-    w = distance_weights(db)
+    w = db.joint_weights
     assert w[0] == 0 and np.all(w[1:] == db.joint_weights[1:])
 
 
@@ -181,7 +181,7 @@ def test_fight_graph_is_sane(fight_db, fight_graph):
 def test_fight_graph_transitions_are_exact(fight_db, fight_graph):
     g, _ = fight_graph
     k = g.window
-    w = np.tile(distance_weights(fight_db), k)
+    w = np.tile(fight_db.joint_weights, k)
     trans = np.flatnonzero(g.edge_kind == TRANSITION_EDGE)
     assert np.all(g.edge_distance[trans] <= g.threshold * (1 + 1e-4))
     for e in trans[:: max(1, len(trans) // 25)]:
@@ -267,7 +267,7 @@ def test_minima_memory_bound_keeps_the_smallest(fight_db):
     from keypose_addon.core.windowed import WindowedDistance
 
     eng = WindowedDistance([fight_db.positions(c) for c in range(len(fight_db.clips))],
-                           distance_weights(fight_db), 6, up=fight_db.up, stride=3)
+                           fight_db.joint_weights, 6, up=fight_db.up, stride=3)
     kw = dict(radius=1, gap=12, ceiling=np.inf, block=64, col_tile=256, progress=None)
     ga, gb, d, smallest, dropped = _scan_minima(eng, **kw)
     ga2, gb2, d2, smallest2, dropped2 = _scan_minima(eng, max_minima=300, **kw)

@@ -137,9 +137,8 @@ def test_real_fight_clips_match_reference(fight_db, stride):
     float64) against the per-pair reference; float32 within 1e-4 relative
     (the smallest distances here are ~1e-3 of the window energy, and the
     float32 error is ~1e-7 of it)."""
-    from keypose_addon.core.graph import distance_weights
 
-    w = distance_weights(fight_db)
+    w = fight_db.joint_weights
     A = fight_db.positions(0)[100:160]
     B = fight_db.positions(10)[50:110]
     ref = windowed_distance_reference(A, B, w, 10, up=fight_db.up)[::stride, ::stride]
