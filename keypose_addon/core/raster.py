@@ -379,8 +379,11 @@ def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequenc
     if legend_box is not None:
         _legend_panel(cv, legend_box)
 
-    # unreachable first (under everything), then reachable in a fixed order
-    order = sorted(range(len(kps)), key=lambda i: (bool(reach[kps[i]]), i))
+    # reachable first, then the lost ones on top: MDS puts near-identical
+    # postures a few pixels apart, so a lost pose drawn underneath vanished
+    # under its reachable twins and the user could not see it was lost; its
+    # smaller (0.8 r) grey disc on top leaves a rim of the twin's colour.
+    order = sorted(range(len(kps)), key=lambda i: (not bool(reach[kps[i]]), i))
     for i in order:
         k = kps[i]
         x, y = coords[i]
