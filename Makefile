@@ -12,6 +12,7 @@
 #                                 with 1 the "KeyPose" sidebar tab must be registered and shown
 #   make demo ARGS="..."          headless demo (keypose_addon/cli.py)
 #   make bench ARGS="..."         benchmarks (tools/bench.py)
+#   make fuzz ARGS="--seed N"     fuzz the CLI and core (tools/fuzz.py, out/fuzz.json)
 #   make docs                     refresh docs/screenshot_*.png from the real-window GUI test
 #   make clean                    build/, dist/, out/ (keeps .venvs; `make distclean` drops them)
 
@@ -30,7 +31,7 @@ ARGS ?=
 # requires the "KeyPose" tab (tests/gui/smoke.py --expect-tab).
 GUI_EXPECT_TAB ?= 1
 
-.PHONY: env build test test-core test-blender test-gui test-gui-panel demo bench docs clean distclean
+.PHONY: env build test test-core test-blender test-gui test-gui-panel demo bench fuzz docs clean distclean
 
 env:
 	@tools/setup_env.sh
@@ -102,6 +103,10 @@ bench: env
 
 docs:
 	@bash tools/make_screenshots.sh $(ARGS)
+
+# full fuzz run of the CLI and the core entry points (seed and findings in out/fuzz.json)
+fuzz: env
+	$(VENVS)/bpy-4.5/bin/python tools/fuzz.py $(ARGS)
 
 clean:
 	rm -rf build dist out .pytest_cache
