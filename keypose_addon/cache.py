@@ -15,6 +15,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
 import bpy
 
 from . import scene_read
@@ -41,6 +43,7 @@ class Entry:
         return self.data.warnings
 
 
+MAX_SEGMENT_FRAMES = 20000   # about 11 minutes at 30 fps
 _ENTRIES: dict = {}      # armature name -> Entry
 _STALE_MEMO: dict = {}   # armature name -> (time, fingerprint) to keep panel redraws cheap
 
@@ -209,6 +212,12 @@ def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None):
     indices = [resolve_key(entry, k) for k in keys]
     if len(indices) < 2:
         raise ValueError("Pick at least two key poses (a start and an end)")
+    # The timed search and the output grow with the frame count: refuse a
+    # request that no animator means (a typo of a few zeros) before allocating.
+    for n in ([] if frames is None else np.atleast_1d(frames)):
+        if n and int(n) > MAX_SEGMENT_FRAMES:
+            raise ValueError(f"{int(n)} frames for one segment is more than the {MAX_SEGMENT_FRAMES} "
+                             f"this add-on generates at once; split the request into a sequence")
     timings = {}
     t = time.perf_counter()
     paths = plan_sequence(entry.graph, entry.db, indices, avoid_unspecified=avoid_unspecified, frames=frames)

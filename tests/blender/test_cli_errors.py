@@ -99,6 +99,7 @@ GEN = ("generate", "--from", "punch", "--to", "guard")
     (("--frames", "-5"), r"frames must be a whole number >= 2 .* not -5"),
     (("--frames", "1"), r"frames must be a whole number >= 2"),
     (("--frames", "abc"), r"argument --frames: invalid int value: 'abc'"),
+    (("--frames", "100000"), r"100000 frames for one segment is more than the 20000 .*split the request"),
     (("--armature", "Nope"), r"--armature: no armature object named 'Nope'"),
     (("--via", "uppercut"), r"Unknown key pose 'uppercut': not a marker name nor a type \(types: guard, kick, "
                             r"punch\)"),
