@@ -60,6 +60,10 @@ TARGETS = [
     ("growth_distance", "growth exponent, distance stage", ("graph", "exponent_distance"), "<=", 2.2),
     ("growth_total", "growth exponent, whole build", ("graph", "exponent_total"), "<=", 2.2),
     ("query_median", "query median (search+synthesis, ms)", ("query", "core", "median_ms"), "<", 50.0),
+    ("unrequested_mean", "unrequested types per motion (avoid)",
+     ("query", "core", "unrequested", "avoid_unspecified", "mean_unspecified_types"), "<=", 0.1),
+    ("unrequested_zero", "motions without unrequested types (avoid)",
+     ("query", "core", "unrequested", "avoid_unspecified", "fraction_without_unspecified"), ">=", 0.9),
     ("write_bulk", "action write 60 s, 22 bones (s)", ("write", "bulk_s"), "<", 0.3),
     ("write_speedup", "bulk vs keyframe_insert (x)", ("write", "speedup"), ">=", 50.0),
     ("pick", "nearest-point pick (ms)", ("map", "nearest_ms"), "<", 1.0),
@@ -441,6 +445,7 @@ def section_query_core(report, reps):
         per_pair.append(statistics.median(times))
         search_t.append(statistics.median(ts))
         synth_t.append(statistics.median(tz))
+    out["unrequested"] = _unrequested_comparison(g, db, first, pairs)
     ms = 1000.0 * np.asarray(per_pair)
     out.update({
         "pairs": len(pairs), "answered": len(per_pair), "failed": failed, "reps_per_pair": reps,
@@ -452,6 +457,34 @@ def section_query_core(report, reps):
         "graph_stats": {k: g.stats.get(k) for k in ("nodes", "edges", "transitions", "key_poses_reachable",
                                                    "key_poses", "threshold")},
     })
+
+
+def _unrequested_comparison(g, db, first, pairs):
+    """The paper's weakness, measured: the 56 type pairs searched with the
+    paper's shortest-time rule and with the default avoidance of unrequested
+    key-pose types (types passed that are neither the start's nor the end's)."""
+    from keypose_addon.core.search import PathError, find_path
+
+    result = {}
+    for mode, avoid in (("shortest_time", False), ("avoid_unspecified", True)):
+        counts, frames, transitions = [], [], []
+        for ta, tb in pairs:
+            try:
+                res = find_path(g, db, first[ta], first[tb], avoid_unspecified=avoid)
+            except PathError:
+                continue
+            counts.append(len(res.unspecified_types))
+            frames.append(res.frames)
+            transitions.append(res.transitions)
+        counts = np.asarray(counts, dtype=float)
+        result[mode] = {
+            "answered": int(len(counts)),
+            "mean_unspecified_types": float(counts.mean()) if len(counts) else None,
+            "fraction_without_unspecified": float(np.mean(counts == 0)) if len(counts) else None,
+            "mean_frames": float(np.mean(frames)) if frames else None,
+            "mean_transitions": float(np.mean(transitions)) if transitions else None,
+        }
+    return result
 
 
 def section_blender(report, reps, do_query, do_read):
@@ -657,6 +690,15 @@ def print_tables(report):
                   f"max {d['max_ms']:.1f} ms" + (f", failed {len(d['failed'])}" if d.get("failed") else ""))
         elif d.get("skipped"):
             print(f"query {part}: SKIPPED: {d['skipped']}")
+    un = q.get("core", {}).get("unrequested")
+    if un:
+        print("\nUnrequested key-pose types on the 56 fight-set type pairs (start/end = first key pose of each type)")
+        print(f"{'search':<20} {'answered':>8} {'mean types':>10} {'zero':>6} {'frames':>7} {'transitions':>11}")
+        for mode, d in un.items():
+            if d["answered"]:
+                print(f"{mode:<20} {d['answered']:>8} {d['mean_unspecified_types']:>10.3f} "
+                      f"{100 * d['fraction_without_unspecified']:>5.0f}% {d['mean_frames']:>7.1f} "
+                      f"{d['mean_transitions']:>11.2f}")
     p = report.get("profile", {})
     if p.get("top_self_time"):
         print(f"\nBuild profile, {p['frames']} frames, one thread ({p['single_thread_build_s']:.2f} s; "
