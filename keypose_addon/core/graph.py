@@ -344,6 +344,52 @@ def _best_first(d, key):
     return order
 
 
+def _cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
+                      max_per_pair, frame_weights=None, tolerance: float = 1e-6):
+    """``_cap`` over the candidates whose blend is clean (see
+    ``build_motion_graph(check_blends=...)``), checking lazily.
+
+    Only candidates the caps keep are blended: check those, drop the bad
+    ones, cap again (a dropped one frees its place for the next best of its
+    segment / clip pair), check the newly kept ones, until every kept
+    candidate is checked.  The result equals capping the list of all clean
+    candidates: removing a candidate the caps already rejected changes no
+    one's fate (only worse ones of its key rank behind it, and they stay at
+    or above the limit), so the unchecked rejected ones need no test.  The
+    work stays about the size of the capped list, linear in the data.
+    Returns ``(uncapped mask, clean mask (False = checked and dropped),
+    number checked)``.  ``tolerance`` (m): a blend must stay that much under
+    the bound, so rounding cannot put a kept transition a hair above it."""
+    # lazy imports: synthesis and quality sit above the graph in the layering
+    from .quality import source_stats
+    from .synthesis import transition_blend_steps
+
+    p99 = source_stats(db)["source_jump_p99_m"]
+    k = int(window)
+    n = len(ca)
+    clean = np.ones(n, dtype=bool)
+    checked = np.zeros(n, dtype=bool)
+    frames_all = np.concatenate([db.positions(c) for c in range(len(db.clips))], axis=0)
+    starts = np.concatenate([[0], np.cumsum([c.n_frames for c in db.clips])])
+    while True:
+        idx = np.flatnonzero(clean)
+        kept = _cap(ca[idx], ti[idx], cb[idx], segment=segment, max_per_segment=max_per_segment,
+                    max_per_pair=max_per_pair)
+        todo = idx[kept & ~checked[idx]]
+        if len(todo) == 0:
+            break
+        _, th, x0, z0 = window_alignment(frames_all, frames_all, starts[ca[todo]] + ti[todo],
+                                         starts[cb[todo]] + ts[todo], db.joint_weights, k, up=db.up,
+                                         frame_weights=frame_weights)
+        steps, ref = transition_blend_steps(db, ca[todo], ti[todo], cb[todo], ts[todo],
+                                            np.stack([th, x0, z0], axis=1), k)
+        clean[todo] = (steps <= np.maximum(p99, ref) - tolerance).all(axis=1)
+        checked[todo] = True
+    uncapped = np.zeros(n, dtype=bool)
+    uncapped[idx[kept]] = True
+    return uncapped, clean, int(checked.sum())
+
+
 def _rank_within(keys):
     """For a sequence already in priority order, the 0-based rank of each
     item among the items with the same key."""
@@ -656,7 +702,8 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
                        stride: int | None = None,
                        coverage: float = 0.95, type_coverage: float = 0.99, max_percentile: float = 50.0,
                        frame_weights=None, dtype=np.float32, block: int = 256,
-                       col_tile: int = 1024, workers: int | None = None, _failed_threshold=None) -> MotionGraph:
+                       col_tile: int = 1024, workers: int | None = None, check_blends: bool = True,
+                       _failed_threshold=None) -> MotionGraph:
     """Build and prune the motion graph of ``db``.
 
     * ``window``: k, frames per transition window (and per blended transition).
@@ -688,6 +735,27 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
       ``stats['capped']`` counts the candidates they removed.
     * ``coverage`` / ``type_coverage`` / ``max_percentile``: the automatic
       threshold rule (``auto_threshold``).
+    * ``check_blends`` (default True): keep only transitions an animator
+      would accept as they will be played.  A small windowed distance says
+      the two windows look alike, not that blending them is smooth: inside
+      fast motion (a kick) two similar windows moving at different phases
+      blend into a step faster than either source (fight set: kick row 63 ->
+      row 335, distance 0.0095, a joint 1.7 cm faster in one frame than the
+      kick itself).  Every candidate the caps would keep is blended exactly
+      as ``synthesis.synthesize`` does (``synthesis.transition_blend_steps``)
+      and dropped when, at a step it touches, some joint moves more than
+      ``max(source 99th percentile of per-frame joint displacement, the
+      blended sources' own step there)`` -- the bound of
+      ``quality.transition_excess``.  Dropping happens before capping, so
+      the next-best transition of the same segment takes the place (see
+      ``_cap_clean_blends``), and before the automatic threshold, which thus
+      picks from clean transitions only.  ``stats['blends_checked']`` /
+      ``stats['blends_rejected']`` (the latter among the candidates under
+      the threshold) say how many.  It is checked for the default blend
+      (the whole window); a shorter ``synthesize(blend=...)`` is not.  When
+      the clean transitions form no loop at all (e.g. two slow takes whose
+      only matches are far apart), the graph is built without the check
+      rather than not at all: ``stats['check_blends']`` then says so.
     * ``frame_weights``: per-frame window weights (k,), default uniform.
     * ``dtype`` (float32) / ``block`` / ``col_tile`` (lattice windows per
       tile) / ``workers`` (threads, default all cores up to 4): how the grid
@@ -702,6 +770,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     import time
 
     t_start = time.perf_counter()
+    threshold_arg = threshold
     k = int(window)
     if k < 1:
         raise ValueError(f"window must be at least 1 frame, got {window}")
@@ -739,8 +808,14 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     ga, gb, dmin = ga[order], gb[order], dmin[order]
     ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
     ti, ts = engine.frame_of_window[ga], engine.frame_of_window[gb]
-    uncapped = _cap(ca, ti, cb, segment=segment, max_per_segment=max_per_segment,
-                    max_per_pair=max_per_pair)
+    if check_blends:
+        uncapped, blend_ok, n_checked = _cap_clean_blends(
+            db, k, ca, ti, cb, ts, segment=segment, max_per_segment=max_per_segment,
+            max_per_pair=max_per_pair, frame_weights=frame_weights)
+    else:
+        uncapped = _cap(ca, ti, cb, segment=segment, max_per_segment=max_per_segment,
+                        max_per_pair=max_per_pair)
+        blend_ok, n_checked = np.ones(len(ca), dtype=bool), 0
     cands = (ca, ti, cb, ts)
     auto_info = {}
     rule = "given"
@@ -755,13 +830,25 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     below = dmin <= threshold
     use = below & uncapped
     pruned = _prune(db, k, cands, use)
+    if pruned is None and check_blends:
+        # no loop of clean transitions: a graph of rough ones beats no graph
+        # (the search still works; the motion's report shows the roughness)
+        g = build_motion_graph(db, window=k, threshold=threshold_arg, progress=progress, radius=radius, gap=gap,
+                               segment=segment, max_per_segment=max_per_segment, max_per_pair=max_per_pair,
+                               stride=stride, coverage=coverage, type_coverage=type_coverage,
+                               max_percentile=max_percentile, frame_weights=frame_weights, dtype=dtype,
+                               block=block, col_tile=col_tile, workers=workers, check_blends=False,
+                               _failed_threshold=_failed_threshold)
+        g.stats["check_blends"] = "skipped: the clean transitions form no loop"
+        return g
     if pruned is None:
         if np.isfinite(ceiling):     # only minima under the threshold were kept: look at all of them
             return build_motion_graph(db, window=k, threshold=None, radius=radius, gap=gap, segment=segment,
                                       max_per_segment=max_per_segment, max_per_pair=max_per_pair,
                                       stride=stride, coverage=coverage, type_coverage=type_coverage,
                                       max_percentile=max_percentile, frame_weights=frame_weights, dtype=dtype, block=block,
-                                      col_tile=col_tile, workers=workers, _failed_threshold=threshold)
+                                      col_tile=col_tile, workers=workers, check_blends=check_blends,
+                                      _failed_threshold=threshold)
         suggestion = _smallest_working_threshold(db, k, dmin, uncapped, cands)
         if suggestion is None:
             hint = ("no two windows of the motion form a loop at any threshold: add motion, or use a shorter "
@@ -782,7 +869,8 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
                          f"the smallest local minimum is {smallest:.6g}; a threshold of {_round_up(suggestion)} "
                          f"or more keeps a loop of transitions{auto}")
     n_candidates = int(below.sum())
-    n_capped = int(np.sum(below & ~uncapped))
+    n_rejected = int(np.sum(below & ~blend_ok))
+    n_capped = int(np.sum(below & blend_ok & ~uncapped))
     node_clip, node_frame, in_scc = pruned["node_clip"], pruned["node_frame"], pruned["in_scc"]
     clip_src, clip_dst, t_src, t_dst = pruned["clip_src"], pruned["clip_dst"], pruned["t_src"], pruned["t_dst"]
     new_id = np.cumsum(in_scc) - 1
@@ -832,7 +920,8 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
         "local_minima": n_minima, "minima_dropped": n_dropped, "candidates": n_candidates,
         "capped": n_capped, "stride": stride, "segment": segment, "max_per_segment": max_per_segment,
         "max_per_pair": max_per_pair, "smallest_minimum": smallest,
-        "transitions_before_pruning": int(use.sum()), **auto_info,
+        "transitions_before_pruning": int(use.sum()), "check_blends": bool(check_blends),
+        "blends_checked": int(n_checked), "blends_rejected": n_rejected, **auto_info,
         "seconds_prepare": t_prep - t_start, "seconds_distance": t_scan - t_prep,
         "seconds_graph": t_end - t_scan, "seconds": t_end - t_start,
     }

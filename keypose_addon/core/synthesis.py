@@ -231,12 +231,96 @@ class _Placement:
 
 
 def _blend(out: _Frames, inc: _Frames, alpha) -> _Frames:
+    """Blend two runs frame by frame; time is axis 0 (further leading axes,
+    e.g. a batch of transitions, broadcast)."""
     w_in = 1.0 - np.asarray(alpha, dtype=np.float64)
+
+    def w(x):
+        return w_in.reshape((-1,) + (1,) * (x.ndim - 1))
+
     rot = blend_rotations(out.rot, inc.rot, w_in)
-    trans = out.trans + (inc.trans - out.trans) * w_in[:, None, None]
+    trans = out.trans + (inc.trans - out.trans) * w(out.trans)
     root_rot = blend_rotations(out.root_rot, inc.root_rot, w_in)
-    root_pos = out.root_pos + (inc.root_pos - out.root_pos) * w_in[:, None]
+    root_pos = out.root_pos + (inc.root_pos - out.root_pos) * w(out.root_pos)
     return _Frames(rot, trans, root_rot, root_pos)
+
+
+def transition_blend_steps(db, clip_a, start_a, clip_b, start_b, align, window, *, blend=None,
+                           chunk: int = 256):
+    """What ``synthesize`` would show at n candidate transitions, without a path.
+
+    Transition t blends rows ``A[start_a .. +k-1]`` with ``B[start_b .. +k-1]``
+    (B moved by ``align[t] = (theta, x0, z0)``) exactly as ``synthesize``
+    does (same ease, slerp, root handling, ``blend`` frames).  Returns
+    ``(steps, reference)``, both (n, k): the largest joint displacement of
+    the body (root and below) at the k steps a transition touches -- step 0
+    enters from ``A[start_a - 1]``, steps 1.. are inside the blend (the step
+    out of it is B's own) -- and the larger source's own step there
+    (``_source_steps``, the reference of ``Motion.reference_steps``).
+    Vectorised over transitions (``chunk`` at a time, bounded memory)."""
+    k = int(window)
+    blend_k = k if blend is None else int(min(max(int(blend), 1), k))
+    alpha = blend_weights(k, blend_k)
+    clip_a, start_a, clip_b, start_b = (np.asarray(x, dtype=np.int64).reshape(-1)
+                                        for x in (clip_a, start_a, clip_b, start_b))
+    align = np.asarray(align, dtype=np.float64).reshape(-1, 3)
+    n = len(clip_a)
+    steps = np.zeros((n, k))
+    reference = np.zeros((n, k))
+    if n == 0:
+        return steps, reference
+    rig = _Rig(db)
+    n_clips = len(db.clips)
+    parts = [rig.clip_frames(c, 0, db.clips[c].n_frames) for c in range(n_clips)]
+    offs = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
+    rot_all, trans_all, rr_all, rp_all = (np.concatenate([getattr(p, a) for p in parts])
+                                          for a in ("rot", "trans", "root_rot", "root_pos"))
+    pos_all = np.concatenate([db.positions(c) for c in range(n_clips)])
+    up = db.up
+    ax, bx = floor_axes(up)
+    root = rig.root
+    rel = np.arange(k)
+    for lo in range(0, n, int(chunk)):
+        sl = slice(lo, min(n, lo + int(chunk)))
+        m = len(clip_a[sl])
+        ra = offs[clip_a[sl]][None, :] + start_a[sl][None, :] + rel[:, None]      # (k, m) rows
+        rb = offs[clip_b[sl]][None, :] + start_b[sl][None, :] + rel[:, None]
+        out = _Frames(rot_all[ra], trans_all[ra], rr_all[ra], rp_all[ra])
+        # B placed by its alignment (a rotation about up and a floor shift), as _Placement does
+        th = align[sl, 0]
+        mat = np.zeros((m, 3, 3))
+        mat[:, up, up] = 1.0
+        c, s_ = np.cos(th), np.sin(th)
+        mat[:, ax, ax], mat[:, ax, bx], mat[:, bx, ax], mat[:, bx, bx] = c, -s_, s_, c
+        shift = np.zeros((m, 3))
+        shift[:, ax], shift[:, bx] = align[sl, 1], align[sl, 2]
+        inc_rr = (Rotation.from_matrix(np.broadcast_to(mat, (k, m, 3, 3)).reshape(-1, 3, 3))
+                  * Rotation.from_quat(rr_all[rb].reshape(-1, 4))).as_quat().reshape(k, m, 4)
+        inc_rp = np.einsum("mab,kmb->kma", mat, rp_all[rb]) + shift[None]
+        inc = _Frames(rot_all[rb], trans_all[rb], inc_rr, inc_rp)
+        mixed = _blend(out, inc, alpha)
+        flat = _Frames(*(getattr(mixed, a).reshape((k * m,) + getattr(mixed, a).shape[2:])
+                         for a in ("rot", "trans", "root_rot", "root_pos")))
+        rot, trans = rig.solve_root(flat)
+        pos = forward_kinematics(db.skeleton, rot, trans)[:, root:].reshape(k, m, -1, 3)
+        before = pos_all[offs[clip_a[sl]] + np.maximum(start_a[sl] - 1, 0), root:]
+        seq = np.concatenate([before[None], pos], axis=0)                    # (k+1, m, J', 3)
+        steps[sl] = np.linalg.norm(np.diff(seq, axis=0), axis=-1).max(axis=-1).T
+    # the sources' own steps at the same k steps (as _source_steps, batched)
+    s_rel = np.arange(-1, k - 1)
+
+    def own(clips, first):
+        out = np.zeros((n, k))
+        for c in np.unique(clips):
+            sel = np.flatnonzero(clips == c)
+            p = db.positions(int(c))
+            a = np.clip(first[sel, None] + s_rel[None], 0, len(p) - 1)
+            b = np.clip(first[sel, None] + s_rel[None] + 1, 0, len(p) - 1)
+            out[sel] = np.linalg.norm(p[b] - p[a], axis=-1).max(axis=-1)
+        return out
+
+    reference[:] = np.maximum(own(clip_a, start_a), own(clip_b, start_b))
+    return steps, reference
 
 
 def _retime(frames: _Frames, n_out: int):
