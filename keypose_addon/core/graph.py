@@ -362,7 +362,7 @@ def _cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
     the bound, so rounding cannot put a kept transition a hair above it."""
     # lazy imports: synthesis and quality sit above the graph in the layering
     from .quality import source_stats
-    from .synthesis import transition_blend_steps
+    from .synthesis import blend_sources, transition_blend_steps
 
     p99 = source_stats(db)["source_jump_p99_m"]
     k = int(window)
@@ -371,6 +371,22 @@ def _cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
     checked = np.zeros(n, dtype=bool)
     frames_all = np.concatenate([db.positions(c) for c in range(len(db.clips))], axis=0)
     starts = np.concatenate([[0], np.cumsum([c.n_frames for c in db.clips])])
+    sources = None
+    seg_key = ca * (int(ti.max()) // segment + 1) + ti // segment if n else ca
+
+    def check(todo):
+        nonlocal sources
+        _, th, x0, z0 = window_alignment(frames_all, frames_all, starts[ca[todo]] + ti[todo],
+                                         starts[cb[todo]] + ts[todo], db.joint_weights, k, up=db.up,
+                                         frame_weights=frame_weights)
+        if sources is None:
+            sources = blend_sources(db)
+        steps, ref = transition_blend_steps(db, ca[todo], ti[todo], cb[todo], ts[todo],
+                                            np.stack([th, x0, z0], axis=1), k, sources=sources)
+        clean[todo] = (steps <= np.maximum(p99, ref) - tolerance).all(axis=1)
+        checked[todo] = True
+        return todo[~clean[todo]]
+
     while True:
         idx = np.flatnonzero(clean)
         kept = _cap(ca[idx], ti[idx], cb[idx], segment=segment, max_per_segment=max_per_segment,
@@ -378,13 +394,14 @@ def _cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
         todo = idx[kept & ~checked[idx]]
         if len(todo) == 0:
             break
-        _, th, x0, z0 = window_alignment(frames_all, frames_all, starts[ca[todo]] + ti[todo],
-                                         starts[cb[todo]] + ts[todo], db.joint_weights, k, up=db.up,
-                                         frame_weights=frame_weights)
-        steps, ref = transition_blend_steps(db, ca[todo], ti[todo], cb[todo], ts[todo],
-                                            np.stack([th, x0, z0], axis=1), k)
-        clean[todo] = (steps <= np.maximum(p99, ref) - tolerance).all(axis=1)
-        checked[todo] = True
+        bad = check(todo)
+        if len(bad):
+            # a rejected one's place goes to the next best of its source
+            # segment, which sits in the same fast motion: check the rest of
+            # those segments now instead of one re-cap per replacement
+            more = np.flatnonzero(~checked & np.isin(seg_key, seg_key[bad]))
+            if len(more):
+                check(more)
     uncapped = np.zeros(n, dtype=bool)
     uncapped[idx[kept]] = True
     return uncapped, clean, int(checked.sum())

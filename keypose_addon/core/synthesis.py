@@ -245,8 +245,22 @@ def _blend(out: _Frames, inc: _Frames, alpha) -> _Frames:
     return _Frames(rot, trans, root_rot, root_pos)
 
 
+def blend_sources(db):
+    """Every clip's rows as ``synthesize`` blends them (local channels, the
+    root's world transform, world positions), concatenated once, for
+    repeated ``transition_blend_steps`` calls.  Returns a dict."""
+    rig = _Rig(db)
+    n_clips = len(db.clips)
+    parts = [rig.clip_frames(c, 0, db.clips[c].n_frames) for c in range(n_clips)]
+    out = {a: np.concatenate([getattr(p, a) for p in parts]) for a in ("rot", "trans", "root_rot", "root_pos")}
+    out["offsets"] = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
+    out["positions"] = np.concatenate([db.positions(c) for c in range(n_clips)])
+    out["rig"] = rig
+    return out
+
+
 def transition_blend_steps(db, clip_a, start_a, clip_b, start_b, align, window, *, blend=None,
-                           chunk: int = 256):
+                           chunk: int = 256, sources=None):
     """What ``synthesize`` would show at n candidate transitions, without a path.
 
     Transition t blends rows ``A[start_a .. +k-1]`` with ``B[start_b .. +k-1]``
@@ -257,7 +271,8 @@ def transition_blend_steps(db, clip_a, start_a, clip_b, start_b, align, window, 
     enters from ``A[start_a - 1]``, steps 1.. are inside the blend (the step
     out of it is B's own) -- and the larger source's own step there
     (``_source_steps``, the reference of ``Motion.reference_steps``).
-    Vectorised over transitions (``chunk`` at a time, bounded memory)."""
+    Vectorised over transitions (``chunk`` at a time, bounded memory);
+    ``sources``: ``blend_sources(db)``, to reuse over calls."""
     k = int(window)
     blend_k = k if blend is None else int(min(max(int(blend), 1), k))
     alpha = blend_weights(k, blend_k)
@@ -269,13 +284,9 @@ def transition_blend_steps(db, clip_a, start_a, clip_b, start_b, align, window, 
     reference = np.zeros((n, k))
     if n == 0:
         return steps, reference
-    rig = _Rig(db)
-    n_clips = len(db.clips)
-    parts = [rig.clip_frames(c, 0, db.clips[c].n_frames) for c in range(n_clips)]
-    offs = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
-    rot_all, trans_all, rr_all, rp_all = (np.concatenate([getattr(p, a) for p in parts])
-                                          for a in ("rot", "trans", "root_rot", "root_pos"))
-    pos_all = np.concatenate([db.positions(c) for c in range(n_clips)])
+    src = blend_sources(db) if sources is None else sources
+    rig, offs, pos_all = src["rig"], src["offsets"], src["positions"]
+    rot_all, trans_all, rr_all, rp_all = (src[a] for a in ("rot", "trans", "root_rot", "root_pos"))
     up = db.up
     ax, bx = floor_axes(up)
     root = rig.root
