@@ -305,7 +305,8 @@ def transition_blend_steps(db, clip_a, start_a, clip_b, start_b, align, window, 
         mat[:, ax, ax], mat[:, ax, bx], mat[:, bx, ax], mat[:, bx, bx] = c, -s_, s_, c
         shift = np.zeros((m, 3))
         shift[:, ax], shift[:, bx] = align[sl, 1], align[sl, 2]
-        inc_rr = (Rotation.from_matrix(np.broadcast_to(mat, (k, m, 3, 3)).reshape(-1, 3, 3))
+        # a real copy: a broadcast view is read-only, which scipy 1.10 refuses
+        inc_rr = (Rotation.from_matrix(np.repeat(mat[None], k, axis=0).reshape(-1, 3, 3))
                   * Rotation.from_quat(rr_all[rb].reshape(-1, 4))).as_quat().reshape(k, m, 4)
         inc_rp = np.einsum("mab,kmb->kma", mat, rp_all[rb]) + shift[None]
         inc = _Frames(rot_all[rb], trans_all[rb], inc_rr, inc_rp)
