@@ -608,7 +608,6 @@ def render_graph(graph, db, *, size=(1024, 512), path=None, title=None) -> np.nd
     width = int(np.clip(int(size[0]), 256, 2048))
     height = int(np.clip(int(size[1]), 128, 2048))
     fs = max(1, min(width, 2 * height) // 768)
-    cv = Canvas(width, height, PLOT_BACKGROUND)
     n_clips = len(db.clips)
     frames = np.array([c.n_frames for c in db.clips], dtype=np.float64)
     names = _short_names([c.name for c in db.clips])
@@ -633,44 +632,52 @@ def render_graph(graph, db, *, size=(1024, 512), path=None, title=None) -> np.nd
     kind = np.asarray(graph.edge_kind)
     clip_edges = np.flatnonzero(kind == 0)
     trans = np.flatnonzero(kind == 1)
-    # transitions first (under the bars): arcs, splatted all at once
-    if len(trans):
-        a = np.asarray(graph.edge_clip)[trans].astype(int)
-        i = np.asarray(graph.edge_start)[trans].astype(float)
-        b = np.asarray(graph.edge_to_clip)[trans].astype(int)
-        j = np.asarray(graph.edge_to_frame)[trans].astype(float) + 1.0
-        p0 = np.column_stack([fx(i), yc[a]])
-        p1 = np.column_stack([fx(j), yc[b]])
-        ctrl = _arc_controls(p0, p1, a == b, bar_h, row_h)
-        # polygon length of the control hull bounds the curve length
-        length = np.linalg.norm(ctrl - p0, axis=1) + np.linalg.norm(p1 - ctrl, axis=1)
-        n_samp = int(np.clip(length.max() * 2.0, 8, 1500))
-        pts = _bezier(p0, p1, ctrl, n_samp)
-        # each curve deposits one unit of ink per pixel of length, whatever
-        # its sample count; dense bundles saturate instead of blotting out
-        ink = np.repeat(length / n_samp, n_samp)
-        cv.splat_curves(pts, TRANSITION, strength=3.0, weights=ink, max_alpha=0.7)
-
-    # clips: full length dark (pruned), kept clip edges lighter on top
-    for c in range(n_clips):
-        cv.fill_rect(x_left, yc[c] - bar_h / 2, fx(frames[c]), yc[c] + bar_h / 2, (62, 62, 62))
-        show_label = row_h >= font5x7.ASCENT * fs + 1
-        if show_label:
-            cv.text(x_left - 12 * fs, yc[c], names[c], TEXT, scale=fs, anchor="mr")
-    for e in clip_edges:
-        c = int(graph.edge_clip[e])
-        cv.fill_rect(fx(graph.edge_start[e]), yc[c] - bar_h / 2, fx(graph.edge_end[e]),
-                     yc[c] + bar_h / 2, (118, 126, 138))
-
-    # key poses: ticks across the bar
-    kp_edge = np.asarray(getattr(graph, "key_pose_edge", np.full(len(db.key_poses), 0)))
     tick_w = max(1.0, 1.0 * fs)
-    for k, kp in enumerate(db.key_poses):
-        x = fx(kp.frame + 0.5)
-        lost = k < len(kp_edge) and kp_edge[k] < 0
-        colour = UNREACHABLE if lost else type_colour(types_all, kp.type)
-        cv.fill_rect(x - tick_w, yc[kp.clip] - bar_h * 0.85, x + tick_w, yc[kp.clip] + bar_h * 0.85,
-                     colour)
+
+    # Bars, arcs and ticks depend on the graph alone: they are drawn once
+    # per graph and size and reused, so redrawing for a new path (every
+    # Generate in the panel) costs only the path itself.
+    def paint_static(canvas):
+        # transitions first (under the bars): arcs, splatted all at once
+        if len(trans):
+            a = np.asarray(graph.edge_clip)[trans].astype(int)
+            i = np.asarray(graph.edge_start)[trans].astype(float)
+            b = np.asarray(graph.edge_to_clip)[trans].astype(int)
+            j = np.asarray(graph.edge_to_frame)[trans].astype(float) + 1.0
+            p0 = np.column_stack([fx(i), yc[a]])
+            p1 = np.column_stack([fx(j), yc[b]])
+            ctrl = _arc_controls(p0, p1, a == b, bar_h, row_h)
+            # polygon length of the control hull bounds the curve length
+            length = np.linalg.norm(ctrl - p0, axis=1) + np.linalg.norm(p1 - ctrl, axis=1)
+            n_samp = int(np.clip(length.max() * 2.0, 8, 1500))
+            pts = _bezier(p0, p1, ctrl, n_samp)
+            # each curve deposits one unit of ink per pixel of length, whatever
+            # its sample count; dense bundles saturate instead of blotting out
+            ink = np.repeat(length / n_samp, n_samp)
+            canvas.splat_curves(pts, TRANSITION, strength=3.0, weights=ink, max_alpha=0.7)
+
+        # clips: full length dark (pruned), kept clip edges lighter on top
+        for c in range(n_clips):
+            canvas.fill_rect(x_left, yc[c] - bar_h / 2, fx(frames[c]), yc[c] + bar_h / 2, (62, 62, 62))
+            show_label = row_h >= font5x7.ASCENT * fs + 1
+            if show_label:
+                canvas.text(x_left - 12 * fs, yc[c], names[c], TEXT, scale=fs, anchor="mr")
+        for e in clip_edges:
+            c = int(graph.edge_clip[e])
+            canvas.fill_rect(fx(graph.edge_start[e]), yc[c] - bar_h / 2, fx(graph.edge_end[e]),
+                             yc[c] + bar_h / 2, (118, 126, 138))
+
+        # key poses: ticks across the bar
+        kp_edge = np.asarray(getattr(graph, "key_pose_edge", np.full(len(db.key_poses), 0)))
+        for k, kp in enumerate(db.key_poses):
+            x = fx(kp.frame + 0.5)
+            lost = k < len(kp_edge) and kp_edge[k] < 0
+            colour = UNREACHABLE if lost else type_colour(types_all, kp.type)
+            canvas.fill_rect(x - tick_w, yc[kp.clip] - bar_h * 0.85, x + tick_w,
+                             yc[kp.clip] + bar_h * 0.85, colour)
+
+    key = ("graph", id(graph), graph.n_nodes, graph.n_edges, float(graph.threshold), id(db), width, height)
+    cv = Canvas.cached(key, width, height, paint_static)
 
     # the path
     pieces, stops = _path_pieces(path, graph)
