@@ -439,7 +439,9 @@ class KEYPOSE_PT_source(_Sidebar, bpy.types.Panel):
         layout.use_property_split = False
         scene = context.scene
         s = scene.keypose
-        layout.prop(s, "armature", text="")
+        row = layout.row(align=True)
+        row.prop(s, "armature", text="")
+        row.operator("keypose.import_bvh", text="", icon='IMPORT')
 
         # markers -------------------------------------------------------
         box = layout.box()
