@@ -381,9 +381,9 @@ def _cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
                                          frame_weights=frame_weights)
         if sources is None:
             sources = blend_sources(db)
-        steps, ref = transition_blend_steps(db, ca[todo], ti[todo], cb[todo], ts[todo],
+        steps, _ = transition_blend_steps(db, ca[todo], ti[todo], cb[todo], ts[todo],
                                             np.stack([th, x0, z0], axis=1), k, sources=sources)
-        clean[todo] = (steps <= np.maximum(p99, ref) - tolerance).all(axis=1)
+        clean[todo] = (steps <= p99 - tolerance).all(axis=1)
         checked[todo] = True
         return todo[~clean[todo]]
 
@@ -761,9 +761,11 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
       kick itself).  Every candidate the caps would keep is blended exactly
       as ``synthesis.synthesize`` does (``synthesis.transition_blend_steps``)
       and dropped when, at a step it touches, some joint moves more than
-      ``max(source 99th percentile of per-frame joint displacement, the
-      blended sources' own step there)`` -- the bound of
-      ``quality.transition_excess``.  Dropping happens before capping, so
+      the source set's 99th percentile of per-frame joint displacement
+      (even where the blended sources themselves move faster, as inside a
+      kick: a blend there is where a pop would show, and on the fight set
+      the strict bound rejects 7 of 1,545 checked candidates and changes
+      no type pair's answer).  Dropping happens before capping, so
       the next-best transition of the same segment takes the place (see
       ``_cap_clean_blends``), and before the automatic threshold, which thus
       picks from clean transitions only.  ``stats['blends_checked']`` /

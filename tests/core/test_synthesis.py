@@ -304,16 +304,13 @@ def fight_pairs(db, g, kept_only):
     return [(first[ta], first[tb]) for ta, tb in itertools.permutations(sorted(first), 2)]
 
 
-def check_fight_motions(db, g, pairs, strict):
+def check_fight_motions(db, g, pairs):
     """Synthesize every pair in both modes; endpoint and continuity checks;
     print the quality numbers.  Returns the reports of the avoiding mode.
 
-    ``strict``: nowhere more than the source's maximum per-frame joint
-    displacement, and at transition steps at most its 99th percentile --
-    except where the blended source clips themselves move faster than that
-    p99 at those very frames (a transition inside a kick): there the blend
-    may not move faster than the faster source does.  Otherwise the same with
-    1 cm of slack."""
+    Nowhere more than the source's maximum per-frame joint displacement, and
+    at transition steps at most its 99th percentile (the acceptance
+    criterion as written, no slack)."""
     src = source_stats(db)
     reports = {}
     for avoid in (True, False):
@@ -333,10 +330,8 @@ def check_fight_motions(db, g, pairs, strict):
             where = (m.report["from"], m.report["to"])
             jumps = frame_jumps(pos)
             steps = np.flatnonzero(np.isfinite(m.reference_steps))
-            slack = 0.0 if strict else 0.01
-            assert m.report["max_joint_jump_m"] <= src["source_jump_max_m"] + slack, where
-            allowed = np.maximum(src["source_jump_p99_m"], m.reference_steps[steps]) + slack
-            assert np.all(jumps[steps] <= allowed), where
+            assert m.report["max_joint_jump_m"] <= src["source_jump_max_m"], where
+            assert np.all(jumps[steps] <= src["source_jump_p99_m"]), where
             rows.append(m.report)
         reports[avoid] = rows
         un = np.array([len(r["unspecified_types"]) for r in rows])
@@ -361,7 +356,7 @@ def test_fight_set_56_pairs_motions(fight_db, fight_graph):
     db, g = fight_db, fight_graph
     pairs = fight_pairs(db, g, kept_only=False)
     assert len(pairs) == 56
-    rows = check_fight_motions(db, g, pairs, strict=True)
+    rows = check_fight_motions(db, g, pairs)
     un = np.array([len(r["unspecified_types"]) for r in rows])
     assert un.mean() <= 0.1
     assert (un == 0).mean() >= 0.9
@@ -370,7 +365,7 @@ def test_fight_set_56_pairs_motions(fight_db, fight_graph):
 def test_fight_set_motions_between_kept_key_poses(fight_db, fight_graph):
     """Endpoints and blends on the first key pose of each type the graph kept."""
     db, g = fight_db, fight_graph
-    check_fight_motions(db, g, fight_pairs(db, g, kept_only=True), strict=False)
+    check_fight_motions(db, g, fight_pairs(db, g, kept_only=True))
 
 
 def test_fight_set_timed_sequence(fight_db, fight_graph):
