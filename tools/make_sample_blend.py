@@ -1,7 +1,7 @@
 """Write sample_blends/fighter.blend from the procedural motion in sample_motion.py.
 
     blender -b --factory-startup --python tools/make_sample_blend.py -- \
-        --output sample_blends/fighter.blend [--seed 8] [--key-step 2]
+        --output sample_blends/fighter.blend [--seed 4] [--key-step 2]
 
 The committed file is made with Debian's Blender 3.4.1 (a file saved by a newer
 Blender does not open in 3.4); the script also runs in bpy 4.2 .. 5.0.
@@ -31,7 +31,7 @@ def parse_args():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--output", default=os.path.join(os.path.dirname(__file__), "..", "sample_blends",
                                                      "fighter.blend"))
-    ap.add_argument("--seed", type=int, default=8)
+    ap.add_argument("--seed", type=int, default=4)
     ap.add_argument("--key-step", type=int, default=3,
                     help="key every N frames where a bone moves slowly (Bezier in between)")
     ap.add_argument("--dense-above", type=float, default=2.0,

@@ -3,7 +3,11 @@
 Produces a humanoid skeleton ("Fighter", ~1.75 m, Z-up, facing -Y, T-pose rest)
 and several takes of seeded, varied fighting motion in the spirit of Kovar's
 test set: stance (guard idle), forward / backward steps, punches, kicks and
-blocks ("guard").  Every take comes with its key poses (row, type) at the pose
+blocks ("guard").  The takes are choreographed as phrases: single moves
+between idle stances and combos, moves flowing into each other without the
+stance (punch -> kick, kick -> guard, step forward -> punch, kick -> step
+backward, ...; every ordered pair of different moves is played directly).
+Every take comes with its key poses (row, type) at the pose
 peaks: punch = max reach, kick = max foot height, guard = block held,
 stance = idle between moves, forward/backward = mid-step.
 
@@ -607,40 +611,86 @@ def forward_kinematics(sk: SkeletonSpec, q, loc):
     return head, tail
 
 
+def _euler_circuit(rng, types):
+    """A random closed walk using every ordered pair of distinct ``types``
+    exactly once (Hierholzer on the complete digraph; every node has equal
+    in- and out-degree, so the circuit exists)."""
+    out = {t: [u for u in types if u != t] for t in types}
+    for t in types:
+        rng.shuffle(out[t])
+    stack, walk = [types[int(rng.integers(len(types)))]], []
+    while stack:
+        v = stack[-1]
+        if out[v]:
+            stack.append(out[v].pop())
+        else:
+            walk.append(stack.pop())
+    return walk[::-1]          # len(types) * (len(types) - 1) + 1 visits
+
+
+def _phrases(rng, per_type, circuits=2, doubles=(("punch", "punch"), ("forward", "forward"))):
+    """Choreography as phrases (move lists played without a stance in between).
+
+    Combos: ``circuits`` random Euler circuits over the five moves, cut into
+    pieces of 1..3 consecutive pairs (mostly 2 or 3: 2..4 moves each); every ordered pair
+    of different moves (punch -> kick, kick -> guard, step forward -> punch,
+    kick -> step backward, ...) is played directly ``circuits`` times.  Plus a
+    few same-move doubles (jab-cross, two steps) and single stance-bracketed
+    moves until every move type has ``per_type`` repetitions."""
+    phrases = []
+    for _ in range(circuits):
+        walk = _euler_circuit(rng, list(MOVE_TYPES))
+        at = 0
+        while at < len(walk) - 1:
+            n = min(int(rng.choice([1, 2, 2, 3, 3])), len(walk) - 1 - at)
+            phrases.append(walk[at: at + n + 1])
+            at += n
+    phrases.extend(list(d) for d in doubles)
+    counts = {m: sum(p.count(m) for p in phrases) for m in MOVE_TYPES}
+    for m in MOVE_TYPES:
+        phrases.extend([m] for _ in range(max(per_type - counts[m], 0)))
+    order = rng.permutation(len(phrases))
+    return [phrases[i] for i in order]
+
+
+# rough frame counts of a move / the stance between phrases (for take balancing)
+_EST = {"stance": 19, "forward": 19, "backward": 19, "punch": 18, "kick": 30, "guard": 25}
+
+
 def _schedule(rng, n_takes, per_type):
-    moves = [m for m in MOVE_TYPES for _ in range(per_type)]
-    rng.shuffle(moves)
-    sizes = np.full(n_takes, len(moves) // n_takes)
-    sizes[: len(moves) % n_takes] += 1
-    takes, at = [], 0
-    for size in sizes:
-        takes.append(moves[at: at + size])
-        at += size
+    """Phrases dealt to ``n_takes`` takes of about equal length."""
+    phrases = _phrases(rng, per_type)
+    takes = [[] for _ in range(n_takes)]
+    length = np.zeros(n_takes)
+    for ph in phrases:     # greedy: the next phrase to the shortest take so far
+        k = int(np.argmin(length))
+        takes[k].append(ph)
+        length[k] += _EST["stance"] + sum(_EST[m] for m in ph)
     return takes
 
 
-def generate_takes(seed: int = 8, n_takes: int = 7, per_type: int = 13):
-    """Deterministic takes: ``per_type`` moves of every moving type spread over
-    ``n_takes`` takes, stances at both ends of a take and between some moves."""
+def generate_takes(seed: int = 4, n_takes: int = 7, per_type: int = 13):
+    """Deterministic takes of phrases (see ``_phrases``): a stance at both
+    ends of every take and between phrases, none inside a combo."""
     rng = np.random.default_rng(seed)
     sk = make_skeleton()
     takes = []
-    for number, moves in enumerate(_schedule(rng, n_takes, per_type), start=1):
+    for number, phrases in enumerate(_schedule(rng, n_takes, per_type), start=1):
         style = _Style(half_width=rng.uniform(0.12, 0.18), half_depth=rng.uniform(0.14, 0.21),
                        pelvis_z=rng.uniform(0.87, 0.905), speed=rng.uniform(0.85, 1.2),
                        pelvis_yaw=rng.uniform(-0.35, -0.2), chest_yaw=rng.uniform(-0.2, -0.08),
                        lean=rng.uniform(0.04, 0.12))
         b = _TakeBuilder(rng, style)
         b.stance()
-        for i, move in enumerate(moves):
-            if move == "forward":
-                b.step(+1)
-            elif move == "backward":
-                b.step(-1)
-            else:
-                getattr(b, move)()
-            if i == len(moves) - 1 or rng.random() < 0.35:
-                b.stance()
+        for phrase in phrases:
+            for i, move in enumerate(phrase):
+                if move == "forward":
+                    b.step(+1)
+                elif move == "backward":
+                    b.step(-1)
+                else:
+                    getattr(b, move)()
+            b.stance()
         n_frames = int(np.ceil(b.t)) + 1
         c = b.ch.sample(n_frames)
         # idle life: a light bounce and breathing that never stops

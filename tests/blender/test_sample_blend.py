@@ -164,3 +164,26 @@ def test_kick_lifts_a_foot_and_stance_stands_on_the_floor(scene, fighter):
         head = pose["head"][0]
         for hand in HANDS:
             assert (pose[hand][1] - head).length < 0.3, f"guard at {f}: {hand} not in front of the face"
+
+
+def test_moves_flow_into_each_other_in_combos(scene):
+    """Besides stance-bracketed moves the takes hold combos: a punch, a kick
+    and a guard are each followed directly (no stance marker in between, same
+    strip) by a move of another type.  Without them a requested punch -> kick
+    has to pass an idle stance."""
+    events = sorted((f, kind) for kind, frames in markers_by_type(scene).items() for f in frames)
+    strips = [s for track in bpy.data.objects["Fighter"].animation_data.nla_tracks for s in track.strips]
+
+    def strip_of(frame):
+        return next(i for i, s in enumerate(strips) if s.frame_start <= frame < s.frame_end)
+
+    follows = {}
+    for (f0, a), (f1, b) in zip(events, events[1:]):
+        if a != b and "stance" not in (a, b) and strip_of(f0) == strip_of(f1):
+            follows.setdefault(a, set()).add(b)
+    for kind in ("punch", "kick", "guard"):
+        assert follows.get(kind), f"no '{kind}' marker is followed directly by another move (only stances)"
+    # every ordered pair of different moves is played directly somewhere
+    moves = ("forward", "backward", "punch", "kick", "guard")
+    missing = [f"{a}->{b}" for a in moves for b in moves if a != b and b not in follows.get(a, ())]
+    assert not missing, f"combos missing: {', '.join(missing)}"
