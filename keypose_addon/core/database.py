@@ -166,25 +166,30 @@ def forward_kinematics(skeleton: Skeleton, rotations, translations=None, *, retu
     n_frames, n_joints = rotations.shape[:2]
     if n_joints != skeleton.n_joints:
         raise ValueError(f"pose has {n_joints} joints, skeleton has {skeleton.n_joints}")
-    local = Rotation.from_quat(rotations.reshape(-1, 4)).as_matrix().reshape(n_frames, n_joints, 3, 3)
+    # Joint-major (J, F, ...) so every per-joint slice is contiguous: numpy's
+    # batched 3x3 matmul on strided slices is about 20x slower.
+    local = Rotation.from_quat(np.ascontiguousarray(rotations.transpose(1, 0, 2)).reshape(-1, 4))
+    local = local.as_matrix().reshape(n_joints, n_frames, 3, 3)
     rest = Rotation.from_quat(skeleton.rest_rotations).as_matrix()
     if translations is None:
         translations = np.zeros((n_frames, n_joints, 3))
-    world_rot = np.empty((n_frames, n_joints, 3, 3))
-    world_pos = np.empty((n_frames, n_joints, 3))
+    trans = np.ascontiguousarray(np.asarray(translations, dtype=np.float64).transpose(1, 0, 2))
+    world_rot = np.empty((n_joints, n_frames, 3, 3))
+    world_pos = np.empty((n_joints, n_frames, 3))
     for j, p in enumerate(skeleton.parents):
-        head = skeleton.offsets[j] + translations[:, j] @ rest[j].T
-        rot = rest[j] @ local[:, j]
+        head = skeleton.offsets[j] + trans[j] @ rest[j].T
+        rot = rest[j] @ local[j]
         if p < 0:
-            world_pos[:, j] = head
-            world_rot[:, j] = rot
+            world_pos[j] = head
+            world_rot[j] = rot
         else:
-            world_pos[:, j] = world_pos[:, p] + np.einsum("fab,fb->fa", world_rot[:, p], head)
-            world_rot[:, j] = world_rot[:, p] @ rot
+            world_pos[j] = world_pos[p] + (world_rot[p] @ head[:, :, None])[:, :, 0]
+            world_rot[j] = world_rot[p] @ rot
+    world_pos = world_pos.transpose(1, 0, 2)
     m = skeleton.world_matrix
     world_pos = world_pos @ m[:3, :3].T + m[:3, 3]
     if return_rotations:
-        return world_pos, world_rot
+        return world_pos, world_rot.transpose(1, 0, 2, 3)
     return world_pos
 
 
