@@ -454,10 +454,8 @@ class KEYPOSE_PT_source(_Sidebar, bpy.types.Panel):
                 flow.label(text=f"{t}  {n}")
         row = box.row(align=True)
         row.prop(s, "mark_type", text="", icon='OUTLINER_DATA_GP_LAYER')
-        if _op_exists("keypose.mark_key_pose"):
-            op = row.operator("keypose.mark_key_pose", text="Mark Key Pose", icon='MARKER_HLT')
-            if hasattr(op, "type"):
-                op.type = s.mark_type
+        op = row.operator("keypose.mark_key_pose", text="Mark Key Pose", icon='MARKER_HLT')
+        op.type = s.mark_type
 
         # build ---------------------------------------------------------
         box = layout.box()
@@ -468,8 +466,7 @@ class KEYPOSE_PT_source(_Sidebar, bpy.types.Panel):
         if stale:
             row.alert = True
         text = "Rebuild Motion Graph" if view is not None else "Build Motion Graph"
-        if _op_exists("keypose.build_graph"):
-            row.operator("keypose.build_graph", text=text, icon='NODETREE')
+        row.operator("keypose.build_graph", text=text, icon='NODETREE')
         if view is None:
             box.label(text="Not built yet", icon='INFO')
             return
@@ -511,8 +508,7 @@ class KEYPOSE_PT_source_actions(_Sidebar, bpy.types.Panel):
         s = context.scene.keypose
         row = layout.row()
         row.template_list("KEYPOSE_UL_actions", "", s, "actions", s, "action_index", rows=4)
-        if _op_exists("keypose.sync_actions"):
-            row.column().operator("keypose.sync_actions", text="", icon='FILE_REFRESH')
+        row.column().operator("keypose.sync_actions", text="", icon='FILE_REFRESH')
 
 
 class KEYPOSE_PT_source_settings(_Sidebar, bpy.types.Panel):
@@ -666,8 +662,7 @@ class KEYPOSE_PT_generate(_Sidebar, bpy.types.Panel):
         row = layout.row()
         row.scale_y = 1.5
         row.enabled = ready
-        if _op_exists("keypose.generate"):
-            row.operator("keypose.generate", text="Generate Motion", icon='PLAY')
+        row.operator("keypose.generate", text="Generate Motion", icon='PLAY')
         if not ready:
             layout.label(text="Choose a start and an end pose", icon='INFO')
         _draw_report(layout, s.last_report)
@@ -742,15 +737,6 @@ def _marker_counts(scene):
         if t:
             counts[t] = counts.get(t, 0) + 1
     return counts
-
-
-def _op_exists(idname):
-    mod, name = idname.split(".")
-    try:
-        getattr(getattr(bpy.ops, mod), name).get_rna_type()
-        return True
-    except (AttributeError, KeyError):
-        return False
 
 
 classes = (

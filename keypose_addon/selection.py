@@ -130,67 +130,45 @@ _MARKER_PROP = StringProperty(name="Key Pose", default="",
                               description="Timeline marker name of the key pose (empty: the one active in the list)")
 
 
-class KEYPOSE_OT_sequence_set_start(bpy.types.Operator):
+class _MarkerToSequence:
+    """Shared by the three operators that put one key pose (a marker name, or
+    the one active in the key-pose list) into the sequence."""
+    bl_options = {'REGISTER', 'UNDO'}
+
+    marker: _MARKER_PROP
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and len(context.scene.timeline_markers) > 0
+
+    def execute(self, context):
+        name = _marker_or_active(self, context)
+        if name is None:
+            return {'CANCELLED'}
+        type(self).apply(context.scene, name)
+        _refresh(context)
+        return {'FINISHED'}
+
+
+class KEYPOSE_OT_sequence_set_start(_MarkerToSequence, bpy.types.Operator):
     """Use the key pose as the start of the generated motion"""
     bl_idname = "keypose.sequence_set_start"
     bl_label = "Set Start Pose"
-    bl_options = {'REGISTER', 'UNDO'}
-
-    marker: _MARKER_PROP
-
-    @classmethod
-    def poll(cls, context):
-        return context.scene is not None and len(context.scene.timeline_markers) > 0
-
-    def execute(self, context):
-        name = _marker_or_active(self, context)
-        if name is None:
-            return {'CANCELLED'}
-        set_start(context.scene, name)
-        _refresh(context)
-        return {'FINISHED'}
+    apply = staticmethod(set_start)
 
 
-class KEYPOSE_OT_sequence_set_end(bpy.types.Operator):
+class KEYPOSE_OT_sequence_set_end(_MarkerToSequence, bpy.types.Operator):
     """Use the key pose as the end of the generated motion"""
     bl_idname = "keypose.sequence_set_end"
     bl_label = "Set End Pose"
-    bl_options = {'REGISTER', 'UNDO'}
-
-    marker: _MARKER_PROP
-
-    @classmethod
-    def poll(cls, context):
-        return context.scene is not None and len(context.scene.timeline_markers) > 0
-
-    def execute(self, context):
-        name = _marker_or_active(self, context)
-        if name is None:
-            return {'CANCELLED'}
-        set_end(context.scene, name)
-        _refresh(context)
-        return {'FINISHED'}
+    apply = staticmethod(set_end)
 
 
-class KEYPOSE_OT_sequence_append(bpy.types.Operator):
+class KEYPOSE_OT_sequence_append(_MarkerToSequence, bpy.types.Operator):
     """Append the key pose to the sequence (it becomes the new end; the old end is passed through)"""
     bl_idname = "keypose.sequence_append"
     bl_label = "Append Pose"
-    bl_options = {'REGISTER', 'UNDO'}
-
-    marker: _MARKER_PROP
-
-    @classmethod
-    def poll(cls, context):
-        return context.scene is not None and len(context.scene.timeline_markers) > 0
-
-    def execute(self, context):
-        name = _marker_or_active(self, context)
-        if name is None:
-            return {'CANCELLED'}
-        append(context.scene, name)
-        _refresh(context)
-        return {'FINISHED'}
+    apply = staticmethod(append)
 
 
 def _has_sequence(context):
