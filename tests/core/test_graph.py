@@ -9,6 +9,7 @@ from keypose_addon.core.alignment import posture_distance
 from keypose_addon.core.database import Clip, KeyPose, MotionDatabase, Skeleton
 from keypose_addon.core.graph import (CLIP_EDGE, TRANSITION_EDGE, GraphError, build_motion_graph,
                                       structurally_reachable)
+from tests.core.graph_checks import assert_key_poses_mapped
 
 
 # ---------------------------------------------------------------------------
@@ -71,16 +72,7 @@ def check_structure(g, db):
     # strongly connected
     n_comp, _ = csgraph.connected_components(g.adjacency(), directed=True, connection="strong")
     assert n_comp == 1
-    # key poses: on a kept clip edge that contains the frame, or listed as lost
-    for q, kp in enumerate(db.key_poses):
-        e = g.key_pose_edge[q]
-        if e < 0:
-            assert q in g.lost_key_poses
-            continue
-        assert g.edge_kind[e] == CLIP_EDGE and g.edge_clip[e] == kp.clip
-        assert g.edge_start[e] <= kp.frame < g.edge_end[e]
-        assert g.key_pose_offset[q] == kp.frame - g.edge_start[e]
-    assert g.lost_key_poses == [q for q in range(len(db.key_poses)) if g.key_pose_edge[q] < 0]
+    assert_key_poses_mapped(g, db)
     s = g.stats
     assert s["nodes"] == n and s["edges"] == g.n_edges and s["transitions"] == int(trans.sum())
     assert s["window"] == k and s["threshold"] == g.threshold and s["key_poses"] == len(db.key_poses)

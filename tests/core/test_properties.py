@@ -19,6 +19,7 @@ from keypose_addon.core.alignment import apply_floor_transform, pairwise_posture
 from keypose_addon.core.database import Clip, KeyPose, MotionDatabase, Skeleton, forward_kinematics
 from keypose_addon.core.graph import CLIP_EDGE, TRANSITION_EDGE, GraphError, build_motion_graph
 from keypose_addon.core.search import PathError, find_path
+from tests.core.graph_checks import assert_key_poses_mapped
 from keypose_addon.core.synthesis import synthesize
 
 FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -160,16 +161,7 @@ def check_graph(db, g):
     assert np.array_equal(g.edge_length[clip_e], (g.edge_end - g.edge_start)[clip_e])
     lengths = np.array([c.n_frames for c in db.clips])
     assert np.all(g.edge_end <= lengths[g.edge_clip]) and np.all(g.edge_start >= 0)
-    assert len(g.key_pose_edge) == len(db.key_poses)
-    for q, kp in enumerate(db.key_poses):
-        e = g.key_pose_edge[q]
-        if e < 0:
-            assert q in g.lost_key_poses
-            continue
-        # each key pose maps into the clip edge that contains its frame
-        assert g.edge_kind[e] == CLIP_EDGE and g.edge_clip[e] == kp.clip
-        assert g.edge_start[e] <= kp.frame < g.edge_end[e]
-        assert g.key_pose_offset[q] == kp.frame - g.edge_start[e]
+    assert_key_poses_mapped(g, db)
     assert g.stats["key_poses_reachable"] == int(np.sum(g.key_pose_edge >= 0))
     assert np.isfinite(g.threshold) and g.threshold > 0
 
