@@ -156,6 +156,34 @@ class KeyPose:
     label: str = ""
 
 
+def _quat_matrices(quat, block: int = 32768) -> np.ndarray:
+    """``Rotation.from_quat(quat).as_matrix()`` for (N, 4) xyzw quaternions,
+    bit for bit (same normalisation and products, same order), in plain
+    numpy over blocks that stay in cache: scipy's per-quaternion loop was
+    most of the forward-kinematics time."""
+    quat = np.asarray(quat, dtype=np.float64)
+    out = np.empty((len(quat), 3, 3))
+    for lo in range(0, len(quat), block):
+        q = np.ascontiguousarray(quat[lo:lo + block].T)
+        norm = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        if not np.all(norm > 0):      # let scipy raise its own error
+            return Rotation.from_quat(quat).as_matrix()
+        x, y, z, w = q / norm
+        x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+        xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+        m = out[lo:lo + block]
+        m[:, 0, 0] = x2 - y2 - z2 + w2
+        m[:, 1, 0] = 2 * (xy + zw)
+        m[:, 2, 0] = 2 * (xz - yw)
+        m[:, 0, 1] = 2 * (xy - zw)
+        m[:, 1, 1] = - x2 + y2 - z2 + w2
+        m[:, 2, 1] = 2 * (yz + xw)
+        m[:, 0, 2] = 2 * (xz + yw)
+        m[:, 1, 2] = 2 * (yz - xw)
+        m[:, 2, 2] = - x2 - y2 + z2 + w2
+    return out
+
+
 def forward_kinematics(skeleton: Skeleton, rotations, translations=None, *, return_rotations=False):
     """World joint positions (F, J, 3) for all frames at once.
 
@@ -168,8 +196,8 @@ def forward_kinematics(skeleton: Skeleton, rotations, translations=None, *, retu
         raise ValueError(f"pose has {n_joints} joints, skeleton has {skeleton.n_joints}")
     # Joint-major (J, F, ...) so every per-joint slice is contiguous: numpy's
     # batched 3x3 matmul on strided slices is about 20x slower.
-    local = Rotation.from_quat(np.ascontiguousarray(rotations.transpose(1, 0, 2)).reshape(-1, 4))
-    local = local.as_matrix().reshape(n_joints, n_frames, 3, 3)
+    local = _quat_matrices(rotations.transpose(1, 0, 2).reshape(-1, 4))
+    local = local.reshape(n_joints, n_frames, 3, 3)
     rest = Rotation.from_quat(skeleton.rest_rotations).as_matrix()
     if translations is None:
         translations = np.zeros((n_frames, n_joints, 3))
