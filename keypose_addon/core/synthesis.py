@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .alignment import floor_rotation_matrix, floor_axes
-from .database import forward_kinematics
+from .database import _quat_matrices, forward_kinematics
 from .quality import motion_quality
 
 
@@ -194,7 +194,7 @@ class _Rig:
     def solve_root(self, frames: _Frames):
         """Write the root's local channels from its world transform, ancestors at rest."""
         rot, trans = frames.rot.copy(), frames.trans.copy()
-        rw = Rotation.from_quat(frames.root_rot).as_matrix()           # (n,3,3)
+        rw = _quat_matrices(frames.root_rot)                             # (n,3,3)
         # T(loc) R(q) = G^-1 X, X = [scale * Rw | root_pos]; W's uniform scale cancels
         local_rot = np.einsum("ab,nbc->nac", self.g_inv[:3, :3] * self.scale, rw)
         loc = frames.root_pos @ self.g_inv[:3, :3].T + self.g_inv[:3, 3]
@@ -306,7 +306,9 @@ def transition_blend_steps(db, clip_a, start_a, clip_b, start_b, align, window, 
         shift = np.zeros((m, 3))
         shift[:, ax], shift[:, bx] = align[sl, 1], align[sl, 2]
         # a real copy: a broadcast view is read-only, which scipy 1.10 refuses
-        inc_rr = (Rotation.from_matrix(np.repeat(mat[None], k, axis=0).reshape(-1, 3, 3))
+        # one conversion per transition, repeated over its k rows (indexing a
+        # Rotation keeps its quaternions as they are)
+        inc_rr = (Rotation.from_matrix(mat)[np.tile(np.arange(m), k)]
                   * Rotation.from_quat(rr_all[rb].reshape(-1, 4))).as_quat().reshape(k, m, 4)
         inc_rp = np.einsum("mab,kmb->kma", mat, rp_all[rb]) + shift[None]
         inc = _Frames(rot_all[rb], trans_all[rb], inc_rr, inc_rp)
