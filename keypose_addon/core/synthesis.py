@@ -97,16 +97,27 @@ def slerp(qa, qb, t, shortest=True):
         ra, rb = Rotation.from_quat(qa), Rotation.from_quat(qb)
         rel = (ra.inv() * rb).as_rotvec()
         return (ra * Rotation.from_rotvec(rel * t)).as_quat().reshape(shape)
-    qa = qa / np.linalg.norm(qa, axis=1, keepdims=True)
-    qb = qb / np.linalg.norm(qb, axis=1, keepdims=True)
-    dot = np.clip(np.sum(qa * qb, axis=1, keepdims=True), -1.0, 1.0)
+    qa = qa / _row_norm4(qa)
+    qb = qb / _row_norm4(qb)
+    dot = np.clip(_row_sum4(qa * qb), -1.0, 1.0)
     omega = np.arccos(dot)
     so = np.sin(omega)
     small = so[:, 0] < 1e-9
     wa = np.where(small[:, None], 1.0 - t, np.sin((1.0 - t) * omega) / np.where(small[:, None], 1.0, so))
     wb = np.where(small[:, None], t, np.sin(t * omega) / np.where(small[:, None], 1.0, so))
     q = wa * qa + wb * qb
-    return (q / np.linalg.norm(q, axis=1, keepdims=True)).reshape(shape)
+    return (q / _row_norm4(q)).reshape(shape)
+
+
+# Sums over the 4 quaternion components written out in numpy's own order
+# (same bits as ``np.sum(.., axis=1)`` / ``np.linalg.norm``); a reduction
+# over a length-4 axis costs several times more per row.
+def _row_sum4(p):
+    return (((p[:, 0] + p[:, 1]) + p[:, 2]) + p[:, 3])[:, None]
+
+
+def _row_norm4(q):
+    return np.sqrt(_row_sum4(q * q))
 
 
 def _continuous(q):
@@ -324,13 +335,15 @@ def transition_blend_steps(db, clip_a, start_a, clip_b, start_b, align, window, 
     s_rel = np.arange(-1, k - 1)
 
     def own(clips, first):
+        # rows of the concatenated source positions, clamped inside each clip
         out = np.zeros((n, k))
-        for c in np.unique(clips):
-            sel = np.flatnonzero(clips == c)
-            p = db.positions(int(c))
-            a = np.clip(first[sel, None] + s_rel[None], 0, len(p) - 1)
-            b = np.clip(first[sel, None] + s_rel[None] + 1, 0, len(p) - 1)
-            out[sel] = np.linalg.norm(p[b] - p[a], axis=-1).max(axis=-1)
+        last = (offs[clips + 1] - offs[clips] - 1)[:, None]
+        for lo in range(0, n, 4096):
+            sl = slice(lo, lo + 4096)
+            base = offs[clips[sl]][:, None]
+            a = base + np.clip(first[sl, None] + s_rel[None], 0, last[sl])
+            b = base + np.clip(first[sl, None] + s_rel[None] + 1, 0, last[sl])
+            out[sl] = np.linalg.norm(pos_all[b] - pos_all[a], axis=-1).max(axis=-1)
         return out
 
     reference[:] = np.maximum(own(clip_a, start_a), own(clip_b, start_b))
