@@ -124,7 +124,8 @@ def _continuous(q):
     """Sign-continuous quaternion sequence along axis 0 (same rotations)."""
     if len(q) < 2:
         return q
-    dots = np.sum(q[1:] * q[:-1], axis=-1)
+    p = q[1:] * q[:-1]
+    dots = ((p[..., 0] + p[..., 1]) + p[..., 2]) + p[..., 3]       # = np.sum(p, axis=-1), bit for bit
     flips = np.concatenate([np.ones((1,) + dots.shape[1:]), np.where(dots < 0, -1.0, 1.0)])
     return q * np.cumprod(flips, axis=0)[..., None]
 
@@ -330,7 +331,9 @@ def transition_blend_steps(db, clip_a, start_a, clip_b, start_b, align, window, 
         pos = forward_kinematics(db.skeleton, rot, trans)[:, root:].reshape(k, m, -1, 3)
         before = pos_all[offs[clip_a[sl]] + np.maximum(start_a[sl] - 1, 0), root:]
         seq = np.concatenate([before[None], pos], axis=0)                    # (k+1, m, J', 3)
-        steps[sl] = np.linalg.norm(np.diff(seq, axis=0), axis=-1).max(axis=-1).T
+        d2 = np.diff(seq, axis=0) ** 2
+        # = np.linalg.norm(.., axis=-1), bit for bit, without a length-3 reduction
+        steps[sl] = np.sqrt((d2[..., 0] + d2[..., 1]) + d2[..., 2]).max(axis=-1).T
     # the sources' own steps at the same k steps (as _source_steps, batched)
     s_rel = np.arange(-1, k - 1)
 
