@@ -337,17 +337,16 @@ def transition_blend_steps(db, clip_a, start_a, clip_b, start_b, align, window, 
     # the sources' own steps at the same k steps (as _source_steps, batched)
     s_rel = np.arange(-1, k - 1)
 
+    # every source frame's own step to the next row, once; a clamped pair of
+    # rows inside a clip is either (f, f + 1) or (f, f), the latter a zero step
+    frame_step = np.zeros(len(pos_all))
+    frame_step[:-1] = np.linalg.norm(pos_all[1:] - pos_all[:-1], axis=-1).max(axis=-1)
+
     def own(clips, first):
-        # rows of the concatenated source positions, clamped inside each clip
-        out = np.zeros((n, k))
         last = (offs[clips + 1] - offs[clips] - 1)[:, None]
-        for lo in range(0, n, 4096):
-            sl = slice(lo, lo + 4096)
-            base = offs[clips[sl]][:, None]
-            a = base + np.clip(first[sl, None] + s_rel[None], 0, last[sl])
-            b = base + np.clip(first[sl, None] + s_rel[None] + 1, 0, last[sl])
-            out[sl] = np.linalg.norm(pos_all[b] - pos_all[a], axis=-1).max(axis=-1)
-        return out
+        a = np.clip(first[:, None] + s_rel[None], 0, last)
+        b = np.clip(first[:, None] + s_rel[None] + 1, 0, last)
+        return np.where(b > a, frame_step[offs[clips][:, None] + a], 0.0)
 
     reference[:] = np.maximum(own(clip_a, start_a), own(clip_b, start_b))
     return steps, reference
