@@ -358,31 +358,35 @@ def _cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
     or above the limit), so the unchecked rejected ones need no test.  The
     work stays about the size of the capped list, linear in the data.
     Returns ``(uncapped mask, clean mask (False = checked and dropped),
-    number checked)``.  ``tolerance`` (m): a blend must stay that much under
+    number checked, alignment)``: ``alignment`` (n, 4) holds the exact
+    float64 (distance, theta, x0, z0) of every checked candidate (NaN for
+    the others), which the graph reuses for the kept ones.  ``tolerance`` (m): a blend must stay that much under
     the bound, so rounding cannot put a kept transition a hair above it."""
     # lazy imports: synthesis and quality sit above the graph in the layering
+    from .blend_check import BlendTables, transition_blend_steps
     from .quality import source_stats
-    from .synthesis import blend_sources, transition_blend_steps
 
     p99 = source_stats(db)["source_jump_p99_m"]
     k = int(window)
     n = len(ca)
     clean = np.ones(n, dtype=bool)
     checked = np.zeros(n, dtype=bool)
+    alignment = np.full((n, 4), np.nan)
     frames_all = np.concatenate([db.positions(c) for c in range(len(db.clips))], axis=0)
     starts = np.concatenate([[0], np.cumsum([c.n_frames for c in db.clips])])
-    sources = None
+    tables = None
     seg_key = ca * (int(ti.max()) // segment + 1) + ti // segment if n else ca
 
     def check(todo):
-        nonlocal sources
-        _, th, x0, z0 = window_alignment(frames_all, frames_all, starts[ca[todo]] + ti[todo],
-                                         starts[cb[todo]] + ts[todo], db.joint_weights, k, up=db.up,
-                                         frame_weights=frame_weights)
-        if sources is None:
-            sources = blend_sources(db)
+        nonlocal tables
+        dd, th, x0, z0 = window_alignment(frames_all, frames_all, starts[ca[todo]] + ti[todo],
+                                          starts[cb[todo]] + ts[todo], db.joint_weights, k, up=db.up,
+                                          frame_weights=frame_weights)
+        alignment[todo] = np.stack([dd, th, x0, z0], axis=1)
+        if tables is None:
+            tables = BlendTables(db)
         steps, _ = transition_blend_steps(db, ca[todo], ti[todo], cb[todo], ts[todo],
-                                            np.stack([th, x0, z0], axis=1), k, sources=sources)
+                                          np.stack([th, x0, z0], axis=1), k, tables=tables)
         clean[todo] = (steps <= p99 - tolerance).all(axis=1)
         checked[todo] = True
         return todo[~clean[todo]]
@@ -404,13 +408,23 @@ def _cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
                 check(more)
     uncapped = np.zeros(n, dtype=bool)
     uncapped[idx[kept]] = True
-    return uncapped, clean, int(checked.sum())
+    return uncapped, clean, int(checked.sum()), alignment
 
 
 def _rank_within(keys):
     """For a sequence already in priority order, the 0-based rank of each
-    item among the items with the same key."""
-    order = np.argsort(keys, kind="stable")
+    item among the items with the same key.  One unstable sort of
+    ``key * n + position`` (unique values: the same order a stable sort of
+    the keys gives, and numpy's quicksort is several times faster)."""
+    n = len(keys)
+    keys = np.asarray(keys, dtype=np.int64)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo = int(keys.min())
+    if (int(keys.max()) - lo + 1) * n < 2 ** 62:
+        order = np.argsort((keys - lo) * n + np.arange(n))
+    else:                                   # keys too wide to pack: a stable sort
+        order = np.argsort(keys, kind="stable")
     sk = keys[order]
     start = np.r_[0, np.flatnonzero(sk[1:] != sk[:-1]) + 1]
     counts = np.diff(np.r_[start, len(sk)])
@@ -759,7 +773,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
       blend into a step faster than either source (fight set: kick row 63 ->
       row 335, distance 0.0095, a joint 1.7 cm faster in one frame than the
       kick itself).  Every candidate the caps would keep is blended exactly
-      as ``synthesis.synthesize`` does (``synthesis.transition_blend_steps``)
+      as ``synthesis.synthesize`` does (``blend_check.transition_blend_steps``)
       and dropped when, at a step it touches, some joint moves more than
       the source set's 99th percentile of per-frame joint displacement
       (even where the blended sources themselves move faster, as inside a
@@ -828,13 +842,14 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
     ti, ts = engine.frame_of_window[ga], engine.frame_of_window[gb]
     if check_blends:
-        uncapped, blend_ok, n_checked = _cap_clean_blends(
+        uncapped, blend_ok, n_checked, checked_align = _cap_clean_blends(
             db, k, ca, ti, cb, ts, segment=segment, max_per_segment=max_per_segment,
             max_per_pair=max_per_pair, frame_weights=frame_weights)
     else:
         uncapped = _cap(ca, ti, cb, segment=segment, max_per_segment=max_per_segment,
                         max_per_pair=max_per_pair)
         blend_ok, n_checked = np.ones(len(ca), dtype=bool), 0
+        checked_align = None
     cands = (ca, ti, cb, ts)
     auto_info = {}
     rule = "given"
@@ -896,18 +911,22 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     sel = pruned["rows"]
     ca, cb, ti, ts, dmin = ca[sel], cb[sel], ti[sel], ts[sel], dmin[sel]
 
-    # Exact float64 alignment, only for the kept transitions.
-    # (one batched call over all clip pairs: windows indexed in the concatenated frames)
-    frames_all = np.concatenate(positions, axis=0)
-    starts = np.concatenate([[0], np.cumsum([len(p) for p in positions])])
-    align = np.zeros((len(ti), 3))
-    dist_exact = np.zeros(len(ti))
-    for lo in range(0, len(ti), 4096):       # bounded temporaries
-        sl = slice(lo, lo + 4096)
-        dd, th, x0, z0 = window_alignment(frames_all, frames_all, starts[ca[sl]] + ti[sl], starts[cb[sl]] + ts[sl],
-                                          weights, k, up=db.up, frame_weights=frame_weights)
-        align[sl] = np.stack([th, x0, z0], axis=1)
-        dist_exact[sl] = dd / total
+    # Exact float64 alignment, only for the kept transitions (the blend
+    # check computed it already for every kept one).
+    if checked_align is not None and not np.isnan(checked_align[sel]).any():
+        found = checked_align[sel]
+    else:
+        # one batched call over all clip pairs: windows indexed in the concatenated frames
+        frames_all = np.concatenate(positions, axis=0)
+        starts = np.concatenate([[0], np.cumsum([len(p) for p in positions])])
+        found = np.zeros((len(ti), 4))
+        for lo in range(0, len(ti), 4096):       # bounded temporaries
+            sl = slice(lo, lo + 4096)
+            found[sl] = np.stack(window_alignment(frames_all, frames_all, starts[ca[sl]] + ti[sl],
+                                                  starts[cb[sl]] + ts[sl], weights, k, up=db.up,
+                                                  frame_weights=frame_weights), axis=1)
+    align = found[:, 1:]
+    dist_exact = found[:, 0] / total
 
     n_clip_edges, n_trans = len(clip_src), len(t_src)
     e_clip = np.concatenate([node_clip[clip_src], ca])
