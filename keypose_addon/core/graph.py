@@ -28,6 +28,7 @@ weight ``k * sum(joint weights)``; sqrt of it is an RMS distance in metres
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -138,7 +139,8 @@ def _minima_in_block(engine, r0, r1, *, radius, gap, ceiling, col_tile, work=Non
         # skip them; what invalid columns leave is dropped by the INVALID test
         if not valid.all():
             is_min[~valid] = False
-        rows, cols = np.nonzero(is_min)
+        # flat indices: several times cheaper than np.nonzero's row/column pairs
+        rows, cols = np.divmod(np.flatnonzero(is_min), c1 - c0)
         vals = inner[rows, cols].astype(np.float64)
         rows += r0
         cols += c0
@@ -358,9 +360,10 @@ def _cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
     or above the limit), so the unchecked rejected ones need no test.  The
     work stays about the size of the capped list, linear in the data.
     Returns ``(uncapped mask, clean mask (False = checked and dropped),
-    number checked, alignment)``: ``alignment`` (n, 4) holds the exact
+    number checked, alignment, seconds)``: ``alignment`` (n, 4) holds the exact
     float64 (distance, theta, x0, z0) of every checked candidate (NaN for
-    the others), which the graph reuses for the kept ones.  ``tolerance`` (m): a blend must stay that much under
+    the others), which the graph reuses for the kept ones; ``seconds``: time
+    spent aligning and blending.  ``tolerance`` (m): a blend must stay that much under
     the bound, so rounding cannot put a kept transition a hair above it."""
     # lazy imports: synthesis and quality sit above the graph in the layering
     from .blend_check import BlendTables, transition_blend_steps
@@ -377,8 +380,11 @@ def _cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
     tables = None
     seg_key = ca * (int(ti.max()) // segment + 1) + ti // segment if n else ca
 
+    spent = 0.0
+
     def check(todo):
-        nonlocal tables
+        nonlocal tables, spent
+        t0 = time.perf_counter()
         dd, th, x0, z0 = window_alignment(frames_all, frames_all, starts[ca[todo]] + ti[todo],
                                           starts[cb[todo]] + ts[todo], db.joint_weights, k, up=db.up,
                                           frame_weights=frame_weights)
@@ -389,6 +395,7 @@ def _cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
                                           np.stack([th, x0, z0], axis=1), k, tables=tables)
         clean[todo] = (steps <= p99 - tolerance).all(axis=1)
         checked[todo] = True
+        spent += time.perf_counter() - t0
         return todo[~clean[todo]]
 
     while True:
@@ -408,7 +415,7 @@ def _cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
                 check(more)
     uncapped = np.zeros(n, dtype=bool)
     uncapped[idx[kept]] = True
-    return uncapped, clean, int(checked.sum()), alignment
+    return uncapped, clean, int(checked.sum()), alignment, spent
 
 
 def _rank_within(keys):
@@ -732,7 +739,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
                        segment: int | None = None, max_per_segment: int = 2, max_per_pair: int = 64,
                        stride: int | None = None,
                        coverage: float = 0.95, type_coverage: float = 0.99, max_percentile: float = 50.0,
-                       frame_weights=None, dtype=np.float32, block: int = 256,
+                       frame_weights=None, dtype=np.float32, block: int = 512,
                        col_tile: int = 1024, workers: int | None = None, check_blends: bool = True,
                        _failed_threshold=None) -> MotionGraph:
     """Build and prune the motion graph of ``db``.
@@ -800,7 +807,6 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     key_poses_reachable, threshold, window, local_minima, candidates,
     capped, ...) and timings (seconds_prepare / _distance / _graph).
     """
-    import time
 
     t_start = time.perf_counter()
     threshold_arg = threshold
@@ -842,14 +848,14 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
     ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
     ti, ts = engine.frame_of_window[ga], engine.frame_of_window[gb]
     if check_blends:
-        uncapped, blend_ok, n_checked, checked_align = _cap_clean_blends(
+        uncapped, blend_ok, n_checked, checked_align, t_blends = _cap_clean_blends(
             db, k, ca, ti, cb, ts, segment=segment, max_per_segment=max_per_segment,
             max_per_pair=max_per_pair, frame_weights=frame_weights)
     else:
         uncapped = _cap(ca, ti, cb, segment=segment, max_per_segment=max_per_segment,
                         max_per_pair=max_per_pair)
         blend_ok, n_checked = np.ones(len(ca), dtype=bool), 0
-        checked_align = None
+        checked_align, t_blends = None, 0.0
     cands = (ca, ti, cb, ts)
     auto_info = {}
     rule = "given"
@@ -961,7 +967,7 @@ def build_motion_graph(db, *, window: int = 6, threshold: float | None = None, p
         "transitions_before_pruning": int(use.sum()), "check_blends": bool(check_blends),
         "blends_checked": int(n_checked), "blends_rejected": n_rejected, **auto_info,
         "seconds_prepare": t_prep - t_start, "seconds_distance": t_scan - t_prep,
-        "seconds_graph": t_end - t_scan, "seconds": t_end - t_start,
+        "seconds_graph": t_end - t_scan, "seconds_blend_check": t_blends, "seconds": t_end - t_start,
     }
     if progress is not None:
         progress(1.0)
