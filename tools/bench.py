@@ -170,7 +170,8 @@ def graph_worker(minutes, reps, budget):
         s = graph.stats
         runs.append({"total_s": wall, "cpu_s": time.process_time() - c0,
                      "distance_s": float(s.get("seconds_distance", np.nan)),
-                     "graph_s": float(s.get("seconds_graph", np.nan)) + float(s.get("seconds_prepare", 0.0))})
+                     "graph_s": float(s.get("seconds_graph", np.nan)) + float(s.get("seconds_prepare", 0.0)),
+                     "blend_check_s": float(s.get("seconds_blend_check", 0.0))})
         spent += wall
         if rep + 1 < reps and spent + wall > budget:
             break
@@ -183,6 +184,7 @@ def graph_worker(minutes, reps, budget):
         "minutes": minutes, "frames": int(db.n_frames), "clips": len(db.clips), "window": k, "stride": stride,
         "reps": len(runs), "runs": runs, **med, "gemm_s": gemm_s, "gemm_runs": gemm_runs,
         "distance_over_gemm": med["distance_s"] / gemm_s, "total_over_gemm": med["total_s"] / gemm_s,
+        "blend_check_over_gemm": med["blend_check_s"] / gemm_s,
         "peak_rss_mb": peak, "peak_rss_gb": peak / 1024.0, "rss_at_start_mb": rss_start,
         "rss_before_build_mb": rss_before, "build_increment_mb": peak - rss_before, "load_s": load_s,
         "graph_stats": {key: graph.stats.get(key) for key in ("nodes", "edges", "transitions", "local_minima",
@@ -238,7 +240,7 @@ def section_graph(report, sizes, reps, budget):
             continue
         rows.append(row)
         print(f"  graph {minutes:>2} min ({row['frames']} frames): total {row['total_s']:.2f} s, distance "
-              f"{row['distance_s']:.2f} s, GEMM floor {row['gemm_s']:.2f} s, peak {row['peak_rss_mb']:.0f} MB "
+              f"{row['distance_s']:.2f} s, blend check {row['blend_check_s']:.2f} s, GEMM floor {row['gemm_s']:.2f} s, peak {row['peak_rss_mb']:.0f} MB "
               f"[{row['reps']} reps, {time.perf_counter() - t:.0f} s]", flush=True)
     out["sizes"] = rows
     ok = [r for r in rows if "error" not in r]
