@@ -118,6 +118,9 @@ def _minima_in_block(engine, r0, r1, *, radius, gap, ceiling, col_tile, work=Non
     valid = engine.valid[r0:r1]
     found_r, found_c, found_v = [], [], []
     first_col = max(0, r0 - radius)        # columns left of it hold no upper-triangle neighbourhood
+    invalid = np.flatnonzero(~engine.valid)
+    valid_rows = cw[r0:r1][valid]
+    row_clips = (int(valid_rows.min()), int(valid_rows.max())) if len(valid_rows) else (-1, -1)
     for c0 in range(r0, n, col_tile):
         c1 = min(n, c0 + col_tile)
         a0, a1 = max(first_col, c0 - radius), min(n, c1 + radius)
@@ -135,21 +138,30 @@ def _minima_in_block(engine, r0, r1, *, radius, gap, ceiling, col_tile, work=Non
         inner = pad[radius:radius + r1 - r0, radius:radius + c1 - c0]
         is_min = work.get("is_min", inner.shape, bool)
         np.less_equal(inner, low, out=is_min)
-        # rows of invalid windows are all inf or >= INVALID (and so "minima"):
-        # skip them; what invalid columns leave is dropped by the INVALID test
+        # invalid windows are >= INVALID everywhere, plateaus that pass as
+        # "minima": clear their rows and columns before collecting
         if not valid.all():
             is_min[~valid] = False
+        bad = invalid[(invalid >= c0) & (invalid < c1)] - c0
+        if len(bad):
+            is_min[:, bad] = False
         # flat indices: several times cheaper than np.nonzero's row/column pairs
         rows, cols = np.divmod(np.flatnonzero(is_min), c1 - c0)
-        vals = inner[rows, cols].astype(np.float64)
+        vals = inner[rows, cols]
         rows += r0
         cols += c0
-        keep = (cols >= rows) & (vals < INVALID)
-        keep &= ~((cw[rows] == cw[cols]) & (np.abs(fw[rows] - fw[cols]) < gap))
+        keep = vals < INVALID
+        if c0 < r1:                         # the tile crosses the diagonal
+            keep &= cols >= rows
+        col_clips = cw[c0:c1][engine.valid[c0:c1]]
+        if len(col_clips) and row_clips[1] >= col_clips.min() and col_clips.max() >= row_clips[0]:
+            # rows and columns share a clip: drop its near-diagonal self matches
+            keep &= ~((cw[rows] == cw[cols]) & (np.abs(fw[rows] - fw[cols]) < gap))
         found_r.append(rows[keep])
         found_c.append(cols[keep])
         found_v.append(vals[keep])
-    rows, cols, vals = np.concatenate(found_r), np.concatenate(found_c), np.concatenate(found_v)
+    rows, cols = np.concatenate(found_r), np.concatenate(found_c)
+    vals = np.concatenate(found_v).astype(np.float64)
     np.maximum(vals, 0.0, out=vals)
     smallest = float(vals.min()) if len(vals) else np.inf
     sel = vals <= ceiling
