@@ -10,14 +10,14 @@ Here the same arithmetic runs on flat arrays:
 * sign continuity of every channel comes from one table of the flips
   between consecutive source rows (``_continuous`` recomputes them per run);
 * slerp is written once for all transitions, rows and joints;
-* forward kinematics starts at the root's blended world transform (which is
-  what ``solve_root`` + ``forward_kinematics`` reproduce, ancestors at rest)
-  and walks the body joints with the 3x3 products spelled out on component
-  arrays (numpy's batched 3x3 matmul costs far more per product).
+* forward kinematics sets the root's blended world transform directly
+  (what ``solve_root`` + ``forward_kinematics`` reproduce, ancestors at
+  rest) and walks the joints with the 3x3 products spelled out on
+  component arrays (numpy's batched 3x3 matmul costs far more per product).
 
-The results equal the synthesis' to rounding (``tests/core/test_blend_check.py``
-compares with a reference built from the synthesis' own helpers and with
-synthesised motions).
+The results equal what synthesize plays to rounding (1e-15 m):
+``tests/core/test_blend_check.py`` plays one-transition paths through
+``synthesize`` and compares their joint steps.
 """
 from __future__ import annotations
 
