@@ -17,6 +17,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from . import compat
+from .core.euler import continuous_euler
 from .scene_read import REPLACED_PROP, REPORT_PROP, is_generated
 
 TRACK_NAME = "KeyPose Results"
@@ -55,11 +56,8 @@ def bone_channels(mode: str, quats: np.ndarray):
         angle = np.linalg.norm(rv, axis=1)
         axis = np.where(angle[:, None] > 1e-12, rv / np.maximum(angle, 1e-12)[:, None], (0.0, 1.0, 0.0))
         return "rotation_axis_angle", np.column_stack([angle, axis])
-    angles = rot.as_euler(mode.lower())          # in the order of the mode
-    xyz = np.empty_like(angles)
-    for k, axis in enumerate(mode):
-        xyz[:, "XYZ".index(axis)] = angles[:, k]
-    return "rotation_euler", np.unwrap(xyz, axis=0)
+    # the decomposition nearest the previous frame's: no half-turn flips near gimbal lock
+    return "rotation_euler", continuous_euler(quats, mode)
 
 
 def _key_curve(writer, data_path, index, group, frames, values, interp):

@@ -107,3 +107,45 @@ def test_quaternion_signs_are_continuous(mods):
     out = scene_write.continuous_quaternions(q)
     assert np.all(np.einsum("fi,fi->f", out[1:], out[:-1]) > 0)
     assert np.allclose(np.abs(out), np.abs(q))
+
+
+def test_euler_bones_through_gimbal_lock_write_no_flip(clean_scene, mods):
+    """Every Euler-mode bone turns through its gimbal lock (middle angle 60 ->
+    120 degrees).  The written curves stay continuous, so Blender's own
+    interpolation between two keys (what retiming and sub-frames show) is a
+    small turn, not a half-turn spin; the pose at every key is the motion's."""
+    from scipy.spatial.transform import Rotation
+    from keypose_addon.core.database import forward_kinematics
+    scene_read, scene_write, compat = mods
+    obj = make_rig()
+    for bone, rmode in MODES.items():
+        obj.pose.bones[bone].rotation_mode = rmode
+    bpy.context.view_layer.update()
+    skel = scene_read.read_skeleton(obj)
+    n = 41
+    t = np.linspace(0.0, 1.0, n)
+    rot = np.tile([0.0, 0.0, 0.0, 1.0], (n, skel.n_joints, 1))
+    for j, name in enumerate(skel.names):
+        mode = MODES.get(name, 'XYZ')
+        seq = mode.lower() if mode in ('XYZ', 'XZY', 'YXZ', 'YZX', 'ZXY', 'ZYX') else 'xyz'
+        angles = np.column_stack([0.3 + 0.4 * t, np.radians(60 + 60 * t + 0.37), -0.2 + 0.5 * t])
+        rot[:, j] = Rotation.from_euler(seq, angles).as_quat()
+    trans = np.zeros((n, skel.n_joints, 3))
+    clean_scene.frame_set(1)
+    action = scene_write.write_result(clean_scene, obj, FakeMotion(rot, trans, {}), skel.names, mode='ACTIVE')
+    steps = []
+    for fc in compat.action_fcurves(action, obj):
+        if fc.data_path.endswith("rotation_euler"):
+            values = np.array([kp.co[1] for kp in fc.keyframe_points])
+            steps.append(np.abs(np.diff(values)).max())
+    assert len(steps) == 3 * sum(m in ('XYZ', 'XZY', 'YXZ', 'YZX', 'ZXY', 'ZYX') for m in MODES.values())
+    assert max(steps) < np.radians(10), np.degrees(max(steps))
+    expected = forward_kinematics(skel, rot, trans)
+    for row in range(0, n - 1, 4):
+        clean_scene.frame_set(1 + row)
+        assert np.abs(pose_heads(obj, skel.names) - expected[row]).max() < MM
+        # half-way between two keys: near both neighbours, as a slerp would be
+        clean_scene.frame_set(1 + row, subframe=0.5)
+        mid = pose_heads(obj, skel.names)
+        gap = np.linalg.norm(expected[row + 1] - expected[row], axis=-1).max()
+        assert np.linalg.norm(mid - 0.5 * (expected[row] + expected[row + 1]), axis=-1).max() < gap + MM

@@ -1,0 +1,58 @@
+"""Rotations as Euler curves an animator can edit.
+
+Blender bones in an Euler rotation mode (the BVH importer gives every bone
+its file's channel order) get F-curves of angles.  A rotation has two Euler
+decompositions, ``(a, b, c)`` and ``(a + pi, pi - b, c + pi)``, each also up
+to whole turns; scipy returns the canonical one (middle angle within
++-90 degrees), which jumps to the other near gimbal lock: the pose at every
+key is right, but the curves spike by half a turn, Blender interpolates a
+spin between the two keys, and any retiming or sub-frame sampling shows it.
+Here every frame takes the decomposition nearest the previous frame's (what
+Blender's own ``to_euler(order, compatible)`` and its Discontinuity (Euler)
+Filter do), then whole turns are unwrapped.
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+
+
+def _wrapped_l1(d):
+    """Sum over the three angles of |d| taken modulo a whole turn."""
+    return np.abs((d + np.pi) % (2.0 * np.pi) - np.pi).sum(axis=-1)
+
+
+def continuous_euler(quats, order: str) -> np.ndarray:
+    """Euler angles (F, 3) in Blender's (X, Y, Z) slots for rotation mode
+    ``order`` (``'XYZ'`` ... ``'ZYX'``: X applied first for ``'XYZ'``) of
+    xyzw quaternions (F, 4), continuous from frame to frame.
+
+    The choice between the two decompositions is symmetric (switching from
+    either one costs the same), so it reduces to one comparison per step of
+    the canonical angles and a running parity: vectorised, no loop over
+    frames."""
+    order = order.upper()
+    if order not in _ORDERS:
+        raise ValueError(f"not a Blender Euler rotation mode: {order!r}")
+    quats = np.asarray(quats, dtype=np.float64).reshape(-1, 4)
+    # scipy's lower-case sequence is extrinsic: 'xyz' applies x first, as
+    # Blender's XYZ does.  Exactly at the lock scipy warns and puts the whole
+    # turn into the first angle: any split of it is the same rotation.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        angles = Rotation.from_quat(quats).as_euler(order.lower())
+    other = np.column_stack([angles[:, 0] + np.pi, np.pi - angles[:, 1], angles[:, 2] + np.pi])
+    if len(angles) > 1:
+        stay = _wrapped_l1(angles[1:] - angles[:-1])
+        switch = _wrapped_l1(other[1:] - angles[:-1])
+        parity = np.concatenate([[0], np.cumsum(switch < stay)]) % 2
+        angles = np.where(parity[:, None] == 1, other, angles)
+        angles = np.unwrap(angles, axis=0)
+    xyz = np.empty_like(angles)
+    for k, axis in enumerate(order):
+        xyz[:, "XYZ".index(axis)] = angles[:, k]
+    return xyz
