@@ -12,8 +12,9 @@ equals ``obj.matrix_world @ pose_bone.head`` of the evaluated pose.
 
 Key poses come from (a) scene timeline markers, mapped to the action that
 plays at the marker's frame (the active action, else the NLA strips, with
-strip start, action range, scale, repeat and reverse), and (b) the pose
-markers of the source actions.  Problems are collected as warnings.
+strip start, action range, scale, repeat and reverse; in NLA tweak mode the
+tweaked strip's action through its strip), and (b) the pose markers of the
+source actions.  Problems are collected as warnings.
 """
 from __future__ import annotations
 
@@ -300,7 +301,10 @@ def _playing_at(obj, frame, usable):
     if ad is None:
         return None, None, None
     other = None
-    active = ad.action
+    # In NLA tweak mode ``ad.action`` is the tweaked strip's action, played
+    # through that strip's timing: the strip loop below maps it (the
+    # action that was active before is not evaluated meanwhile).
+    active = None if getattr(ad, "use_tweak_mode", False) else ad.action
     if active is not None and is_generated(active):
         # a result replaced a source as active action: the source's markers
         # still mean the source's frames
@@ -459,8 +463,9 @@ def scene_fingerprint(scene, obj, settings, actions=None, extra=()) -> str:
     put(sorted((m.name, m.frame) for m in scene.timeline_markers))
     ad = obj.animation_data
     if ad is not None:
-        # results are not inputs: writing one must not invalidate the graph
-        active = ad.action
+        # results are not inputs: writing one must not invalidate the graph;
+        # tweaking a strip is not either (its action still plays through it)
+        active = None if getattr(ad, "use_tweak_mode", False) else ad.action
         if active is not None and is_generated(active):
             put(active.get(REPLACED_PROP, ""))   # the source it replaced, as if still active
         else:

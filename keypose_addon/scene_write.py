@@ -128,6 +128,11 @@ def write_result(scene, obj, motion, names, *, name="KeyPose Result", mode='ACTI
     frame).  The report is stored as JSON in the action's ``keypose_report``."""
     if mode not in {'ACTIVE', 'NLA'}:
         raise ValueError(f"output mode must be 'ACTIVE' or 'NLA', not {mode!r}")
+    if mode == 'ACTIVE' and obj.animation_data is not None and obj.animation_data.use_tweak_mode:
+        # Blender locks the active action while a strip is tweaked: say so
+        # before anything is written (no orphan result left behind)
+        raise ValueError(f"{obj.name!r} is in NLA tweak mode: leave it (Tab in the NLA editor) to get the result "
+                         "as the active action, or set Output to NLA Strip")
     start = int(scene.frame_current if start_frame is None else start_frame)
     action, slot = write_action(obj, motion.rotations, motion.translations, names, name=name, start_frame=start)
     action[REPORT_PROP] = json.dumps(report if report is not None else getattr(motion, "report", {}) or {})
