@@ -182,6 +182,13 @@ def map_types(scene):
     return [t] if t else None
 
 
+def map_view(scene):
+    """The part of the latent map the panel and the picker show (core MapView)."""
+    from .core.latent import MapView
+    s = scene.keypose
+    return MapView.around(tuple(s.map_centre), s.map_zoom)
+
+
 def refresh_map(scene):
     """Redraw the latent map image from the built data and the selection."""
     from .core import raster
@@ -196,7 +203,7 @@ def refresh_map(scene):
     start, end, via = _selection_indices(scene, view)
     hover = view.key_pose_index(s.hover_marker) if s.hover_marker else None
     kwargs = dict(size=s.map_size, start=start, end=end, sequence=via, hover=hover,
-                  reachable=view.reachable())
+                  reachable=view.reachable(), view=map_view(scene))
     highlights = _detail_highlights(scene, view)
     if highlights:
         kwargs["highlights"] = highlights
@@ -569,6 +576,10 @@ class KEYPOSE_PT_latent(_Sidebar, bpy.types.Panel):
         row = layout.row(align=True)
         row.scale_y = 1.3
         row.operator("keypose.pick_pose", text="Pick on Map", icon='EYEDROPPER')
+        sub = row.row(align=True)
+        sub.operator("keypose.map_zoom", text="", icon='ZOOM_IN').factor = 2.0
+        sub.operator("keypose.map_zoom", text="", icon='ZOOM_OUT').factor = 0.5
+        sub.operator("keypose.map_zoom", text="", icon='ZOOM_ALL').factor = 0.0
         if s.hover_marker:
             layout.label(text=f"Under the cursor: {s.hover_marker}", icon='HAND')
 

@@ -24,7 +24,9 @@ from bpy.props import EnumProperty, FloatProperty
 from . import compat, gui, selection
 
 HINT = ("KeyPose: move over the map to preview  \u2022  Click: {mode}  \u2022  Shift+Click: append  "
-        "\u2022  Ctrl+Click: end  \u2022  Esc / Right-click: done")
+        "\u2022  Ctrl+Click: end  \u2022  Wheel / +/-: zoom, Home: whole map  \u2022  Esc / Right-click: done")
+
+ZOOM_STEP = 1.25          # one wheel click
 
 # Modal state shared with the draw callback (one picker at a time).
 _OVERLAY = {"rect": None, "texture": None, "texture_version": -1, "hover_uv": None,
@@ -295,6 +297,41 @@ _draw_ghosts_safe = _safe(_draw_ghosts)
 # ---------------------------------------------------------------------------
 # the picking logic (shared by the modal and execute paths)
 # ---------------------------------------------------------------------------
+def set_view(scene, view):
+    """Store a core MapView in the scene's map settings (one redraw)."""
+    s = scene.keypose
+    centre = tuple(round(c, 6) for c in view.centre)
+    if tuple(s.map_centre) != centre:
+        s.map_centre = centre
+    if abs(s.map_zoom - view.zoom) > 1e-9:
+        s.map_zoom = view.zoom
+
+
+class KEYPOSE_OT_map_zoom(bpy.types.Operator):
+    """Zoom the latent map in or out (about a map point), or show the whole map"""
+    bl_idname = "keypose.map_zoom"
+    bl_label = "Zoom Map"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    factor: FloatProperty(name="Factor", default=2.0, min=0.0, max=16.0,
+                          description="Magnification step (> 1 in, < 1 out); 0 shows the whole map")
+    x: FloatProperty(name="X", default=0.5, min=0.0, max=1.0,
+                     description="Image point that stays in place, 0 left .. 1 right")
+    y: FloatProperty(name="Y", default=0.5, min=0.0, max=1.0,
+                     description="Image point that stays in place, 0 top .. 1 bottom")
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and hasattr(context.scene, "keypose")
+
+    def execute(self, context):
+        from .core.latent import MapView
+        scene = context.scene
+        view = MapView() if self.factor <= 0.0 else gui.map_view(scene).zoomed(self.factor, self.x, self.y)
+        set_view(scene, view)
+        return {'FINISHED'}
+
+
 def _latent_map(scene):
     view = gui.current_build(scene)
     if view is None:
@@ -336,9 +373,9 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     u: FloatProperty(name="U", default=-1.0, min=-1.0, max=1.0,
-                     description="Map x, 0 left .. 1 right (scripting: pick without the mouse)")
+                     description="Map x, 0 left .. 1 right of the whole map, whatever the zoom (scripting: pick without the mouse)")
     v: FloatProperty(name="V", default=-1.0, min=-1.0, max=1.0,
-                     description="Map y, 0 top .. 1 bottom (scripting: pick without the mouse)")
+                     description="Map y, 0 top .. 1 bottom of the whole map, whatever the zoom (scripting: pick without the mouse)")
     mode: EnumProperty(name="Mode", items=_MODES, default='DEFAULT')
 
     @classmethod
@@ -435,11 +472,36 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
         gui.refresh_images(scene)
         return {'CANCELLED'} if cancelled else {'FINISHED'}
 
-    def _mouse_uv(self, event):
+    def _mouse_image(self, event):
+        """Image point (x, y) of the overlay under the mouse, None outside it."""
         # region coordinates of the viewport's main region, from window coordinates
         mx = event.mouse_x - self._region.x
         my = event.mouse_y - self._region.y
         return region_to_uv(_OVERLAY["rect"], mx, my)
+
+    def _mouse_uv(self, event):
+        """Map point under the mouse (through the zoomed view), None outside."""
+        xy = self._mouse_image(event)
+        return None if xy is None else gui.map_view(bpy.context.scene).to_map(*xy)
+
+    def _hover_image(self, scene, k):
+        """Image point of key pose k in the current view, None when out of view."""
+        x, y = gui.map_view(scene).to_image(*self._lmap.position(k))
+        x, y = float(x), float(y)
+        return (x, y) if 0.0 <= x <= 1.0 and 0.0 <= y <= 1.0 else None
+
+    def _zoom(self, context, event, factor):
+        """Zoom about the mouse (or the centre) and keep the hover ring on its pose."""
+        from .core.latent import MapView
+        scene = context.scene
+        xy = self._mouse_image(event) or (0.5, 0.5)
+        view = MapView() if factor <= 0.0 else gui.map_view(scene).zoomed(factor, *xy)
+        set_view(scene, view)
+        if self._last_k >= 0:
+            _OVERLAY.update(hover_uv=self._hover_image(scene, self._last_k))
+        context.area.header_text_set(HINT.format(mode=self.mode_label))
+        self._area.tag_redraw()
+        return {'RUNNING_MODAL'}
 
     def modal(self, context, event):
         scene = context.scene
@@ -462,7 +524,7 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
                 scene.keypose.hover_marker = name
                 kp = self._view.db.key_poses[k]
                 selection.show_posture(scene, self._view, kp.clip, kp.frame)
-                _OVERLAY.update(hover_uv=self._lmap.position(k), hover_label=name)
+                _OVERLAY.update(hover_uv=self._hover_image(scene, k), hover_label=name)
                 self._area.tag_redraw()
             return {'RUNNING_MODAL'}
         if event.type == 'LEFTMOUSE' and event.value == 'PRESS':
@@ -481,6 +543,15 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
                 gui.tag_redraw(context)
                 self.report({'INFO'}, f"{mode.title()}: {name}")
             return {'RUNNING_MODAL'}
+        over_map = self._mouse_image(event) is not None
+        if over_map and event.value == 'PRESS':
+            # zoom the map under the pointer (elsewhere the viewport keeps its wheel)
+            if event.type in {'WHEELUPMOUSE', 'NUMPAD_PLUS', 'EQUAL'}:
+                return self._zoom(context, event, ZOOM_STEP)
+            if event.type in {'WHEELDOWNMOUSE', 'NUMPAD_MINUS', 'MINUS'}:
+                return self._zoom(context, event, 1.0 / ZOOM_STEP)
+            if event.type in {'HOME', 'NUMPAD_PERIOD'}:
+                return self._zoom(context, event, 0.0)
         if event.type in {'MIDDLEMOUSE', 'WHEELUPMOUSE', 'WHEELDOWNMOUSE', 'TRACKPADPAN', 'TRACKPADZOOM'}:
             return {'PASS_THROUGH'}
         return {'RUNNING_MODAL'}
@@ -540,7 +611,7 @@ class KEYPOSE_OT_pick_detail(bpy.types.Operator):
         return {'PASS_THROUGH'}
 
 
-classes = (KEYPOSE_OT_pick_pose, KEYPOSE_OT_pick_detail)
+classes = (KEYPOSE_OT_pick_pose, KEYPOSE_OT_pick_detail, KEYPOSE_OT_map_zoom)
 _register, _unregister = bpy.utils.register_classes_factory(classes)
 
 

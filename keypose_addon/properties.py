@@ -14,6 +14,15 @@ def _is_armature(_self, obj):
     return obj.type == 'ARMATURE'
 
 
+def _redraw_map(_self, context):
+    from . import gui
+    try:
+        gui.refresh_map(context.scene)
+    except Exception as exc:  # a picture must never break a setting
+        print(f"KeyPose: could not redraw the map ({type(exc).__name__}: {exc})")
+    gui.tag_redraw(context)
+
+
 class KEYPOSE_PG_action_item(bpy.types.PropertyGroup):
     """One source action of the armature, with an include toggle."""
     action: PointerProperty(type=bpy.types.Action, name="Action")
@@ -64,6 +73,11 @@ class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
     map_type: StringProperty(name="Map", default="",
                              description="Key-pose type shown on the map (empty: all types)")
     map_size: IntProperty(name="Map Size", default=512, min=256, max=1024)
+    map_zoom: FloatProperty(name="Map Zoom", default=1.0, min=1.0, max=16.0, update=_redraw_map,
+                            description="Magnification of the latent map (mouse wheel in the picker)")
+    map_centre: FloatVectorProperty(name="Map Centre", size=2, default=(0.5, 0.5), min=0.0, max=1.0,
+                                    update=_redraw_map,
+                                    description="Map point (u, v) at the centre of the zoomed view")
     key_pose_index: IntProperty(name="Key Pose", default=0)
     hover_marker: StringProperty(default="", options={'SKIP_SAVE'})
 

@@ -282,7 +282,11 @@ class KEYPOSE_OT_set_map_type(bpy.types.Operator):
     type: StringProperty(name="Type", default="", description="Key-pose type to show (empty: all)")
 
     def execute(self, context):
-        context.scene.keypose.map_type = self.type
+        s = context.scene.keypose
+        if s.map_type != self.type:
+            # another map: the zoomed view of the last one means nothing there
+            s.map_type = self.type
+            s.map_zoom = 1.0
         _refresh(context)
         return {'FINISHED'}
 

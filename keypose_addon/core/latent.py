@@ -205,6 +205,53 @@ def smacof_map(delta, *, seed: int = 0, max_iter: int | None = None):
     return x, kruskal_stress(delta, x), iters
 
 
+@dataclass(frozen=True)
+class MapView:
+    """The square of the map an image shows: ``[u0, u0 + size] x [v0, v0 +
+    size]`` in map units (``size = 1 / zoom``; zoom 1 is the whole map).
+    Image coordinates ``(x, y)`` are 0..1 across the image, like map ones."""
+
+    u0: float = 0.0
+    v0: float = 0.0
+    size: float = 1.0
+
+    MAX_ZOOM = 16.0
+
+    @classmethod
+    def around(cls, centre, zoom: float) -> "MapView":
+        """The view of ``zoom`` centred on ``centre`` (u, v), kept inside the map."""
+        zoom = float(np.clip(zoom, 1.0, cls.MAX_ZOOM))
+        size = 1.0 / zoom
+        u0 = float(np.clip(float(centre[0]) - 0.5 * size, 0.0, 1.0 - size))
+        v0 = float(np.clip(float(centre[1]) - 0.5 * size, 0.0, 1.0 - size))
+        return cls(u0, v0, size)
+
+    @property
+    def zoom(self) -> float:
+        return 1.0 / self.size
+
+    @property
+    def centre(self):
+        return (self.u0 + 0.5 * self.size, self.v0 + 0.5 * self.size)
+
+    def to_map(self, x, y):
+        """Image point -> map point."""
+        return self.u0 + float(x) * self.size, self.v0 + float(y) * self.size
+
+    def to_image(self, u, v):
+        """Map point(s) -> image point(s) (outside 0..1 when not in view)."""
+        return (np.asarray(u, dtype=np.float64) - self.u0) / self.size, \
+            (np.asarray(v, dtype=np.float64) - self.v0) / self.size
+
+    def zoomed(self, factor: float, x: float = 0.5, y: float = 0.5) -> "MapView":
+        """Zoom by ``factor`` (> 1 in) keeping the map point under image point
+        ``(x, y)`` where it is, as far as the map's edges allow."""
+        zoom = float(np.clip(self.zoom * float(factor), 1.0, self.MAX_ZOOM))
+        size = 1.0 / zoom
+        u, v = self.to_map(x, y)
+        return MapView.around((u - (x - 0.5) * size, v - (y - 0.5) * size), zoom)
+
+
 @dataclass
 class LatentMap:
     """Key poses placed in the unit square of the map image.

@@ -342,7 +342,7 @@ def _reachable_mask(reachable, n_key_poses):
 
 
 def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequence=(), hover=None,
-               reachable=None, highlights=None, title=None, legend: bool = True) -> np.ndarray:
+               reachable=None, highlights=None, title=None, legend: bool = True, view=None) -> np.ndarray:
     """The latent map as an ``(size, size, 4)`` uint8 RGBA image (rows top to
     bottom; ``latent_map.coords`` * size are the pixel positions).
 
@@ -353,7 +353,9 @@ def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequenc
     ``reachable`` (bool mask over db.key_poses, indices, or a MotionGraph:
     its key poses lost to pruning; None = all) are drawn grey.  ``highlights``: {key pose: colour} or the results of
     latent.nearby_postures / postures_for_target (rings in their colours,
-    numbered by rank).  ``size`` is clamped to 256..1024."""
+    numbered by rank).  ``size`` is clamped to 256..1024.  ``view``: a
+    ``latent.MapView``, the part of the map to show (zoomed in, points keep
+    their size and spread apart); None = the whole map."""
     size = int(np.clip(int(size), 256, 1024))
     fs = _font_scale(size)
     def paint_grid(c):
@@ -369,11 +371,23 @@ def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequenc
 
     n_kp = len(db.key_poses)
     types_all = db.types
-    coords = np.asarray(latent_map.coords, dtype=np.float64) * size
+    coords = np.asarray(latent_map.coords, dtype=np.float64).reshape(-1, 2)
     kps = np.asarray(latent_map.key_poses, dtype=np.int64)
+    zoom = 1.0
+    if view is not None and view.size < 1.0:
+        zoom = view.zoom
+        coords = np.column_stack(view.to_image(coords[:, 0], coords[:, 1]))
+    coords = coords * size
     reach = _reachable_mask(reachable, n_kp)
     r = max(3.5, size / 80.0)
     ow = max(1.0, r / 4.0)
+    if zoom > 1.0:
+        # only what the view shows (a point just outside may still show its rim)
+        inside = np.all((coords > -2 * r) & (coords < size + 2 * r), axis=1)
+        coords, kps = coords[inside], kps[inside]
+        types_of = [t for t, ok in zip(latent_map.types, inside) if ok]
+    else:
+        types_of = list(latent_map.types)
 
     legend_box = _legend_layout(cv, latent_map, types_all, coords, fs) if legend else None
     if legend_box is not None:
@@ -388,7 +402,7 @@ def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequenc
         k = kps[i]
         x, y = coords[i]
         if reach[k]:
-            cv.disc(x, y, r, type_colour(types_all, latent_map.types[i]), OUTLINE, ow)
+            cv.disc(x, y, r, type_colour(types_all, types_of[i]), OUTLINE, ow)
         else:
             cv.disc(x, y, r * 0.8, UNREACHABLE, OUTLINE, ow)
 
@@ -427,7 +441,9 @@ def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequenc
 
     if title is None:
         kind = ", ".join(latent_map.map_types) if getattr(latent_map, "map_types", None) else "all types"
-        title = f"{kind}: {len(kps)} key poses, stress {latent_map.stress:.2f}"
+        title = f"{kind}: {len(latent_map.key_poses)} key poses, stress {latent_map.stress:.2f}"
+        if zoom > 1.0:
+            title += f", zoom {zoom:.1f}x ({len(kps)} in view)"
     if title:
         cv.text(4 * fs + 2, 4 * fs + 2, title, TEXT_DIM, scale=fs, halo=OUTLINE)
     if legend_box is not None:

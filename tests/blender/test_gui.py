@@ -650,6 +650,38 @@ def test_pick_pose_execute_sets_start_end_append_at_map_points(fighter, mods):
         bpy.ops.keypose.pick_pose()
 
 
+def test_map_zoom_operator_and_picks_in_map_coordinates(fighter, mods):
+    """keypose.map_zoom magnifies the map about a point (the picture changes
+    and says so), a scripted pick still means whole-map coordinates, zooming
+    out or switching the map shows the whole map again."""
+    scene = fighter
+    s = scene.keypose
+    gui = mods.gui
+    view = gui.current_build(scene)
+    k = view.reachable()[0]
+    name = view.key_pose_name(k)
+    u, v = _uv_of(scene, mods, name)
+    _, whole = gui.last_pixels(gui.MAP_IMAGE)
+    whole = whole.copy()
+    # zoom about the pose's own image point: it stays under it
+    assert bpy.ops.keypose.map_zoom(factor=4.0, x=u, y=v) == {'FINISHED'}
+    assert s.map_zoom == pytest.approx(4.0)
+    mv = gui.map_view(scene)
+    assert mv.to_map(u, v) == pytest.approx((u, v), abs=1e-5)
+    _, zoomed = gui.last_pixels(gui.MAP_IMAGE)
+    assert np.abs(zoomed.astype(int) - whole.astype(int)).max() > 0
+    assert bpy.ops.keypose.pick_pose(u=u, v=v, mode='START') == {'FINISHED'}
+    assert seq(scene)[0] == name
+    bpy.ops.keypose.map_zoom(factor=0.5)
+    assert s.map_zoom == pytest.approx(2.0)
+    bpy.ops.keypose.map_zoom(factor=0.0)
+    assert s.map_zoom == 1.0 and tuple(s.map_centre) == pytest.approx((0.5, 0.5))
+    bpy.ops.keypose.map_zoom(factor=3.0, x=0.2, y=0.8)
+    bpy.ops.keypose.set_map_type(type=view.db.types[0])
+    assert s.map_zoom == 1.0                                    # another map starts whole
+    bpy.ops.keypose.set_map_type(type="")
+
+
 def test_pick_respects_the_type_filter(fighter, mods):
     scene = fighter
     view = mods.gui.current_build(scene)

@@ -268,3 +268,22 @@ def test_empty_database_message():
     db = _tiny_db(0)
     with pytest.raises(ValueError, match="mark key poses"):
         latent.build_latent_map(db)
+
+
+def test_map_view_zoom_keeps_the_point_under_the_cursor():
+    from keypose_addon.core.latent import MapView
+    whole = MapView()
+    assert whole.zoom == 1.0 and whole.to_map(0.3, 0.7) == (0.3, 0.7)
+    v = whole.zoomed(4.0, 0.3, 0.7)
+    assert v.zoom == pytest.approx(4.0)
+    assert v.to_map(0.3, 0.7) == pytest.approx((0.3, 0.7))          # the map point under (0.3, 0.7) stays
+    x, y = v.to_image(*v.to_map(0.9, 0.1))
+    assert (float(x), float(y)) == pytest.approx((0.9, 0.1))
+    # at the map's edge the view stops at the border instead of showing outside
+    edge = whole.zoomed(8.0, 0.0, 0.0)
+    assert (edge.u0, edge.v0) == (0.0, 0.0) and edge.size == pytest.approx(1 / 8)
+    # zooming out past the whole map is the whole map; in is capped
+    assert v.zoomed(0.01).zoom == 1.0 and (v.zoomed(0.01).u0, v.zoomed(0.01).v0) == (0.0, 0.0)
+    assert whole.zoomed(1000.0).zoom == MapView.MAX_ZOOM
+    c = MapView.around((0.62, 0.41), 2.5)
+    assert c.centre == pytest.approx((0.62, 0.41)) and c.zoom == pytest.approx(2.5)

@@ -211,3 +211,43 @@ def test_blender_pixels_flip_rows():
     assert px.dtype == np.float32 and px.shape == (4 * 3 * 4,)
     rows = px.reshape(4, 3, 4)
     assert np.all(rows[-1] == 1.0) and np.all(rows[0] == 0.0)   # Blender: last row is the top
+
+
+def test_zoomed_view_spreads_the_crowd(fight_db, fight_map):
+    """Zoomed 4x on the most crowded point: its neighbours move 4x apart on the
+    image, each at the pixel the view says, in its colour; what the view does
+    not cover is not drawn."""
+    px = fight_map.coords * 512
+    gap = np.sqrt(((px[:, None] - px[None]) ** 2).sum(-1))
+    np.fill_diagonal(gap, np.inf)
+    crowded = int(np.argmin(np.sort(gap, axis=1)[:, :4].sum(axis=1)))
+    view = latent.MapView.around(fight_map.coords[crowded], 4.0)
+    assert view.zoom == pytest.approx(4.0)
+    img = raster.render_map(fight_map, fight_db, size=512, legend=False, title="", view=view)
+    x, y = view.to_image(fight_map.coords[:, 0], fight_map.coords[:, 1])
+    zpx = np.column_stack([x, y]) * 512
+    inside = np.all((zpx > 10) & (zpx < 502), axis=1)
+    zgap = np.sqrt(((zpx[:, None] - zpx[None]) ** 2).sum(-1))
+    np.fill_diagonal(zgap, np.inf)
+    isolated = np.flatnonzero(inside & (zgap.min(axis=1) > 20))
+    assert len(isolated) > np.sum(inside & (gap.min(axis=1) > 20))   # zooming separated points
+    for i in isolated:
+        cx, cy = zpx[i].astype(int)
+        assert tuple(img[cy, cx, :3]) == tuple(raster.type_colour(fight_db.types, fight_map.types[i]))
+    # points outside the view are not drawn: where the whole map shows them,
+    # the zoomed image has no point colour unless an in-view point lies there
+    colours = {tuple(raster.type_colour(fight_db.types, t)) for t in fight_db.types}
+    whole = raster.render_map(fight_map, fight_db, size=512, legend=False, title="")
+    hidden = 0
+    for i in np.flatnonzero(~np.all((zpx > -40) & (zpx < 552), axis=1) & (gap.min(axis=1) > 20)):
+        fx, fy = px[i].astype(int)
+        if np.hypot(*(zpx[inside] - (fx, fy)).T).min() < 15:
+            continue
+        assert tuple(whole[fy, fx, :3]) in colours
+        assert tuple(img[fy, fx, :3]) not in colours
+        hidden += 1
+    assert hidden >= 3
+    # picking through the view lands on the pose drawn under the pixel
+    k = int(fight_map.key_poses[isolated[0]])
+    u, v = view.to_map(*(zpx[isolated[0]] / 512))
+    assert fight_map.nearest(u, v) == k

@@ -352,6 +352,37 @@ def scenario():
     yield from request("click", bx, by, mods=["ctrl"])
     check("ctrl+click sets the end", selection.end_name(scene) == name_b,
           f"sequence={selection.sequence_names(scene)}")
+    # zoom with the keyboard about the pointer (on B): B stays under it, and
+    # hovering goes through the zoomed view
+    yield from request("key", key="KP_Add")
+    yield from request("key", key="KP_Add")
+    yield from redraw(2)
+    check("+ zooms the map", abs(s.map_zoom - picker.ZOOM_STEP ** 2) < 1e-3, f"zoom={s.map_zoom}")
+    mv = gui.map_view(scene)
+    bu, bv = lmap.position(b)
+    ix, iy = (float(t) for t in mv.to_image(bu, bv))
+    want_x, want_y = bu, bv              # where B was on the whole map, under the pointer
+    check("B stays under the pointer", abs(ix - want_x) < 0.01 and abs(iy - want_y) < 0.01,
+          f"image {ix:.3f},{iy:.3f} want {want_x:.3f},{want_y:.3f}")
+    pts = np.column_stack([np.asarray(t, dtype=float) for t in mv.to_image(lmap.coords[:, 0], lmap.coords[:, 1])])
+    px = pts * rect[2]
+    gaps = np.sqrt(((px[:, None] - px[None]) ** 2).sum(-1))
+    np.fill_diagonal(gaps, np.inf)
+    clear = [i for i in range(len(px)) if np.all((pts[i] > 0.05) & (pts[i] < 0.95)) and gaps[i].min() > 14
+             and int(lmap.key_poses[i]) != b]
+    RESULT["zoom_clear_points"] = len(clear)
+    if clear:
+        c = int(lmap.key_poses[clear[0]])
+        rx, ry = picker.uv_to_region(rect, *pts[clear[0]])
+        cx_, cy_ = to_screen(win, main.x + rx, main.y + ry)
+        yield from request("move", cx_ + 6, cy_)
+        yield from request("move", cx_, cy_)
+        yield from redraw(2)
+        check("hover in the zoomed view", s.hover_marker == view.key_pose_name(c),
+              f"hover={s.hover_marker!r} want {view.key_pose_name(c)!r}")
+    yield from request("key", key="Home")
+    yield from redraw(1)
+    check("Home shows the whole map", s.map_zoom == 1.0, f"zoom={s.map_zoom}")
     yield from request("key", key="Escape")
     yield from redraw(1)
     check("Esc ends the picker", picker._OVERLAY["op"] is None)
