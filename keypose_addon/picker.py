@@ -297,8 +297,15 @@ _draw_ghosts_safe = _safe(_draw_ghosts)
 # ---------------------------------------------------------------------------
 # the picking logic (shared by the modal and execute paths)
 # ---------------------------------------------------------------------------
+def zoom_map(scene, factor, x=0.5, y=0.5):
+    """Zoom the scene's map view by ``factor`` about image point (x, y);
+    ``factor <= 0``: the whole map."""
+    from .core.latent import MapView
+    set_view(scene, MapView() if factor <= 0.0 else gui.map_view(scene).zoomed(factor, x, y))
+
+
 def set_view(scene, view):
-    """Store a core MapView in the scene's map settings (one redraw)."""
+    """Store a core MapView in the scene's map settings."""
     s = scene.keypose
     centre = tuple(round(c, 6) for c in view.centre)
     if tuple(s.map_centre) != centre:
@@ -325,10 +332,7 @@ class KEYPOSE_OT_map_zoom(bpy.types.Operator):
         return context.scene is not None and hasattr(context.scene, "keypose")
 
     def execute(self, context):
-        from .core.latent import MapView
-        scene = context.scene
-        view = MapView() if self.factor <= 0.0 else gui.map_view(scene).zoomed(self.factor, self.x, self.y)
-        set_view(scene, view)
+        zoom_map(context.scene, self.factor, self.x, self.y)
         return {'FINISHED'}
 
 
@@ -492,11 +496,8 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
 
     def _zoom(self, context, event, factor):
         """Zoom about the mouse (or the centre) and keep the hover ring on its pose."""
-        from .core.latent import MapView
         scene = context.scene
-        xy = self._mouse_image(event) or (0.5, 0.5)
-        view = MapView() if factor <= 0.0 else gui.map_view(scene).zoomed(factor, *xy)
-        set_view(scene, view)
+        zoom_map(scene, factor, *(self._mouse_image(event) or (0.5, 0.5)))
         if self._last_k >= 0:
             _OVERLAY.update(hover_uv=self._hover_image(scene, self._last_k))
         context.area.header_text_set(HINT.format(mode=self.mode_label))
