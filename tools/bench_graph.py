@@ -36,6 +36,7 @@ if str(ROOT) not in sys.path:
 import numpy as np  # noqa: E402
 
 from keypose_addon.core import graph as graph_module  # noqa: E402
+from keypose_addon.core import minima  # noqa: E402
 from keypose_addon.core.bvh import load_motion_set  # noqa: E402
 from keypose_addon.core.database import MotionDatabase  # noqa: E402
 from keypose_addon.core.windowed import WindowedDistance, Workspace  # noqa: E402
@@ -151,7 +152,7 @@ def bare_gemms(db_or_engine, radius=None, *, window=6, stride=None, block=None, 
             np.matmul(eng._dl[lo:hi], eng._dri[:, a0:a1], out=corr)
         return 0
 
-    with graph_module._blas_single_thread() if workers > 1 else graph_module._nullcontext():
+    with minima.blas_single_thread() if workers > 1 else minima.nullcontext():
         with ThreadPoolExecutor(max_workers=workers) as pool:
             list(pool.map(job, range(0, n, block)))
 

@@ -228,7 +228,7 @@ def test_explicit_threshold_is_kept(fight_db):
 def test_window_minimum_matches_scipy(radius):
     from scipy import ndimage
 
-    from keypose_addon.core.graph import _window_min
+    from keypose_addon.core.minima import window_min as _window_min
 
     x = np.random.default_rng(radius).random((41, 67)).astype(np.float32)
     x[7] = np.inf
@@ -255,7 +255,7 @@ def test_full_resolution_graph_is_sane(fight_db):
 
 
 def test_minima_memory_bound_keeps_the_smallest(fight_db):
-    from keypose_addon.core.graph import _scan_minima
+    from keypose_addon.core.minima import scan_minima as _scan_minima
     from keypose_addon.core.windowed import WindowedDistance
 
     eng = WindowedDistance([fight_db.positions(c) for c in range(len(fight_db.clips))],
