@@ -163,28 +163,40 @@ def graph_worker(minutes, reps, budget):
     load_s = time.perf_counter() - t
     rss_before = _rss_now_mb()
     runs, spent, graph = [], 0.0, None
+    gemm_runs = []
+    k = stride = None
     for rep in range(reps):
         c0, t = time.process_time(), time.perf_counter()
         graph = graph_mod.build_motion_graph(db)
         wall = time.perf_counter() - t
         s = graph.stats
+        if k is None:
+            k, stride = int(graph.window), graph.stats.get("stride")
+            bench_graph.bare_gemms(db, window=k, stride=stride)          # engine built once, untimed
+        # the baseline right after each build: on a shared machine the two
+        # drift together, so their ratio is taken pair by pair
+        t_gemm, _ = median_time(lambda: bench_graph.bare_gemms(db, window=k, stride=stride), 1)
+        gemm_runs.append(t_gemm)
         runs.append({"total_s": wall, "cpu_s": time.process_time() - c0,
                      "distance_s": float(s.get("seconds_distance", np.nan)),
                      "graph_s": float(s.get("seconds_graph", np.nan)) + float(s.get("seconds_prepare", 0.0)),
-                     "blend_check_s": float(s.get("seconds_blend_check", 0.0))})
-        spent += wall
+                     "blend_check_s": float(s.get("seconds_blend_check", 0.0)), "gemm_s": t_gemm})
+        spent += wall + t_gemm
         if rep + 1 < reps and spent + wall > budget:
             break
     peak = _peak_rss_mb()
-    k, stride = int(graph.window), graph.stats.get("stride")
-    gemm_s, gemm_runs = median_time(lambda: bench_graph.bare_gemms(db, window=k, stride=stride),
-                                    max(len(runs), 3))
     med = {key: statistics.median(r[key] for r in runs) for key in runs[0]}
+    gemm_s = med.pop("gemm_s")
+
+    def pairwise(key):
+        return statistics.median(r[key] / r["gemm_s"] for r in runs)
+
     out = {
         "minutes": minutes, "frames": int(db.n_frames), "clips": len(db.clips), "window": k, "stride": stride,
         "reps": len(runs), "runs": runs, **med, "gemm_s": gemm_s, "gemm_runs": gemm_runs,
-        "distance_over_gemm": med["distance_s"] / gemm_s, "total_over_gemm": med["total_s"] / gemm_s,
-        "blend_check_over_gemm": med["blend_check_s"] / gemm_s,
+        "ratio_method": "median over repetitions of (stage seconds / bare GEMM seconds timed right after it)",
+        "distance_over_gemm": pairwise("distance_s"), "total_over_gemm": pairwise("total_s"),
+        "blend_check_over_gemm": pairwise("blend_check_s"),
         "peak_rss_mb": peak, "peak_rss_gb": peak / 1024.0, "rss_at_start_mb": rss_start,
         "rss_before_build_mb": rss_before, "build_increment_mb": peak - rss_before, "load_s": load_s,
         "graph_stats": {key: graph.stats.get(key) for key in ("nodes", "edges", "transitions", "local_minima",
@@ -233,7 +245,9 @@ def section_graph(report, sizes, reps, budget):
     rows = []
     for minutes in sizes:
         t = time.perf_counter()
-        row, err = _subprocess_json(["--graph-worker", str(minutes), "--reps", str(reps), "--budget", str(budget)])
+        # 5 build + baseline pairs at least (fewer only for --quick smoke runs)
+        row, err = _subprocess_json(["--graph-worker", str(minutes), "--reps", str(reps if reps < 3 else max(reps, 5)),
+                                     "--budget", str(budget)])
         if row is None:
             rows.append({"minutes": minutes, "error": err})
             print(f"  graph {minutes} min: FAILED\n{err}", flush=True)
