@@ -202,7 +202,7 @@ def resolve_key(entry, key) -> int:
     raise ValueError(f"Unknown key pose {text!r}: not a marker name nor a type (types: {types})")
 
 
-def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None):
+def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, transition_cost=0.0):
     """Search and synthesise the motion through ``keys`` (marker labels,
     types or indices; at least two).  Returns ``(motion, paths, timings)``;
     raises ValueError (core PathError included) with the user-facing reason."""
@@ -220,7 +220,8 @@ def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None):
                              f"this add-on generates at once; split the request into a sequence")
     timings = {}
     t = time.perf_counter()
-    paths = plan_sequence(entry.graph, entry.db, indices, avoid_unspecified=avoid_unspecified, frames=frames)
+    paths = plan_sequence(entry.graph, entry.db, indices, avoid_unspecified=avoid_unspecified, frames=frames,
+                          transition_cost=transition_cost)
     timings["search"] = time.perf_counter() - t
     t = time.perf_counter()
     motion = synthesize(entry.db, entry.graph, paths, blend=blend)

@@ -83,6 +83,9 @@ def _parser():
         sp.add_argument("--frames", type=int, default=None, help="frames of each segment")
         sp.add_argument("--shortest", action="store_true",
                         help="plain shortest path (do not avoid unrequested key-pose types)")
+        sp.add_argument("--transition-cost", type=float, default=0.0, metavar="FRAMES",
+                        help="count every transition as this many extra frames (fewer, longer runs of "
+                             "original motion; default 0: shortest time)")
         sp.add_argument("--output-mode", choices=("active", "nla"), default=None,
                         help="assign as active action or NLA strip (default: active; NLA for --all-pairs)")
         sp.add_argument("--bvh", help="export the result as BVH (a folder for --all-pairs)")
@@ -217,7 +220,7 @@ def _motion_entry(report):
     out["segments"] = [{"clip": s["clip"], "start": int(s["start"]), "end": int(s["end"]),
                         **({"transition": True} if s.get("transition") else {})} for s in report.get("segments", [])]
     out["key_poses_passed"] = [p["label"] if isinstance(p, dict) else p for p in report.get("key_poses_passed", [])]
-    for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m"):
+    for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m", "transition_cost"):
         if k in report:
             out[k] = report[k]
     return out
@@ -280,7 +283,7 @@ def _generate(args, obj, entry, report):
         try:
             action, rep, _ = operators.generate_for_scene(
                 scene, keys, obj=obj, frames=args.frames, avoid_unspecified=not args.shortest, mode=mode,
-                start_frame=start)
+                start_frame=start, transition_cost=args.transition_cost)
         except ValueError as exc:
             if not args.all_pairs:
                 raise CLIError(str(exc).splitlines()[0]) from None
@@ -359,7 +362,7 @@ def _demo(args, report):
     try:
         action, rep, entry = operators.generate_for_scene(
             scene, seq, obj=obj, frames=args.frames, avoid_unspecified=not args.shortest,
-            mode=(args.output_mode or "active").upper())
+            mode=(args.output_mode or "active").upper(), transition_cost=args.transition_cost)
     except ValueError as exc:
         raise CLIError(str(exc).splitlines()[0]) from None
     _add_timings(report, rep.get("timings_s", {}))

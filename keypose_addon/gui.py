@@ -661,6 +661,7 @@ class KEYPOSE_PT_generate(_Sidebar, bpy.types.Panel):
         row.prop(s, "avoid_unspecified", text="Shortest", toggle=True, invert_checkbox=True)
         row.prop(s, "avoid_unspecified", text="Avoid Unrequested", toggle=True)
         col = layout.column(align=True)
+        col.prop(s, "transition_cost")
         col.prop(s, "blend_frames")
         segs = [it.frames for it in s.sequence][1:]
         if any(segs):

@@ -107,7 +107,7 @@ def build_for_scene(scene, obj=None, *, progress=None, force=False):
 
 
 def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=None, blend=None, mode=None,
-                       start_frame=None, progress=None, name=None):
+                       start_frame=None, progress=None, name=None, transition_cost=None):
     """Build if needed, search, synthesise and write the result action.
     Returns ``(action, report, entry)``."""
     import time
@@ -118,8 +118,11 @@ def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=
     avoid = settings.avoid_unspecified if avoid_unspecified is None else bool(avoid_unspecified)
     if blend is None:
         blend = settings.blend_frames or None
-    motion, paths, timings = cache.generate(entry, keys, frames=frames, avoid_unspecified=avoid, blend=blend)
+    cost = settings.transition_cost if transition_cost is None else float(transition_cost)
+    motion, paths, timings = cache.generate(entry, keys, frames=frames, avoid_unspecified=avoid, blend=blend,
+                                            transition_cost=cost)
     report = dict(motion.report)
+    report["transition_cost"] = cost
     t = time.perf_counter()
     action = scene_write.write_result(scene, obj, motion, entry.db.skeleton.names,
                                       name=name or cache.result_name(entry, keys),

@@ -55,6 +55,10 @@ class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
     # generation
     avoid_unspecified: BoolProperty(name="Avoid Unrequested Motion", default=True,
                                     description="Prefer paths that pass no key poses of types you did not ask for")
+    transition_cost: FloatProperty(name="Transition Cost", default=0.0, min=0.0, soft_max=30.0, precision=1,
+                                   description="Count every transition as this many extra frames: higher values "
+                                               "take longer runs of the original motion instead of many short "
+                                               "blends (0: shortest time, as in the paper)")
     blend_frames: IntProperty(name="Blend Frames", default=0, min=0, max=60,
                               description="Frames blended at each transition (0: the transition window)")
     output_mode: EnumProperty(name="Output", default='ACTIVE', items=(

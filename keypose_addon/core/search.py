@@ -11,8 +11,8 @@ answer: every other route replays those rows anyway).
 
 Cost of an edge (``avoid_unspecified=True``, the default)::
 
-    weight(e) = length(e) + PENALTY * unspecified(e)
-    PENALTY   = sum of all edge lengths of the graph + 1
+    weight(e) = length(e) + COST * transition(e) + PENALTY * unspecified(e)
+    PENALTY   = sum of all edge lengths of the graph + COST * transitions + 1
 
 ``unspecified(e)`` counts the key poses whose type is neither A's nor B's
 type and whose source rows the edge plays.  A transition edge counts the
@@ -30,6 +30,12 @@ playing other foreign types removed), one Dijkstra per set, smallest sets
 first, at most ``MAX_TYPE_SUBSETS`` of them per query.  Result order:
 (foreign types, foreign key poses, frames).  With ``avoid_unspecified=False``
 the weight is the length alone: the shortest-time path of Kovar et al.
+
+``transition_cost`` (COST, frames, default 0 = the paper's shortest time):
+every transition counts as that many extra frames, so the search prefers
+longer runs of original motion to chains of short blends (fewer frames that
+are mixtures of two takes) at the price of a longer motion.  Reported
+frames stay the real ones; timed segments (``frames=N``) ignore it.
 
 Pruned key poses.  Kovar's layout has no transition arriving before row k
 of a clip nor leaving after row F-k, so the SCC pruning drops clip ends.  A
@@ -279,8 +285,10 @@ def _unspecified_mask(idx: _Index, types) -> np.ndarray:
 class _Query:
     """Everything a single A -> B query needs (weights, partial edges)."""
 
-    def __init__(self, graph, db, a, b, avoid):
+    def __init__(self, graph, db, a, b, avoid, transition_cost=0.0):
         self.graph, self.db, self.a, self.b, self.avoid = graph, db, a, b, avoid
+        self.cost = float(transition_cost)
+        self.is_transition = graph.edge_kind == TRANSITION_EDGE
         self.idx = idx = _index(graph, db)
         kpa, kpb = db.key_poses[a], db.key_poses[b]
         self.types = {kpa.type, kpb.type}
@@ -288,8 +296,10 @@ class _Query:
         self.mask = mask
         self.count = np.rint(idx.incidence @ mask[: idx.incidence.shape[1]] if idx.n_kp else
                              np.zeros(graph.n_edges)).astype(np.int64)
-        self.penalty = idx.total_length + 1.0 if avoid else 0.0
-        self.weight = graph.edge_length.astype(np.float64) + self.penalty * self.count
+        # above the weight of any simple path, so unspecified key poses come first
+        self.penalty = (idx.total_length + self.cost * float(self.is_transition.sum()) + 1.0) if avoid else 0.0
+        self.weight = (graph.edge_length.astype(np.float64) + self.cost * self.is_transition
+                       + self.penalty * self.count)
         self.allowed = np.ones(graph.n_edges, dtype=bool)   # edges the walk may use
         self.ea = int(graph.key_pose_edge[a])
         self.eb = int(graph.key_pose_edge[b])
@@ -509,12 +519,12 @@ def _make_result(graph, db, q: _Query, walk_edges, direct, target):
     unspec_kp = [i for i in passed if idx.types[i] not in q.types]
     unspec = sorted({idx.types[i] for i in unspec_kp})
     n_tr = sum(1 for s in segs if s.kind == "transition")
-    cost = frames + q.penalty * len(unspec_kp)
+    cost = frames + q.cost * n_tr + q.penalty * len(unspec_kp)
     return PathResult(start=q.a, end=q.b, edges=edges, segments=segs, frames=frames,
                       key_poses_passed=list(zip(passed, types)), unspecified_types=unspec,
                       transitions=n_tr, target_frames=target, avoid_unspecified=q.avoid,
                       unspecified_key_poses=len(unspec_kp), penalty=q.penalty, cost=float(cost),
-                      info={"direct": bool(direct)})
+                      info={"direct": bool(direct), "transition_cost": q.cost})
 
 
 # Most walk searches one query may spend on the set of unspecified types.
@@ -522,16 +532,18 @@ MAX_TYPE_SUBSETS = 64
 
 
 def _walk_stats(q: _Query, edges):
-    """(edges, frames, unspecified key poses, unspecified types) of a walk
-    including the start and end pieces."""
+    """(edges, frames, unspecified key poses, unspecified types, weighted
+    frames) of a walk including the start and end pieces; weighted frames
+    add ``transition_cost`` per transition."""
     graph, idx = q.graph, q.idx
     frames = int(sum(int(graph.edge_length[e]) for e in edges)) + q.ends_length()
+    weighted = frames + q.cost * int(sum(bool(q.is_transition[e]) for e in edges))
     cnt = int(sum(int(q.count[e]) for e in edges)) + q.head_count + q.tail_count
     types = q.rows_types(*q.head) | q.rows_types(*q.tail)
     if edges:
         present = np.any(idx.edge_types[np.asarray(edges)] > 0, axis=0)
         types |= {t for t, p in zip(idx.type_names, present) if p and q.mask_type(t)}
-    return edges, frames, cnt, len(types)
+    return edges, frames, cnt, len(types), weighted
 
 
 def _best_walk(q: _Query):
@@ -567,7 +579,7 @@ def _best_walk(q: _Query):
             if w is None:
                 continue
             stats = _walk_stats(q, w[0])
-            if found is None or stats[2:0:-1] < found[1][2:0:-1]:
+            if found is None or (stats[2], stats[4]) < (found[1][2], found[1][4]):
                 found = (forced | set(extra), stats)
         if found is not None:
             q.restrict(found[0])
@@ -583,10 +595,12 @@ def _walk_types(q, edges):
     return {t for t, p in zip(q.idx.type_names, present) if p and q.mask_type(t)}
 
 
-def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None) -> PathResult:
+def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None,
+              transition_cost: float = 0.0) -> PathResult:
     """Path from key pose ``start`` to key pose ``end`` (indices into
-    ``db.key_poses`` or their labels).  See the module docstring for the cost
-    and for ``frames`` (exact segment length, A and B included)."""
+    ``db.key_poses`` or their labels).  See the module docstring for the cost,
+    ``transition_cost`` (extra frames per transition) and ``frames`` (exact
+    segment length, A and B included)."""
     if len(graph.key_pose_edge) != len(db.key_poses):
         raise PathError("the motion graph was built for different key poses; rebuild the graph")
     a = _resolve(db, start, "start key pose")
@@ -600,15 +614,21 @@ def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None) -> 
         if target != frames or target < 2:
             raise PathError(f"frames must be a whole number >= 2 (the first frame is the start key "
                             f"pose, the last the end key pose), not {frames!r}")
-    q = _Query(graph, db, a, b, bool(avoid_unspecified))
+    try:
+        cost = float(transition_cost)
+    except (TypeError, ValueError):
+        raise PathError(f"the transition cost must be a number of frames, not {transition_cost!r}") from None
+    if not np.isfinite(cost) or cost < 0:
+        raise PathError(f"the transition cost must be 0 or more frames, not {transition_cost!r}")
+    q = _Query(graph, db, a, b, bool(avoid_unspecified), cost)
     walk, allowed_types = _best_walk(q)
     ends = q.ends_length()
-    candidates = []   # (kind, edges, frames, unspecified key poses, unspecified types)
+    candidates = []   # (kind, edges, frames, unspecified key poses, unspecified types, weighted frames)
     if walk is not None:
         candidates.append(("walk",) + _walk_stats(q, walk))
     if q.direct is not None:
         (c, s, e), dc = q.direct
-        candidates.append(("direct", None, e - s, dc, len(q.rows_types(c, s, e))))
+        candidates.append(("direct", None, e - s, dc, len(q.rows_types(c, s, e)), e - s))
     if not candidates:
         if q.src is None:
             _lost_error(graph, db, a, "start")
@@ -620,9 +640,9 @@ def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None) -> 
                         f"raise the threshold (more transitions) or pick other key poses")
 
     def score(cand, goal):
-        kind, _, length, cnt, ntypes = cand
+        kind, _, length, cnt, ntypes, weighted = cand
         lex = (ntypes, cnt) if q.avoid else ()
-        return lex + ((abs(length - goal),) if goal else ()) + (length, 0 if kind == "direct" else 1)
+        return lex + ((abs(length - goal),) if goal else ()) + (weighted, length, 0 if kind == "direct" else 1)
 
     if target is None:
         best = min(candidates, key=lambda c: score(c, None))
@@ -637,9 +657,11 @@ def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None) -> 
     return _make_result(graph, db, q, edges if kind == "walk" else [], kind == "direct", target)
 
 
-def plan_sequence(graph, db, key_poses, *, avoid_unspecified=True, frames=None) -> list:
+def plan_sequence(graph, db, key_poses, *, avoid_unspecified=True, frames=None,
+                  transition_cost: float = 0.0) -> list:
     """Solve A -> B -> C ... segment by segment.  ``frames``: None, one int for
-    every segment, or a list with one entry (int or None) per segment."""
+    every segment, or a list with one entry (int or None) per segment;
+    ``transition_cost``: see ``find_path``."""
     seq = list(key_poses) if key_poses is not None else []
     if len(seq) < 2:
         raise PathError("pick at least two key poses (a start and an end)"
@@ -653,4 +675,4 @@ def plan_sequence(graph, db, key_poses, *, avoid_unspecified=True, frames=None) 
             raise PathError(f"frames has {len(per)} entries but the sequence has {n_seg} segments "
                             f"({len(seq)} key poses)")
     return [find_path(graph, db, seq[i], seq[i + 1], avoid_unspecified=avoid_unspecified,
-                      frames=per[i]) for i in range(n_seg)]
+                      frames=per[i], transition_cost=transition_cost) for i in range(n_seg)]

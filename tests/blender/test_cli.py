@@ -50,6 +50,8 @@ def test_help_lists_the_commands():
     (("frobnicate",), "invalid choice"),
     (("generate", "--blend", SAMPLE, "--from", "stance"), "needs --from and --to"),
     (("generate", "--blend", SAMPLE, "--from", "stance", "--to", "uppercut"), "Unknown key pose 'uppercut'"),
+    (("generate", "--blend", SAMPLE, "--from", "stance", "--to", "kick", "--transition-cost", "-3"),
+     "transition cost must be 0 or more frames"),
 ])
 def test_bad_input_is_one_line_and_nonzero(args, message):
     proc = run_cli(*args)
@@ -62,11 +64,12 @@ def test_bad_input_is_one_line_and_nonzero(args, message):
 def test_generate_on_the_sample_writes_blend_bvh_report_and_map(tmp_path):
     out, bvh, report, png = (tmp_path / n for n in ("out.blend", "out.bvh", "r.json", "map.png"))
     proc = run_cli("generate", "--blend", SAMPLE, "--from", "stance", "--via", "punch", "--to", "guard",
-                   "--out", out, "--bvh", bvh, "--report", report, "--map", png)
+                   "--out", out, "--bvh", bvh, "--report", report, "--map", png, "--transition-cost", "6")
     assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads(report.read_text())
     (motion,) = data["motions"]
     assert (motion["from"], motion["via"], motion["to"]) == ("stance", ["punch"], "guard")
+    assert motion["transition_cost"] == 6.0
     assert motion["frames"] > 10 and motion["segments"]
     for key in ("frames", "frames_kept", "nodes", "edges", "transitions", "key_poses", "key_poses_reachable",
                 "threshold", "window"):

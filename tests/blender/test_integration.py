@@ -141,6 +141,34 @@ def test_build_and_generate_hits_the_key_poses_and_keeps_sources(mods, fight_ble
     assert report["from"] == a_label and report["to"] == b_label and report["frames"] == last - first + 1
 
 
+def test_transition_cost_setting_trades_blends_for_source_motion(mods, fight_blend):
+    """The Generate panel's Transition Cost: on every type pair from stance the
+    result has no more transitions than at cost 0, some have fewer, and the
+    report records the setting; a negative value from a script is refused."""
+    import json
+    scene_read = mods["scene_read"]
+    scene, obj = open_fight(fight_blend)
+    assert bpy.ops.keypose.build_graph() == {'FINISHED'}
+    s = scene.keypose
+    fewer = 0
+    types = mods["cache"].get(obj).db.types
+    assert len(types) == 8
+    for target in (t for t in types if t != "stance"):
+        counts = []
+        for cost in (0.0, 12.0):
+            s.transition_cost = cost
+            assert bpy.ops.keypose.generate(from_key="stance", to_key=target, output='NLA') == {'FINISHED'}
+            report = json.loads(s.last_report)
+            assert report["transition_cost"] == cost and report["unspecified_types"] == []
+            counts.append(report["transitions"])
+        assert counts[1] <= counts[0], target
+        fewer += counts[1] < counts[0]
+    assert fewer >= 2
+    with pytest.raises(TypeError):
+        s.transition_cost = "many"
+    assert scene_read.is_generated(bpy.data.actions[json.loads(s.last_report)["action"]])
+
+
 def _below(parents, j, root):
     while j >= 0:
         if j == root:

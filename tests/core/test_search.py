@@ -241,6 +241,45 @@ def test_shortest_paths_match_brute_force(seed):
             assert res.key_poses_passed[0][0] == a and res.key_poses_passed[-1][0] == b
 
 
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("cost", [2.5, 7.0])
+def test_transition_cost_matches_brute_force(seed, cost):
+    """Each transition counts ``cost`` extra frames: the result minimises
+    frames + cost * transitions (after the unspecified types and key poses
+    when avoiding), over every simple route."""
+    rng = np.random.default_rng(100 + seed)
+    db = random_db(rng, n_clips=4)
+    g = random_graph(rng, db, n_trans=int(rng.integers(8, 14)))      # enough alternatives for the cost to matter
+    K = len(db.key_poses)
+
+    def transitions(route):
+        return 0 if route[2] == "direct" else sum(int(g.edge_kind[e] == TRANSITION_EDGE) for e in route[2])
+
+    for a, b in itertools.product(range(K), repeat=2):
+        for avoid in (False, True):
+            ref = reference_candidates(db, g, a, b, avoid)
+            if not ref:
+                continue
+            res = find_path(g, db, a, b, avoid_unspecified=avoid, transition_cost=cost)
+            check_valid_walk(db, g, res)
+            weighted = [(r[3], r[0], r[1] + cost * transitions(r)) if avoid else (r[1] + cost * transitions(r),)
+                        for r in ref]
+            got = ((len(res.unspecified_types), res.unspecified_key_poses) if avoid else ()) + \
+                (res.frames + cost * res.transitions,)
+            assert got == pytest.approx(min(weighted)), (a, b, avoid)
+            assert res.cost == pytest.approx(res.frames + cost * res.transitions
+                                             + res.penalty * res.unspecified_key_poses)
+
+
+def test_transition_cost_is_checked():
+    rng = np.random.default_rng(5)
+    db = random_db(rng)
+    g = random_graph(rng, db, n_trans=6)
+    for bad in (-1.0, float("nan"), "many"):
+        with pytest.raises(PathError, match="transition cost must be"):
+            find_path(g, db, 0, 1, transition_cost=bad)
+
+
 def reference_timed(db, g, a, b, avoid, max_len, types=None):
     """Every achievable (unspecified count, frames) of walks A -> B up to
     ``max_len`` frames, by plain relaxation over (node, length) in Python;
