@@ -478,15 +478,18 @@ def section_query_core(report, reps):
 def _unrequested_comparison(g, db, first, pairs):
     """The paper's weakness, measured: the 56 type pairs searched with the
     paper's shortest-time rule and with the default avoidance of unrequested
-    key-pose types (types passed that are neither the start's nor the end's)."""
+    key-pose types (types passed that are neither the start's nor the end's),
+    then with transition costs of 3, 6 and 12 frames (fewer blends)."""
     from keypose_addon.core.search import PathError, find_path
 
     result = {}
-    for mode, avoid in (("shortest_time", False), ("avoid_unspecified", True)):
+    modes = (("shortest_time", False, 0.0), ("avoid_unspecified", True, 0.0),
+             ("avoid_cost_3", True, 3.0), ("avoid_cost_6", True, 6.0), ("avoid_cost_12", True, 12.0))
+    for mode, avoid, cost in modes:
         counts, frames, transitions = [], [], []
         for ta, tb in pairs:
             try:
-                res = find_path(g, db, first[ta], first[tb], avoid_unspecified=avoid)
+                res = find_path(g, db, first[ta], first[tb], avoid_unspecified=avoid, transition_cost=cost)
             except PathError:
                 continue
             counts.append(len(res.unspecified_types))
@@ -494,6 +497,9 @@ def _unrequested_comparison(g, db, first, pairs):
             transitions.append(res.transitions)
         counts = np.asarray(counts, dtype=float)
         result[mode] = {
+            "transition_cost": cost,
+            "frames_in_blends": (float(np.mean(np.asarray(transitions) * g.window / np.asarray(frames)))
+                                 if frames else None),
             "answered": int(len(counts)),
             "mean_unspecified_types": float(counts.mean()) if len(counts) else None,
             "fraction_without_unspecified": float(np.mean(counts == 0)) if len(counts) else None,
@@ -709,12 +715,13 @@ def print_tables(report):
     un = q.get("core", {}).get("unrequested")
     if un:
         print("\nUnrequested key-pose types on the 56 fight-set type pairs (start/end = first key pose of each type)")
-        print(f"{'search':<20} {'answered':>8} {'mean types':>10} {'zero':>6} {'frames':>7} {'transitions':>11}")
+        print(f"{'search':<20} {'answered':>8} {'mean types':>10} {'zero':>6} {'frames':>7} {'transitions':>11} "
+              f"{'in blends':>9}")
         for mode, d in un.items():
             if d["answered"]:
                 print(f"{mode:<20} {d['answered']:>8} {d['mean_unspecified_types']:>10.3f} "
                       f"{100 * d['fraction_without_unspecified']:>5.0f}% {d['mean_frames']:>7.1f} "
-                      f"{d['mean_transitions']:>11.2f}")
+                      f"{d['mean_transitions']:>11.2f} {100 * (d.get('frames_in_blends') or 0):>8.0f}%")
     p = report.get("profile", {})
     if p.get("top_self_time"):
         print(f"\nBuild profile, {p['frames']} frames, one thread ({p['single_thread_build_s']:.2f} s; "
