@@ -761,9 +761,32 @@ PANELS = tuple(c for c in classes if issubclass(c, bpy.types.Panel))
 _register, _unregister = bpy.utils.register_classes_factory(classes)
 
 
+@bpy.app.handlers.persistent
+def _redraw_after_undo(*_args):
+    """Undo / redo bring back an older selection, but the map and graph
+    pictures are not part of the undo data: draw them again."""
+    try:
+        scene = bpy.context.scene
+        if scene is not None and hasattr(scene, "keypose") and current_build(scene) is not None:
+            refresh_images(scene)
+    except Exception as exc:  # a handler must never break undo
+        print(f"KeyPose: could not redraw after undo ({type(exc).__name__}: {exc})")
+
+
+_HANDLER_LISTS = ("undo_post", "redo_post")
+
+
 def register():
     _register()
+    for name in _HANDLER_LISTS:
+        handlers = getattr(bpy.app.handlers, name)
+        if _redraw_after_undo not in handlers:
+            handlers.append(_redraw_after_undo)
 
 
 def unregister():
+    for name in _HANDLER_LISTS:
+        handlers = getattr(bpy.app.handlers, name)
+        while _redraw_after_undo in handlers:
+            handlers.remove(_redraw_after_undo)
     _unregister()

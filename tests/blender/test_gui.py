@@ -632,6 +632,30 @@ def test_map_image_drawn_after_build_and_updated_by_selection(fighter, mods):
     assert raster is not None
 
 
+def test_undo_redraws_the_map_for_the_restored_selection(fighter, mods):
+    """Ctrl+Z after picking a start: the map must not keep showing the
+    undone start (pictures are not undo data; a handler redraws them)."""
+    scene = fighter
+    gui = mods.gui
+    gui.refresh_images(scene)
+    _, before = gui.last_pixels(gui.MAP_IMAGE)
+    before = before.copy()
+    view = gui.current_build(scene)
+    name = view.key_pose_name(view.reachable()[0])
+    bpy.ops.ed.undo_push(message="before the pick")
+    assert bpy.ops.keypose.sequence_set_start('EXEC_DEFAULT', True, marker=name) == {'FINISHED'}
+    _, picked = gui.last_pixels(gui.MAP_IMAGE)
+    assert not np.array_equal(picked, before)
+    bpy.ops.ed.undo()
+    scene = bpy.context.scene
+    assert seq(scene) in ([], [""])
+    _, after = gui.last_pixels(gui.MAP_IMAGE)
+    assert np.array_equal(after, before)
+    bpy.ops.ed.redo()
+    assert seq(bpy.context.scene)[0] == name
+    assert np.array_equal(gui.last_pixels(gui.MAP_IMAGE)[1], picked)
+
+
 def test_pick_pose_execute_sets_start_end_append_at_map_points(fighter, mods):
     scene = fighter
     view = mods.gui.current_build(scene)
