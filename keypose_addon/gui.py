@@ -714,7 +714,10 @@ def _draw_report(layout, text):
                             ("Pops", "pops", "{}")):
         if key in rep and rep[key] is not None:
             try:
-                grid.label(text=f"{label}: " + fmt.format(rep[key]))
+                text = f"{label}: " + fmt.format(rep[key])
+                if key == "transitions" and rep.get("transition_cost"):
+                    text += f" (cost {float(rep['transition_cost']):g} f)"
+                grid.label(text=text)
             except (TypeError, ValueError):
                 grid.label(text=f"{label}: {rep[key]}")
 

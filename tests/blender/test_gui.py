@@ -354,6 +354,12 @@ def test_draw_last_report(clean_scene, mods):
     assert "Path: punch \u2192 guard" in out
     assert "Unrequested: kick" in out
     assert "Max jump: 0.012 m" in out
+    assert "Transitions: 2" in out
+    # the cost used is part of the line when it was not the default
+    clean_scene.keypose.last_report = json.dumps({"frames": 45, "transitions": 3, "transition_cost": 6.0})
+    assert "Transitions: 3 (cost 6 f)" in labels(draw_all(mods.gui)["KEYPOSE_PT_generate"])
+    # and the Generate panel draws the setting itself
+    assert any(e[0] == "prop" and e[2] == "transition_cost" for e in draw_all(mods.gui)["KEYPOSE_PT_generate"])
     clean_scene.keypose.last_report = "not json"
     draw_all(mods.gui)  # a broken report never breaks the panel
 
