@@ -262,12 +262,14 @@ def fuzz_core(fz, n):
                 picks = [str(rng.choice(["punch", "nope", "", "ü漢"])) for _ in picks]
             frames = rng.choice([None, None, None, None, -3, 0, 1, 2, 15, 60, 400])
             frames = None if frames is None else int(frames)
-            case.update(picks=picks, frames=frames)
+            cost = rng.choice([0.0, 0.0, 0.0, 3.0, 12.0, 1e9, -1.0, np.nan, np.inf])
+            case.update(picks=picks, frames=frames, transition_cost=float(cost))
             if len(picks) == 2 and rng.random() < 0.5:
                 paths = [find_path(g, db, picks[0], picks[1], avoid_unspecified=bool(rng.random() < 0.5),
-                                   frames=frames)]
+                                   frames=frames, transition_cost=cost)]
             else:
-                paths = plan_sequence(g, db, picks, avoid_unspecified=bool(rng.random() < 0.5), frames=frames)
+                paths = plan_sequence(g, db, picks, avoid_unspecified=bool(rng.random() < 0.5), frames=frames,
+                                      transition_cost=cost)
             stage = "synthesis"
             blend = rng.choice([None, None, 0, 1, 3, 100])
             m = synthesize(db, g, paths, blend=None if blend is None else int(blend))
@@ -339,6 +341,8 @@ def random_argv(rng, blend, bvh_dirs, labels):
             argv += ["--frames", str(rng.choice([-5, 0, 1, 2, 10, 45, 200, "x"]))]
         if rng.random() < 0.2:
             argv += ["--shortest"]
+        if rng.random() < 0.2:
+            argv += ["--transition-cost", str(rng.choice(["0", "4", "30", "-2", "nan", "inf", "z"]))]
     if cmd in ("generate", "build"):
         if rng.random() < 0.4:
             argv += ["--threshold", str(rng.choice(["1e-9", "0", "-1", "nan", "inf", "0.001", "0.02", "0.5",
