@@ -122,7 +122,6 @@ def bare_gemms(db_or_engine, radius=None, *, window=6, stride=None, block=None, 
     n = eng.n_windows
     workers = max(1, min(os.cpu_count() or 1, 4) if workers is None else workers)
     local = threading.local()
-    k = eng.window
 
     def job(r0):
         if not hasattr(local, "work"):
@@ -133,23 +132,13 @@ def bare_gemms(db_or_engine, radius=None, *, window=6, stride=None, block=None, 
         for c0 in range(r0, n, col_tile):         # the upper-triangle tiles with their halo
             c1 = min(n, c0 + col_tile)
             a0, a1 = max(lo, c0 - radius), min(n, c1 + radius)
-            nr, nc = hi - lo, a1 - a0
             if eng.stride > 1:
-                h = work.get("h2", (nr, 2 * nc), eng.dtype)
-                np.matmul(eng._lh[lo:hi], eng._rh[:, a0:a1], out=h[:, :nc])
-                np.matmul(eng._lh[lo:hi], eng._rhi[:, a0:a1], out=h[:, nc:])
-                out = work.get("out", (nr, nc), eng.dtype)
-                np.matmul(eng._lu[lo:hi], eng._ru[:, a0:a1], out=out)
+                eng._stacked_products(lo, hi, a0, a1, work, work.get("out", (hi - lo, a1 - a0), eng.dtype))
                 continue
-            ext = nc + k - 1
-            rows, cols = slice(lo, hi + k - 1), slice(a0, a1 + k - 1)
-            buf = work.get("buf", (nr + k - 1, 3 * ext), eng.dtype)
-            np.matmul(eng._l1[rows], eng._r1[:, cols], out=buf[:, :ext])
-            np.matmul(eng._l1[rows], eng._r1i[:, cols], out=buf[:, ext:2 * ext])
-            np.matmul(eng._ul[rows], eng._ur[:, cols], out=buf[:, 2 * ext:])
-            corr = work.get("corr", (nr, nc), eng.dtype)
-            np.matmul(eng._dl[lo:hi], eng._dr[:, a0:a1], out=corr)
-            np.matmul(eng._dl[lo:hi], eng._dri[:, a0:a1], out=corr)
+            eng._frame_products(lo, hi, a0, a1, work)
+            corr = work.get("corr", (hi - lo, a1 - a0), eng.dtype)
+            eng._centroid_product(lo, hi, a0, a1, eng._dr, corr)
+            eng._centroid_product(lo, hi, a0, a1, eng._dri, corr)
         return 0
 
     with minima.blas_single_thread() if workers > 1 else minima.nullcontext():

@@ -321,18 +321,44 @@ class WindowedDistance:
             self._dr = np.ascontiguousarray(dr, dtype=rd)
             self._dri = np.ascontiguousarray(dri, dtype=rd)
 
-    def _tile_stacked(self, r0, r1, c0, c1, out, work, clamp):
+    # The matrix products of a tile live in these helpers alone, so the
+    # benchmark's "bare GEMMs" (tools/bench_graph.py) issue exactly them.
+    def _stacked_products(self, r0, r1, c0, c1, work, out):
+        """A stacked tile's three GEMMs: ``[Re H | Im H]`` into a scratch
+        buffer (returned), U into ``out``."""
         nr, nc = r1 - r0, c1 - c0
         h = work.get("h2", (nr, 2 * nc), self.dtype)
         np.matmul(self._lh[r0:r1], self._rh[:, c0:c1], out=h[:, :nc])
         np.matmul(self._lh[r0:r1], self._rhi[:, c0:c1], out=h[:, nc:])
+        np.matmul(self._lu[r0:r1], self._ru[:, c0:c1], out=out)
+        return h
+
+    def _frame_products(self, r0, r1, c0, c1, work):
+        """The per-frame GEMMs of a stride-1 tile: one buffer ``[Re H | Im H
+        | U]`` with ``k - 1`` spare rows and columns per part; returns it
+        and the width of a part."""
+        k = self.window
+        ext = c1 - c0 + k - 1
+        rows, cols = slice(r0, r1 + k - 1), slice(c0, c1 + k - 1)
+        buf = work.get("buf", (r1 - r0 + k - 1, 3 * ext), self.dtype)
+        np.matmul(self._l1[rows], self._r1[:, cols], out=buf[:, :ext])
+        np.matmul(self._l1[rows], self._r1i[:, cols], out=buf[:, ext:2 * ext])
+        np.matmul(self._ul[rows], self._ur[:, cols], out=buf[:, 2 * ext:])
+        return buf, ext
+
+    def _centroid_product(self, r0, r1, c0, c1, right, out):
+        """One centroid-path GEMM of a stride-1 tile (``right``: ``_dr`` or ``_dri``)."""
+        return np.matmul(self._dl[r0:r1], right[:, c0:c1], out=out)
+
+    def _tile_stacked(self, r0, r1, c0, c1, out, work, clamp):
+        nr, nc = r1 - r0, c1 - c0
+        if out is None:
+            out = np.empty((nr, nc), dtype=self.dtype)
+        h = self._stacked_products(r0, r1, c0, c1, work, out)
         np.square(h, out=h)
         hr = h[:, :nc]
         hr += h[:, nc:]
         np.sqrt(hr, out=hr)
-        if out is None:
-            out = np.empty((nr, nc), dtype=self.dtype)
-        np.matmul(self._lu[r0:r1], self._ru[:, c0:c1], out=out)
         out -= hr
         if clamp:                   # the public contract: invalid = inf, no rounding below zero
             if len(self._invalid):
@@ -358,22 +384,17 @@ class WindowedDistance:
         k = self.window
         fv = None if self.uniform else self.v
         nr, nc = r1 - r0, c1 - c0
-        ext = nc + k - 1
-        rows, cols = slice(r0, r1 + k - 1), slice(c0, c1 + k - 1)
         # one buffer [Re H | Im H | U] per row: a single pass of shifted adds
         # makes all three window sums (the k-1 spare columns of each part
         # absorb the shift across the part boundaries)
-        buf = work.get("buf", (nr + k - 1, 3 * ext), self.dtype)
-        np.matmul(self._l1[rows], self._r1[:, cols], out=buf[:, :ext])
-        np.matmul(self._l1[rows], self._r1i[:, cols], out=buf[:, ext:2 * ext])
-        np.matmul(self._ul[rows], self._ur[:, cols], out=buf[:, 2 * ext:])
+        buf, ext = self._frame_products(r0, r1, c0, c1, work)
         win = diagonal_window_sum(buf, k, fv, out=work.get("win", (nr, 3 * ext - k + 1), self.dtype), work=work)
         if self.uniform and self.v[0] != 1.0:
             win *= self.v[0]
         hr, hi, d = win[:, :nc], win[:, ext:ext + nc], win[:, 2 * ext:2 * ext + nc]
         corr = work.get("corr", (nr, nc), self.dtype)
-        hr += np.matmul(self._dl[r0:r1], self._dr[:, c0:c1], out=corr)
-        hi += np.matmul(self._dl[r0:r1], self._dri[:, c0:c1], out=corr)
+        hr += self._centroid_product(r0, r1, c0, c1, self._dr, corr)
+        hi += self._centroid_product(r0, r1, c0, c1, self._dri, corr)
         np.multiply(hr, hr, out=hr)
         np.multiply(hi, hi, out=hi)
         hr += hi
