@@ -248,11 +248,13 @@ def refresh_graph(scene):
     return set_image_pixels(GRAPH_IMAGE, rgba)
 
 
-def refresh_images(scene):
-    """Called by every operator that changes the data or the selection."""
+def refresh_images(scene, *, graph=True):
+    """Called by every operator that changes the data or the selection
+    (``graph=False``: the map alone, for a change of the map's view)."""
     try:
         refresh_map(scene)
-        refresh_graph(scene)
+        if graph:
+            refresh_graph(scene)
     except Exception as exc:  # a picture must never break an operator
         print(f"KeyPose: could not redraw the map ({type(exc).__name__}: {exc})")
 
@@ -768,12 +770,9 @@ _register, _unregister = bpy.utils.register_classes_factory(classes)
 def _redraw_after_undo(*_args):
     """Undo / redo bring back an older selection, but the map and graph
     pictures are not part of the undo data: draw them again."""
-    try:
-        scene = bpy.context.scene
-        if scene is not None and hasattr(scene, "keypose") and current_build(scene) is not None:
-            refresh_images(scene)
-    except Exception as exc:  # a handler must never break undo
-        print(f"KeyPose: could not redraw after undo ({type(exc).__name__}: {exc})")
+    scene = bpy.context.scene
+    if scene is not None and hasattr(scene, "keypose"):
+        refresh_images(scene)     # draws nothing without a build, never raises
 
 
 _HANDLER_LISTS = ("undo_post", "redo_post")

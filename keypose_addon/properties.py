@@ -16,10 +16,7 @@ def _is_armature(_self, obj):
 
 def _redraw_map(_self, context):
     from . import gui
-    try:
-        gui.refresh_map(context.scene)
-    except Exception as exc:  # a picture must never break a setting
-        print(f"KeyPose: could not redraw the map ({type(exc).__name__}: {exc})")
+    gui.refresh_images(context.scene, graph=False)
     gui.tag_redraw(context)
 
 
