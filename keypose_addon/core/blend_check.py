@@ -1,7 +1,7 @@
 """What a transition's blend shows, for thousands of candidates at once.
 
 The graph build keeps a transition only if its blend is smooth
-(``graph._cap_clean_blends``): every candidate the caps keep is blended as
+(``transitions.cap_clean_blends``): every candidate the caps keep is blended as
 ``synthesis.synthesize`` does it and its per-frame joint steps measured.  On
 12 minutes of mocap that is some 20,000 blends of k rows, more work than
 the whole distance grid if done with the synthesis' own per-run helpers.

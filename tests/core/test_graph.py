@@ -7,8 +7,9 @@ from scipy.spatial.transform import Rotation
 
 from keypose_addon.core.alignment import posture_distance
 from keypose_addon.core.database import Clip, KeyPose, MotionDatabase, Skeleton
-from keypose_addon.core.graph import (CLIP_EDGE, TRANSITION_EDGE, GraphError, build_motion_graph,
-                                      structurally_reachable)
+from keypose_addon.core.graph import CLIP_EDGE, TRANSITION_EDGE, GraphError, build_motion_graph
+from keypose_addon.core.threshold import structurally_reachable
+from keypose_addon.core.transitions import best_first
 from tests.core.graph_checks import assert_key_poses_mapped
 
 
@@ -272,15 +273,13 @@ def test_minima_memory_bound_keeps_the_smallest(fight_db):
 
 
 def test_best_first_breaks_ties_by_key():
-    from keypose_addon.core.graph import _best_first
-
     rng = np.random.default_rng(0)
     key = rng.permutation(1000)
     d = rng.integers(0, 50, 1000).astype(np.float32).astype(float) * 0.37    # float32 values: integer path
-    assert np.array_equal(_best_first(d, key), np.lexsort((key, d)))
+    assert np.array_equal(best_first(d, key), np.lexsort((key, d)))
     d = rng.random(1000)                                                      # general floats
     d[::7] = d[0]
-    assert np.array_equal(_best_first(d, key), np.lexsort((key, d)))
+    assert np.array_equal(best_first(d, key), np.lexsort((key, d)))
 
 
 def test_float32_grid_gives_the_float64_graph(fight_db, fight_graph):

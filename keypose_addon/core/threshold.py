@@ -1,0 +1,230 @@
+"""The automatic transition threshold, and the threshold named in errors.
+
+``auto_threshold`` picks the smallest threshold whose pruned graph holds the
+key poses and joins the key-pose types without passing third types
+(``type_connectivity``); ``smallest_working_threshold`` is the value an
+error message offers when a given threshold keeps no loop.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
+
+from .pruning import coverage as graph_coverage
+from .pruning import key_poses_on_clip_edges, prune
+
+
+def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
+    """How well the graph serves searches that avoid unrequested types.
+
+    For key poses ``a`` and ``b`` of different types: can a walk go from
+    ``a`` to ``b`` passing no key pose of a third type (clip edges and the
+    blend windows of transitions both count as passing)?  Returns
+    ``(yes, asked)`` over the ordered pairs of structurally reachable key
+    poses (see ``structurally_reachable``); with many key poses only
+    ``max_targets`` evenly spread ``b`` are asked (one reverse BFS each per
+    other type)."""
+    types = sorted({kp.type for kp in db.key_poses})
+    if len(types) < 2 or pruned is None:
+        return 0, 0
+    k = int(window)
+    bit = {t: 1 << n for n, t in enumerate(types)}
+    kp_c = np.array([kp.clip for kp in db.key_poses])
+    kp_f = np.array([kp.frame for kp in db.key_poses])
+    kp_b = np.array([bit[kp.type] for kp in db.key_poses], dtype=np.int64)
+    kp_t = np.array([types.index(kp.type) for kp in db.key_poses])
+    possible = structurally_reachable(db, k)
+    nc, nf, in_scc = pruned["node_clip"], pruned["node_frame"], pruned["in_scc"]
+    new_id = np.cumsum(in_scc) - 1
+    n = int(in_scc.sum())
+    cs, cd, ts_, td_ = pruned["clip_src"], pruned["clip_dst"], pruned["t_src"], pruned["t_dst"]
+    ca, ti, cb, tsr = (c[pruned["rows"]] for c in cands)
+    src = new_id[np.r_[cs, ts_]]
+    dst = new_id[np.r_[cd, td_]]
+    mask = np.zeros(len(src), dtype=np.int64)
+    e_clip, e_start, e_end = nc[cs], nf[cs], nf[cd]
+    for q in range(len(kp_c)):       # key poses are few; every test is vectorised over edges
+        on_clip = (e_clip == kp_c[q]) & (e_start <= kp_f[q]) & (kp_f[q] < e_end)
+        on_tr = (((ca == kp_c[q]) & (ti <= kp_f[q]) & (kp_f[q] < ti + k))
+                 | ((cb == kp_c[q]) & (tsr <= kp_f[q]) & (kp_f[q] < tsr + k)))
+        mask[np.r_[on_clip, on_tr]] |= kp_b[q]
+    holder = key_poses_on_clip_edges(db, pruned)
+    head = np.zeros(len(kp_c), dtype=np.int64)   # types passed from the key pose to its edge's end
+    tail = np.zeros(len(kp_c), dtype=np.int64)   # ... from its edge's start to the key pose
+    for q in np.flatnonzero(holder >= 0):
+        e = holder[q]
+        same = kp_c == kp_c[q]
+        head[q] = np.bitwise_or.reduce(kp_b[same & (kp_f > kp_f[q]) & (kp_f < e_end[e])], initial=0)
+        tail[q] = np.bitwise_or.reduce(kp_b[same & (kp_f >= e_start[e]) & (kp_f < kp_f[q])], initial=0)
+    # targets: every key pose (at most ``max_targets``, evenly spread)
+    targets = np.flatnonzero((holder >= 0) & possible)
+    if len(targets) > max_targets:
+        targets = targets[np.linspace(0, len(targets) - 1, max_targets).astype(np.int64)]
+    counts = np.bincount(kp_t[possible], minlength=len(types))
+    asked = int(sum(counts[kp_t[b]] * 0 + (counts.sum() - counts[kp_t[b]]) for b in targets))
+    yes = 0
+    for tb in range(len(types)):
+        b_all = targets[kp_t[targets] == tb]
+        for ta in range(len(types)):
+            if ta == tb or len(b_all) == 0:
+                continue
+            allowed = bit[types[ta]] | bit[types[tb]]
+            ok = (mask & ~allowed) == 0
+            rev = sparse.csr_matrix((np.ones(int(ok.sum())), (dst[ok], src[ok])), shape=(n, n))
+            a_idx = np.flatnonzero((kp_t == ta) & (holder >= 0) & possible)
+            a_idx = a_idx[(head[a_idx] & ~allowed) == 0]
+            a_node = dst[holder[a_idx]]
+            for b in b_all:
+                if tail[b] & ~allowed:
+                    continue
+                reach = np.zeros(n, dtype=bool)
+                reach[csgraph.breadth_first_order(rev, int(src[holder[b]]), directed=True,
+                                                  return_predecessors=False)] = True
+                hit = reach[a_node]
+                # or straight along one clip, a before b with nothing foreign between
+                same = (kp_c[a_idx] == kp_c[b]) & (kp_f[a_idx] <= kp_f[b])
+                for q in np.flatnonzero(same & ~hit):
+                    between = (kp_c == kp_c[b]) & (kp_f > kp_f[a_idx[q]]) & (kp_f < kp_f[b])
+                    hit[q] = not (np.bitwise_or.reduce(kp_b[between], initial=0) & ~allowed)
+                yes += int(hit.sum())
+    return yes, asked
+
+
+def structurally_reachable(db, window: int) -> np.ndarray:
+    """Key poses that a graph with this window can hold at all: transitions
+    arrive at row ``s + k >= k`` and leave at row ``i <= F - k``, so a key
+    pose in the first ``k`` or last ``k`` rows of its clip is never on a clip
+    edge of a strongly connected graph."""
+    k = int(window)
+    return np.array([k <= kp.frame < db.clips[kp.clip].n_frames - k for kp in db.key_poses], dtype=bool)
+
+
+# Window pairs closer than this (m^2 per weighted point, 1 mm RMS) are
+# repeats of the same motion (looped takes, duplicated frames), not matches.
+REPEAT = 1e-6
+
+
+def ceiling_of(minima, percentile):
+    """The ``percentile`` of the local-minimum distances, repeats left out
+    (a looped take would otherwise pull it to zero)."""
+    minima = np.asarray(minima, dtype=np.float64)
+    basis = minima[minima > REPEAT]
+    if len(basis) == 0:
+        return float(minima.max()) if len(minima) else np.inf
+    return float(np.percentile(basis, percentile))
+
+
+def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_coverage=0.99,
+                   max_percentile=50.0, ceiling=None):
+    """The automatic threshold (m^2 per weighted point).
+
+    Candidate values ``t`` are 64 quantiles of the local-minimum distances up
+    to the ``max_percentile`` percentile of the minima above ``REPEAT``
+    (``ceiling`` if the caller computed it): a typical, not a good, match,
+    and the threshold never goes above it.  The rule picks the smallest
+    ``t`` whose pruned graph (all capped minima ``<= t``)
+
+    * holds at least ``coverage`` of the key poses it could hold at all
+      (``structurally_reachable``) -- or of the frames, less the first and
+      last k of every clip, when there are no key poses -- or as many as the
+      largest candidate holds, if that is fewer, and
+    * with two or more key-pose types, joins at least ``type_coverage`` of
+      the pairs of key poses of different types that the largest candidate
+      joins without passing a key pose of a third type
+      (``type_connectivity``): the path search avoids unrequested types only
+      if such walks exist.
+
+    Both counts grow with ``t`` (more transitions only add walks), so the
+    smallest such ``t`` is found by bisection (about 7 graph assemblies).
+    Returns ``(threshold, info)``; ``info`` goes into ``graph.stats``."""
+    minima = np.asarray(minima, dtype=np.float64)
+    if len(minima) == 0:
+        return np.inf, {"threshold_rule": "auto: no local minima"}
+    if ceiling is None:
+        ceiling = ceiling_of(minima, max_percentile)
+    values = minima[minima <= ceiling]
+    if len(values) == 0:
+        values = minima[:1] if len(minima) else np.zeros(1)
+    steps = np.unique(np.quantile(values, np.linspace(0.0, 1.0, 64)))
+    if db.key_poses:
+        possible = int(structurally_reachable(db, window).sum())
+        what = "key poses"
+    else:
+        # the first and last k rows of a clip are never on a kept clip edge
+        possible = int(sum(max(0, c.n_frames - 2 * window) for c in db.clips))
+        what = "frames"
+    target = int(np.ceil(coverage * possible))
+    cache = {}
+
+    def score(idx):
+        if idx not in cache:
+            pruned = prune(db, window, cands, (minima <= steps[idx]) & uncapped)
+            kp, frames = graph_coverage(db, window, pruned)
+            yes, asked = type_connectivity(db, window, pruned, cands)
+            cache[idx] = (kp if db.key_poses else frames, yes, asked)
+        return cache[idx]
+
+    top = len(steps) - 1
+    held_top, yes_top, asked = score(top)
+    type_target = int(np.ceil(type_coverage * yes_top))
+    kp_target = min(target, held_top)
+
+    def good(idx):
+        held, yes, _ = score(idx)
+        return held >= kp_target and yes >= type_target
+
+    lo, hi = 0, top                    # good(top) holds by construction
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if good(mid):
+            hi = mid
+        else:
+            lo = mid + 1
+    best = lo
+    held, yes, asked = cache[best]
+    rule = (f"auto: smallest local minimum whose graph holds >= {coverage:.0%} of the {possible} {what} "
+            f"it can hold" + (f" and joins >= {type_coverage:.0%} of the pairs of key poses of different "
+                              f"types (without passing a third type) that the largest candidate joins"
+                              if asked else "")
+            + f"; at most the {max_percentile:g}th percentile of the local minima ({ceiling:.6g})")
+    return float(steps[best]), {
+        "threshold_rule": rule, "auto_target": kp_target, "auto_reached": held,
+        "type_pairs_joined": yes, "type_pairs_asked": asked, "type_pairs_target": type_target,
+        "auto_ceiling": ceiling,
+        "auto_evaluations": len(cache),
+    }
+
+
+def round_up(value, digits=4):
+    """``value`` rounded up to ``digits`` significant digits, as text: a
+    threshold the user can type that is not below the one meant."""
+
+    if value <= 0 or not np.isfinite(value):
+        return f"{value:g}"
+    step = 10.0 ** (math.floor(math.log10(value)) - digits + 1)
+    up = math.ceil(value / step - 1e-9) * step
+    text = f"{up:.{digits}g}"
+    while float(text) < value:
+        up += step
+        text = f"{up:.{digits}g}"
+    return text
+
+
+def smallest_working_threshold(db, window, minima, uncapped, cands):
+    """Smallest local-minimum distance whose graph keeps a transition, or None."""
+    values = np.unique(minima)
+    if len(values) == 0 or prune(db, window, cands, uncapped) is None:
+        return None
+    lo, hi = 0, len(values) - 1           # bisection: more minima never break a loop
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if prune(db, window, cands, (minima <= values[mid]) & uncapped) is None:
+            lo = mid + 1
+        else:
+            hi = mid
+    return float(values[lo])
+
+

@@ -1,0 +1,159 @@
+"""Transition candidates: their order (best first, layout independent) and
+the caps that keep the motion graph linear in the data.
+
+``cap`` keeps, per run of source frames, at most one transition per
+destination clip and a few in all, and a bounded number per ordered clip
+pair; ``cap_clean_blends`` does the same over the candidates whose blend is
+smooth (checked lazily, only for candidates the caps would keep).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .blend_check import BlendTables, transition_blend_steps
+from .quality import source_stats
+from .windowed import window_alignment
+
+
+def cap(ca, ti, cb, *, segment, max_per_segment, max_per_pair):
+    """Caps, for candidates sorted best first (returns a keep mask).
+
+    The frames of each source clip are cut into segments of ``segment``
+    windows.  Per segment, at most one transition goes to any one destination
+    clip (its best), and at most ``max_per_segment`` leave in total (the best
+    ones, so several destinations are kept).  Per ordered clip pair at most
+    ``max_per_pair``.  Transitions are thus at most
+    ``max_per_segment * frames / segment``: linear in the data, whatever the
+    threshold, and spread along every clip instead of piling up where the
+    matches happen to be best.  Each rank only depends on better candidates,
+    so capping the whole list then thresholding equals thresholding then
+    capping (the automatic threshold relies on it)."""
+    keep = np.ones(len(ca), dtype=bool)
+    if len(ca) == 0:
+        return keep
+    n_clips = int(max(ca.max(), cb.max())) + 1
+    seg = ca * (int(ti.max()) // segment + 1) + ti // segment
+    for key, limit in ((seg * n_clips + cb, 1), (seg, max_per_segment), (ca * n_clips + cb, max_per_pair)):
+        idx = np.flatnonzero(keep)
+        keep[idx[rank_within(key[idx]) >= limit]] = False
+    return keep
+
+
+def best_first(d, key):
+    """Order by ``d`` (non-negative), ties by ``key`` (non-negative ints):
+    the same order whatever the scan's block and thread layout.  The
+    distances come from float32 tiles, so they are exact float32 values:
+    their bit patterns order like the values, and with the key below them
+    one integer sort does it."""
+    d = np.asarray(d)
+    d32 = d.astype(np.float32)
+    if len(d) and key.max() < 2 ** 32 and np.array_equal(d32.astype(d.dtype), d) and d32.min() >= 0:
+        combined = (d32.view(np.int32).astype(np.int64) << 32) | key.astype(np.int64)
+        return np.argsort(combined)
+    order = np.argsort(d)
+    ds = d[order]
+    tie = np.flatnonzero(ds[1:] == ds[:-1])
+    if len(tie):
+        run = np.zeros(len(d), dtype=bool)
+        run[tie] = True
+        run[tie + 1] = True
+        idx = np.flatnonzero(run)
+        sub = order[idx]
+        order[idx] = sub[np.lexsort((key[sub], d[sub]))]
+    return order
+
+
+def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
+                      max_per_pair, frame_weights=None, tolerance: float = 1e-6):
+    """``cap`` over the candidates whose blend is clean (see
+    ``build_motion_graph(check_blends=...)``), checking lazily.
+
+    Only candidates the caps keep are blended: check those, drop the bad
+    ones, cap again (a dropped one frees its place for the next best of its
+    segment / clip pair), check the newly kept ones, until every kept
+    candidate is checked.  The result equals capping the list of all clean
+    candidates: removing a candidate the caps already rejected changes no
+    one's fate (only worse ones of its key rank behind it, and they stay at
+    or above the limit), so the unchecked rejected ones need no test.  The
+    work stays about the size of the capped list, linear in the data.
+    Returns ``(uncapped mask, clean mask (False = checked and dropped),
+    number checked, alignment, seconds)``: ``alignment`` (n, 4) holds the exact
+    float64 (distance, theta, x0, z0) of every checked candidate (NaN for
+    the others), which the graph reuses for the kept ones; ``seconds``: time
+    spent aligning and blending.  ``tolerance`` (m): a blend must stay that much under
+    the bound, so rounding cannot put a kept transition a hair above it."""
+
+    p99 = source_stats(db)["source_jump_p99_m"]
+    k = int(window)
+    n = len(ca)
+    clean = np.ones(n, dtype=bool)
+    checked = np.zeros(n, dtype=bool)
+    alignment = np.full((n, 4), np.nan)
+    frames_all = np.concatenate([db.positions(c) for c in range(len(db.clips))], axis=0)
+    starts = np.concatenate([[0], np.cumsum([c.n_frames for c in db.clips])])
+    tables = None
+    seg_key = ca * (int(ti.max()) // segment + 1) + ti // segment if n else ca
+
+    spent = 0.0
+
+    def check(todo):
+        nonlocal tables, spent
+        t0 = time.perf_counter()
+        dd, th, x0, z0 = window_alignment(frames_all, frames_all, starts[ca[todo]] + ti[todo],
+                                          starts[cb[todo]] + ts[todo], db.joint_weights, k, up=db.up,
+                                          frame_weights=frame_weights)
+        alignment[todo] = np.stack([dd, th, x0, z0], axis=1)
+        if tables is None:
+            tables = BlendTables(db)
+        steps, _ = transition_blend_steps(db, ca[todo], ti[todo], cb[todo], ts[todo],
+                                          np.stack([th, x0, z0], axis=1), k, tables=tables)
+        clean[todo] = (steps <= p99 - tolerance).all(axis=1)
+        checked[todo] = True
+        spent += time.perf_counter() - t0
+        return todo[~clean[todo]]
+
+    while True:
+        idx = np.flatnonzero(clean)
+        kept = cap(ca[idx], ti[idx], cb[idx], segment=segment, max_per_segment=max_per_segment,
+                    max_per_pair=max_per_pair)
+        todo = idx[kept & ~checked[idx]]
+        if len(todo) == 0:
+            break
+        bad = check(todo)
+        if len(bad):
+            # a rejected one's place goes to the next best of its source
+            # segment, which sits in the same fast motion: check the rest of
+            # those segments now instead of one re-cap per replacement
+            more = np.flatnonzero(~checked & np.isin(seg_key, seg_key[bad]))
+            if len(more):
+                check(more)
+    uncapped = np.zeros(n, dtype=bool)
+    uncapped[idx[kept]] = True
+    return uncapped, clean, int(checked.sum()), alignment, spent
+
+
+def rank_within(keys):
+    """For a sequence already in priority order, the 0-based rank of each
+    item among the items with the same key.  One unstable sort of
+    ``key * n + position`` (unique values: the same order a stable sort of
+    the keys gives, and numpy's quicksort is several times faster)."""
+    n = len(keys)
+    keys = np.asarray(keys, dtype=np.int64)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo = int(keys.min())
+    if (int(keys.max()) - lo + 1) * n < 2 ** 62:
+        order = np.argsort((keys - lo) * n + np.arange(n))
+    else:                                   # keys too wide to pack: a stable sort
+        order = np.argsort(keys, kind="stable")
+    sk = keys[order]
+    start = np.r_[0, np.flatnonzero(sk[1:] != sk[:-1]) + 1]
+    counts = np.diff(np.r_[start, len(sk)])
+    ranks_sorted = np.arange(len(sk)) - np.repeat(start, counts)
+    ranks = np.empty(len(sk), dtype=np.int64)
+    ranks[order] = ranks_sorted
+    return ranks
+
+
