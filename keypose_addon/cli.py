@@ -304,52 +304,9 @@ def _generate(args, obj, entry, report):
 
 
 # ---------------------------------------------------------------------------
-def contact_sheet(db, motion, *, cells=8, cell=(160, 240), start_label="START", end_label="END"):
-    """(H, W, 4) uint8 strip of stick figures of ``motion`` (core Motion), seen
-    from the front of its first frame, first and last cell marked."""
-    from .core import raster
-    from .core.database import forward_kinematics
-
-    pos = forward_kinematics(db.skeleton, motion.rotations, motion.translations)
-    n = len(pos)
-    frames = np.unique(np.linspace(0, n - 1, min(cells, n)).round().astype(int))
-    # view axis: horizontal = floor axis across the body, vertical = up
-    up = db.up
-    a, b = db.floor
-    pts = pos[frames]
-    horiz = pts[..., a]
-    depth = pts[..., b]
-    if np.ptp(horiz) < np.ptp(depth):
-        horiz = depth
-    vert = pts[..., up]
-    w, h = cell
-    span = max(np.ptp(vert), 1e-3) * 1.15
-    px = (h - 40) / span
-    canvas = raster.Canvas(w * len(frames), h, background=(28, 28, 32))
-    parents = db.skeleton.parents
-    for i, f in enumerate(frames):
-        x0 = i * w
-        cx = x0 + w / 2
-        hx = (horiz[i] - horiz[i].mean()) * px + cx
-        vy = (h - 24) - (vert[i] - vert.min()) * px
-        colour = (230, 230, 230)
-        if i == 0 or i == len(frames) - 1:
-            edge = (90, 200, 120) if i == 0 else (230, 110, 90)
-            canvas.rect_outline(x0 + 2, 2, x0 + w - 3, h - 3, edge, width=3)
-            canvas.text(cx, 8, start_label if i == 0 else end_label, edge, scale=2, anchor="tc")
-            colour = edge
-        for j, p in enumerate(parents):
-            if p >= 0 and j != 0 and not (p == 0 and db.root != 0 and j == db.root):
-                canvas.polyline(np.array([[hx[p], vy[p]], [hx[j], vy[j]]]), 3.0, colour)
-        for j in range(len(parents)):
-            canvas.disc(hx[j], vy[j], 2.5, colour, outline=None)
-        canvas.text(cx, h - 14, f"frame {int(f)}", (170, 170, 180), anchor="tc")
-    return canvas.to_rgba()
-
-
 def _demo(args, report):
     from . import operators
-    from .core import raster
+    from .core import pictures
 
     out = os.path.abspath(args.out_dir)
     os.makedirs(out, exist_ok=True)
@@ -369,15 +326,15 @@ def _demo(args, report):
     report["motions"] = [_motion_entry(rep)]
     files = {}
     files["latent_map"] = os.path.join(out, "latent_map.png")
-    img = raster.render_map(entry.maps[None], entry.db, size=512,
+    img = pictures.render_map(entry.maps[None], entry.db, size=512,
                             sequence=[cache_index(entry, k) for k in seq],
                             start=cache_index(entry, seq[0]), end=cache_index(entry, seq[-1]),
                             reachable=entry.graph)
-    raster.write_png(files["latent_map"], img)
+    pictures.write_png(files["latent_map"], img)
     files["motion_graph"] = os.path.join(out, "motion_graph.png")
-    raster.write_png(files["motion_graph"], raster.render_graph(entry.graph, entry.db, path=entry.last_paths))
+    pictures.write_png(files["motion_graph"], pictures.render_graph(entry.graph, entry.db, path=entry.last_paths))
     files["contact_sheet"] = os.path.join(out, "demo_contact_sheet.png")
-    raster.write_png(files["contact_sheet"], contact_sheet(entry.db, entry.last_motion))
+    pictures.write_png(files["contact_sheet"], pictures.contact_sheet(entry.db, entry.last_motion))
     files["bvh"] = os.path.join(out, "demo.bvh")
     _export_bvh(obj, action, files["bvh"], report.get("_bvh_scale", 1.0))
     files["blend"] = os.path.join(out, "demo.blend")
@@ -444,8 +401,8 @@ def run(argv) -> int:
             if args.command == "generate":
                 _action, failures = _generate(args, obj, entry, report)
             if args.map:
-                from .core import raster
-                raster.write_png(args.map, raster.render_map(entry.maps[None], entry.db, size=512,
+                from .core import pictures
+                pictures.write_png(args.map, pictures.render_map(entry.maps[None], entry.db, size=512,
                                                              reachable=entry.graph))
     if getattr(args, "out", None):
         os.makedirs(os.path.dirname(os.path.abspath(args.out)) or ".", exist_ok=True)

@@ -65,20 +65,20 @@ class BuildView:
 
     # detail queries --------------------------------------------------------
     def nearby(self, k, count):
-        from .core import latent
-        found = latent.nearby_postures(self.db, k, count=count, graph=self.graph)
+        from .core import postures
+        found = postures.nearby_postures(self.db, k, count=count, graph=self.graph)
         return [(p.clip, p.row, p.distance, p.colour) for p in found]
 
     def for_target(self, bone, target_world, count, reference_positions):
         """Postures whose ``bone`` best reaches a world-space point, the
         point taken in the character frame of ``reference_positions`` (the
         armature's current posture, (J, 3) world)."""
-        from .core import latent
+        from .core import postures
         j = self.db.skeleton.index(bone)
-        local = latent.to_character_frame(self.db, np.asarray(reference_positions)[None],
+        local = postures.to_character_frame(self.db, np.asarray(reference_positions)[None],
                                           np.asarray(target_world, dtype=np.float64)[None])[0]
-        found = latent.postures_for_target(self.db, j, local, count=count,
-                                           frames=latent.graph_frames(self.graph, self.db))
+        found = postures.postures_for_target(self.db, j, local, count=count,
+                                           frames=postures.graph_frames(self.graph, self.db))
         return [(m.clip, m.row, m.distance, m.colour) for m in found]
 
 
@@ -191,7 +191,7 @@ def map_view(scene):
 
 def refresh_map(scene):
     """Redraw the latent map image from the built data and the selection."""
-    from .core import raster
+    from .core import pictures
     view = current_build(scene)
     s = scene.keypose
     if view is None or not len(view.db.key_poses):
@@ -208,10 +208,10 @@ def refresh_map(scene):
     if highlights:
         kwargs["highlights"] = highlights
     try:
-        rgba = raster.render_map(lmap, view.db, **kwargs)
+        rgba = pictures.render_map(lmap, view.db, **kwargs)
     except TypeError:
         kwargs.pop("highlights", None)
-        rgba = raster.render_map(lmap, view.db, **kwargs)
+        rgba = pictures.render_map(lmap, view.db, **kwargs)
     return set_image_pixels(MAP_IMAGE, rgba)
 
 
@@ -233,7 +233,7 @@ def _detail_highlights(scene, view):
 
 def refresh_graph(scene):
     """Redraw the motion-graph picture with the last generated path."""
-    from .core import raster
+    from .core import pictures
     view = current_build(scene)
     if view is None:
         return None
@@ -244,7 +244,7 @@ def refresh_graph(scene):
     except (ImportError, AttributeError):
         path = None
     # near-square: the panel shows it through a (square) preview icon
-    rgba = raster.render_graph(view.graph, view.db, size=(800, 720), path=path)
+    rgba = pictures.render_graph(view.graph, view.db, size=(800, 720), path=path)
     return set_image_pixels(GRAPH_IMAGE, rgba)
 
 

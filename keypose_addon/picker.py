@@ -99,7 +99,7 @@ def ghost_positions(view, items, reference=None, mode='NEARBY', key_pose=None, s
                                         db.joint_weights, up=db.up)
     out = apply_floor_transform(poses, theta[:, None], x0[:, None], z0[:, None], up=db.up)
     if spacing > 0.0:
-        from .core.latent import character_frames
+        from .core.postures import character_frames
         _, _, left, _ = character_frames(db, np.asarray(reference)[None])
         slots = np.array([(g // 2 + 1) * (-1.0 if g % 2 == 0 else 1.0) for g in range(len(out))])
         out = out + (slots * spacing)[:, None, None] * left[0][None, None, :]

@@ -1,4 +1,4 @@
-"""Benchmarks of the latent map (core/latent.py, core/raster.py).
+"""Benchmarks of the latent map (core/latent.py, core/pictures/).
 
 ``run(report)`` fills ``report["map"]`` with medians in seconds; the later
 ``tools/bench.py`` asserts the goals:
@@ -24,7 +24,7 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from keypose_addon.core import latent, raster  # noqa: E402
+from keypose_addon.core import latent, pictures  # noqa: E402
 from keypose_addon.core.database import KeyPose, MotionDatabase  # noqa: E402
 
 MOCAP = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "mocap"))
@@ -81,11 +81,11 @@ def run(report: dict) -> dict:
         mb.nearest(u, v)
     out["nearest_s"] = (time.perf_counter() - t) / len(q)      # per pick, 2,000-point map
 
-    raster.render_map(m, db, size=512)
+    pictures.render_map(m, db, size=512)
     out["render_512_s"] = _median_time(
-        lambda: raster.render_map(m, db, size=512, start=0, end=40, sequence=[5, 9], hover=12), 15)
-    out["render_1024_s"] = _median_time(lambda: raster.render_map(m, db, size=1024), 5)
-    out["render_512_2000pts_s"] = _median_time(lambda: raster.render_map(mb, big, size=512), 3)
+        lambda: pictures.render_map(m, db, size=512, start=0, end=40, sequence=[5, 9], hover=12), 15)
+    out["render_1024_s"] = _median_time(lambda: pictures.render_map(m, db, size=1024), 5)
+    out["render_512_2000pts_s"] = _median_time(lambda: pictures.render_map(mb, big, size=512), 3)
     out["goals"] = GOALS
     out["ok"] = all(out[k] < v for k, v in GOALS.items())
     return report

@@ -296,6 +296,26 @@ class MotionDatabase:
     def types(self) -> list[str]:
         return sorted({kp.type for kp in self.key_poses})
 
+    def key_pose_index(self, key, *, types: bool = True) -> int:
+        """Index of a key pose: an index (checked), a marker label, or with
+        ``types`` a type name (its first key pose).  A key pose without a
+        label answers to its type.  Raises ``IndexError`` for an index out of
+        range and ``KeyError`` for an unknown name; callers turn both into
+        their own user-facing message."""
+        if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+            if not 0 <= int(key) < len(self.key_poses):
+                raise IndexError(int(key))
+            return int(key)
+        text = str(key)
+        for i, kp in enumerate(self.key_poses):
+            if (kp.label or kp.type) == text:
+                return i
+        if types:
+            for i, kp in enumerate(self.key_poses):
+                if kp.type == text:
+                    return i
+        raise KeyError(text)
+
     def key_pose_global_frames(self) -> np.ndarray:
         offsets = self.clip_offsets
         return np.array([offsets[kp.clip] + kp.frame for kp in self.key_poses], dtype=np.int64)

@@ -235,9 +235,23 @@ def _index(graph, db) -> _Index:
 def _resolve(db, key, what="key pose") -> int:
     n = len(db.key_poses)
     if isinstance(key, str):
-        for i, kp in enumerate(db.key_poses):
-            if (kp.label or kp.type) == key:
-                return i
+        try:
+            return db.key_pose_index(key)
+        except KeyError:
+            known = ", ".join(sorted({kp.label or kp.type for kp in db.key_poses})[:12])
+            raise PathError(f"unknown {what} {key!r}; mark it on the timeline first "
+                            f"(known key poses: {known}{', ...' if n > 12 else ''})") from None
+    try:
+        i = int(key)
+    except (TypeError, ValueError):
+        raise PathError(f"{what} must be a key-pose index or name, not {key!r}") from None
+    if i != key and not isinstance(key, (np.integer,)):
+        raise PathError(f"{what} must be a key-pose index or name, not {key!r}")
+    try:
+        return db.key_pose_index(i)
+    except IndexError:
+        raise PathError(f"unknown {what}: index {i} is out of range (the database has {n} key poses"
+                        f"{'' if n else '; mark key poses with timeline markers first'})") from None
         for i, kp in enumerate(db.key_poses):  # a bare type means its first key pose
             if kp.type == key:
                 return i

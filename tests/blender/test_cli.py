@@ -119,6 +119,6 @@ def test_demo_writes_every_file(tmp_path):
     assert [motion["from"], *motion["via"], motion["to"]][0] == "stance"
     assert motion["to"].startswith("guard")
     assert "stance" in proc.stdout and "frames" in proc.stdout
-    from keypose_addon.core.raster import read_png
+    from keypose_addon.core.pictures import read_png
     sheet = read_png(tmp_path / "demo_contact_sheet.png")
     assert sheet.shape[0] >= 100 and sheet.shape[1] >= 4 * sheet.shape[0]

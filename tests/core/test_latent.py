@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 import pytest
 
-from keypose_addon.core import latent
+from keypose_addon.core import latent, postures
 from keypose_addon.core.alignment import pairwise_posture_distance
 from keypose_addon.core.database import Clip, KeyPose, MotionDatabase, Skeleton
 from keypose_addon.core.graph import MotionGraph
@@ -127,7 +127,7 @@ def test_nearest_matches_brute_force(fight_map):
 def test_nearby_postures_respects_neighbourhood(fight_db):
     offsets = fight_db.clip_offsets
     for k in (0, 5, 30, 60, 100):
-        res = latent.nearby_postures(fight_db, k, count=8, neighbourhood=15)
+        res = postures.nearby_postures(fight_db, k, count=8, neighbourhood=15)
         assert len(res) == 8
         kp = fight_db.key_poses[k]
         dists = [r.distance for r in res]
@@ -151,18 +151,18 @@ def test_nearby_postures_respects_neighbourhood(fight_db):
 
 
 def test_nearby_postures_include_self(fight_db):
-    res = latent.nearby_postures(fight_db, 42, count=3, include_self=True)
+    res = postures.nearby_postures(fight_db, 42, count=3, include_self=True)
     kp = fight_db.key_poses[42]
     assert (res[0].clip, res[0].row, res[0].key_pose) == (kp.clip, kp.frame, 42)
     assert res[0].distance == pytest.approx(0.0, abs=1e-6)
     with pytest.raises(ValueError, match="does not exist"):
-        latent.nearby_postures(fight_db, 10_000)
+        postures.nearby_postures(fight_db, 10_000)
 
 
 def test_nearby_postures_finds_same_type_from_other_clips(fight_db):
     # the nearest postures of a punch are punches: punch frames of either punch clip
     punches = [k for k, kp in enumerate(fight_db.key_poses) if kp.type == "punch"]
-    res = latent.nearby_postures(fight_db, punches[0], count=4)
+    res = postures.nearby_postures(fight_db, punches[0], count=4)
     names = {fight_db.clips[r.clip].name for r in res}
     assert all("punch" in n for n in names)
 
@@ -184,11 +184,11 @@ def _graph_over(db, spans):
 def test_nearby_postures_on_graph_edges_only(fight_db):
     spans = [(1, 10, 120), (2, 30, 200), (5, 0, 100)]
     g = _graph_over(fight_db, spans)
-    res = latent.nearby_postures(fight_db, 3, count=6, graph=g)
+    res = postures.nearby_postures(fight_db, 3, count=6, graph=g)
     assert res
     for r in res:
         assert any(c == r.clip and s <= r.row < e for c, s, e in spans)
-    frames = latent.graph_frames(g, fight_db)
+    frames = postures.graph_frames(g, fight_db)
     assert len(frames) == sum(e - s for _, s, e in spans)
 
 
@@ -196,7 +196,7 @@ def test_target_forward_hand_ranks_punch_above_stance(fight_db):
     n = len(fight_db.key_poses)
 
     def mean_rank(target, t):
-        res = latent.postures_for_target(fight_db, "Hand_R", target, count=n)
+        res = postures.postures_for_target(fight_db, "Hand_R", target, count=n)
         ranks = [r.rank for r in res if fight_db.key_poses[r.key_pose].type in ("punch", "stance")]
         kinds = [fight_db.key_poses[r.key_pose].type for r in res
                  if fight_db.key_poses[r.key_pose].type in ("punch", "stance")]
@@ -221,7 +221,7 @@ def test_character_frame_forward_is_walking_direction(fight_db):
     # walking forward, the pelvis heading points along the travel
     c = [i for i, clip in enumerate(fight_db.clips) if clip.name.endswith("walk_normal_001")][0]
     pos = fight_db.positions(c)
-    origin, forward, left, up = latent.character_frames(fight_db, pos)
+    origin, forward, left, up = postures.character_frames(fight_db, pos)
     travel = origin[-1] - origin[0]
     travel /= np.linalg.norm(travel)
     assert np.mean(forward, axis=0) @ travel > 0.9
@@ -229,7 +229,7 @@ def test_character_frame_forward_is_walking_direction(fight_db):
     assert np.allclose(np.einsum("ij,ij->i", forward, left), 0)
     # walking backward: heading opposite to the travel
     c = [i for i, clip in enumerate(fight_db.clips) if clip.name.endswith("walk-back_normal_001")][0]
-    origin, forward, _, _ = latent.character_frames(fight_db, fight_db.positions(c))
+    origin, forward, _, _ = postures.character_frames(fight_db, fight_db.positions(c))
     travel = origin[-1] - origin[0]
     assert np.mean(forward, axis=0) @ (travel / np.linalg.norm(travel)) < -0.9
 
@@ -237,13 +237,13 @@ def test_character_frame_forward_is_walking_direction(fight_db):
 def test_target_facing_and_frames(fight_db):
     # asking the upper body to face sideways changes the ranking, and the
     # reported facing error is that of the returned posture
-    res = latent.postures_for_target(fight_db, "Hand_R", (0.4, 0.0, 1.2), facing=90.0, count=5)
-    res0 = latent.postures_for_target(fight_db, "Hand_R", (0.4, 0.0, 1.2), facing=0.0, count=5)
+    res = postures.postures_for_target(fight_db, "Hand_R", (0.4, 0.0, 1.2), facing=90.0, count=5)
+    res0 = postures.postures_for_target(fight_db, "Hand_R", (0.4, 0.0, 1.2), facing=0.0, count=5)
     assert np.mean([r.facing_error for r in res]) > np.mean([r.facing_error for r in res0])
-    allf = latent.postures_for_target(fight_db, 13, (0.4, 0.0, 1.2), count=3, frames="all")
+    allf = postures.postures_for_target(fight_db, 13, (0.4, 0.0, 1.2), count=3, frames="all")
     assert allf[0].distance <= res0[0].distance + 1e-12    # more candidates, never worse
     with pytest.raises(KeyError):
-        latent.postures_for_target(fight_db, "Hand_X", (0.4, 0.0, 1.2))
+        postures.postures_for_target(fight_db, "Hand_X", (0.4, 0.0, 1.2))
 
 
 def _tiny_db(n_kp):

@@ -5,7 +5,8 @@ import zlib
 import numpy as np
 import pytest
 
-from keypose_addon.core import font5x7, latent, raster
+from keypose_addon.core import colours, latent, pictures, postures
+from keypose_addon.core.pictures import font5x7
 from keypose_addon.core.graph import MotionGraph
 
 OUT = pathlib.Path(__file__).resolve().parents[2] / "out"
@@ -21,15 +22,15 @@ def _colour_count(img, colour):
 
 
 def test_palette_is_distinguishable():
-    pal = np.asarray(raster.TYPE_PALETTE[:8], dtype=float)
+    pal = np.asarray(colours.TYPE_PALETTE[:8], dtype=float)
     d = np.sqrt(((pal[:, None] - pal[None]) ** 2).sum(-1))
     np.fill_diagonal(d, np.inf)
     assert d.min() > 60
-    bg = np.asarray(raster.PLOT_BACKGROUND, dtype=float)
-    grey = np.asarray(raster.UNREACHABLE, dtype=float)
+    bg = np.asarray(colours.PLOT_BACKGROUND, dtype=float)
+    grey = np.asarray(colours.UNREACHABLE, dtype=float)
     assert np.sqrt(((pal - bg) ** 2).sum(-1)).min() > 150
     assert np.sqrt(((pal - grey) ** 2).sum(-1)).min() > 80
-    cols = raster.result_colours(8)
+    cols = colours.result_colours(8)
     assert len(set(cols)) == 8 and all(len(c) == 4 and max(c) <= 1.0 for c in cols)
 
 
@@ -45,30 +46,30 @@ def test_font_covers_printable_ascii():
 
 def test_render_map_shape_colours_legend(fight_db, fight_map):
     OUT.mkdir(exist_ok=True)
-    img = raster.render_map(fight_map, fight_db, size=512)
+    img = pictures.render_map(fight_map, fight_db, size=512)
     assert img.shape == (512, 512, 4) and img.dtype == np.uint8
     assert np.all(img[..., 3] == 255)
-    present = [c for c in raster.TYPE_PALETTE[:8] if _colour_count(img, c) >= 20]
+    present = [c for c in colours.TYPE_PALETTE[:8] if _colour_count(img, c) >= 20]
     assert len(present) == 8, "every type's colour must be visible"
     # legend text: the TEXT colour appears in glyph-sized amounts
-    assert _colour_count(img, raster.TEXT) > 200
+    assert _colour_count(img, colours.TEXT) > 200
     # background is dark (fits Blender's UI)
     assert np.median(img[..., :3]) < 60
     for size in (256, 1024, 100, 5000):
-        im = raster.render_map(fight_map, fight_db, size=size)
+        im = pictures.render_map(fight_map, fight_db, size=size)
         assert im.shape == (int(np.clip(size, 256, 1024)),) * 2 + (4,)
-    picked = raster.render_map(fight_map, fight_db, size=512, start=0, end=40, sequence=[12, 70],
+    picked = pictures.render_map(fight_map, fight_db, size=512, start=0, end=40, sequence=[12, 70],
                                hover=60, reachable=np.arange(len(fight_db.key_poses)) < 100)
-    raster.write_png(OUT / "test_latent_map.png", picked)
-    assert _colour_count(picked, raster.START) > 10 and _colour_count(picked, raster.END) > 10
-    assert _colour_count(picked, raster.SEQUENCE) > 10
+    pictures.write_png(OUT / "test_latent_map.png", picked)
+    assert _colour_count(picked, colours.START) > 10 and _colour_count(picked, colours.END) > 10
+    assert _colour_count(picked, colours.SEQUENCE) > 10
     # unreachable key poses (the last 14) are drawn grey
-    assert _colour_count(picked, raster.UNREACHABLE) > 50
-    assert _colour_count(img, raster.UNREACHABLE) == 0
+    assert _colour_count(picked, colours.UNREACHABLE) > 50
+    assert _colour_count(img, colours.UNREACHABLE) == 0
 
 
 def test_points_are_where_the_map_says(fight_db, fight_map):
-    img = raster.render_map(fight_map, fight_db, size=512, legend=False, title="")
+    img = pictures.render_map(fight_map, fight_db, size=512, legend=False, title="")
     px = fight_map.coords * 512
     gap = np.sqrt(((px[:, None] - px[None]) ** 2).sum(-1))
     np.fill_diagonal(gap, np.inf)
@@ -76,7 +77,7 @@ def test_points_are_where_the_map_says(fight_db, fight_map):
     for i in np.flatnonzero(gap.min(axis=1) > 20):
         # an isolated point: its centre pixel has exactly its type's colour
         x, y = px[i].astype(int)
-        want = raster.type_colour(fight_db.types, fight_map.types[i])
+        want = colours.type_colour(fight_db.types, fight_map.types[i])
         assert tuple(img[y, x, :3]) == tuple(want)
         checked += 1
     assert checked >= 5
@@ -86,11 +87,11 @@ def test_points_are_where_the_map_says(fight_db, fight_map):
 
 
 def test_hover_and_highlights_change_the_picture(fight_db, fight_map):
-    base = raster.render_map(fight_map, fight_db, size=512)
-    hover = raster.render_map(fight_map, fight_db, size=512, hover=3)
+    base = pictures.render_map(fight_map, fight_db, size=512)
+    hover = pictures.render_map(fight_map, fight_db, size=512, hover=3)
     assert not np.array_equal(base, hover)
-    res = latent.postures_for_target(fight_db, "Hand_R", (0.5, -0.1, 1.2), count=4)
-    hi = raster.render_map(fight_map, fight_db, size=512, highlights=res)
+    res = postures.postures_for_target(fight_db, "Hand_R", (0.5, -0.1, 1.2), count=4)
+    hi = pictures.render_map(fight_map, fight_db, size=512, highlights=res)
     for r in res:
         c = (np.asarray(r.colour[:3]) * 255 + 0.5).astype(np.uint8)
         x, y = fight_map.coords[fight_map.index_of(r.key_pose)] * 512
@@ -134,17 +135,17 @@ def test_render_graph_synthetic(fight_db):
     g = _synthetic_graph(fight_db)
     n_clip = int((g.edge_kind == 0).sum())
     path = [0, n_clip + 0, 2, n_clip + 1, 4]
-    img = raster.render_graph(g, fight_db, size=(1024, 512), path=path)
+    img = pictures.render_graph(g, fight_db, size=(1024, 512), path=path)
     assert img.shape == (512, 1024, 4) and img.dtype == np.uint8
-    raster.write_png(OUT / "test_motion_graph.png", img)
-    assert _colour_count(img, raster.PATH) > 100
-    assert _colour_count(img, raster.TEXT) > 300          # clip labels
+    pictures.write_png(OUT / "test_motion_graph.png", img)
+    assert _colour_count(img, colours.PATH) > 100
+    assert _colour_count(img, colours.TEXT) > 300          # clip labels
     # ticks of all 8 types
-    assert sum(_colour_count(img, c) > 5 for c in raster.TYPE_PALETTE[:8]) == 8
+    assert sum(_colour_count(img, c) > 5 for c in colours.TYPE_PALETTE[:8]) == 8
     # without the path no yellow
-    plain = raster.render_graph(g, fight_db, size=(800, 400))
+    plain = pictures.render_graph(g, fight_db, size=(800, 400))
     assert plain.shape == (400, 800, 4)
-    assert _colour_count(plain, raster.PATH) == 0
+    assert _colour_count(plain, colours.PATH) == 0
     # transitions are visible: the transition hue appears off the bars
     blueish = (plain[..., 2].astype(int) - plain[..., 0].astype(int)) > 60
     assert blueish.sum() > 200
@@ -156,16 +157,16 @@ def test_render_real_graph_when_available(fight_db):
     if not hasattr(graph_mod, "build_motion_graph"):
         pytest.skip("core.graph.build_motion_graph not written yet")
     g = graph_mod.build_motion_graph(fight_db)
-    img = raster.render_graph(g, fight_db, size=(1024, 512))
+    img = pictures.render_graph(g, fight_db, size=(1024, 512))
     OUT.mkdir(exist_ok=True)
-    raster.write_png(OUT / "test_motion_graph_real.png", img)
+    pictures.write_png(OUT / "test_motion_graph_real.png", img)
     assert img.shape == (512, 1024, 4)
-    assert _colour_count(img, raster.PATH) == 0
+    assert _colour_count(img, colours.PATH) == 0
     # the map greys out what the real graph lost
     lost = int((g.key_pose_edge < 0).sum())
     m = latent.build_latent_map(fight_db)
-    grey = raster.render_map(m, fight_db, size=512, reachable=g)
-    assert (_colour_count(grey, raster.UNREACHABLE) > 0) == (lost > 0)
+    grey = pictures.render_map(m, fight_db, size=512, reachable=g)
+    assert (_colour_count(grey, colours.UNREACHABLE) > 0) == (lost > 0)
     try:
         from keypose_addon.core.search import plan_sequence
     except ImportError:
@@ -176,17 +177,17 @@ def test_render_real_graph_when_available(fight_db):
         by_type.setdefault(fight_db.key_poses[k].type, k)
     seq = [by_type[t] for t in ("punch", "kick", "stance") if t in by_type]
     paths = plan_sequence(g, fight_db, seq)
-    img = raster.render_graph(g, fight_db, size=(1024, 512), path=paths)
-    raster.write_png(OUT / "test_motion_graph_real_path.png", img)
-    assert _colour_count(img, raster.PATH) > 200
-    assert _colour_count(img, raster.START) > 10 and _colour_count(img, raster.END) > 10
+    img = pictures.render_graph(g, fight_db, size=(1024, 512), path=paths)
+    pictures.write_png(OUT / "test_motion_graph_real_path.png", img)
+    assert _colour_count(img, colours.PATH) > 200
+    assert _colour_count(img, colours.START) > 10 and _colour_count(img, colours.END) > 10
 
 
 def test_png_roundtrip_and_format(tmp_path):
     rng = np.random.default_rng(0)
     img = rng.integers(0, 256, size=(37, 53, 4), dtype=np.uint8)
     p = tmp_path / "x.png"
-    raster.write_png(p, img)
+    pictures.write_png(p, img)
     data = p.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     assert data[12:16] == b"IHDR" and data[-8:-4] == b"IEND"
@@ -197,17 +198,17 @@ def test_png_roundtrip_and_format(tmp_path):
         body = data[pos + 4:pos + 8 + n]
         assert int.from_bytes(data[pos + 8 + n:pos + 12 + n], "big") == zlib.crc32(body)
         pos += 12 + n
-    assert np.array_equal(raster.read_png(p), img)
-    raster.write_png(p, img[..., :3])
-    assert np.array_equal(raster.read_png(p), img[..., :3])
+    assert np.array_equal(pictures.read_png(p), img)
+    pictures.write_png(p, img[..., :3])
+    assert np.array_equal(pictures.read_png(p), img[..., :3])
     with pytest.raises(ValueError):
-        raster.write_png(p, img[..., 0])
+        pictures.write_png(p, img[..., 0])
 
 
 def test_blender_pixels_flip_rows():
     img = np.zeros((4, 3, 4), dtype=np.uint8)
     img[0] = 255                                   # top row white
-    px = raster.to_blender_pixels(img)
+    px = pictures.to_blender_pixels(img)
     assert px.dtype == np.float32 and px.shape == (4 * 3 * 4,)
     rows = px.reshape(4, 3, 4)
     assert np.all(rows[-1] == 1.0) and np.all(rows[0] == 0.0)   # Blender: last row is the top
@@ -223,7 +224,7 @@ def test_zoomed_view_spreads_the_crowd(fight_db, fight_map):
     crowded = int(np.argmin(np.sort(gap, axis=1)[:, :4].sum(axis=1)))
     view = latent.MapView.around(fight_map.coords[crowded], 4.0)
     assert view.zoom == pytest.approx(4.0)
-    img = raster.render_map(fight_map, fight_db, size=512, legend=False, title="", view=view)
+    img = pictures.render_map(fight_map, fight_db, size=512, legend=False, title="", view=view)
     x, y = view.to_image(fight_map.coords[:, 0], fight_map.coords[:, 1])
     zpx = np.column_stack([x, y]) * 512
     inside = np.all((zpx > 10) & (zpx < 502), axis=1)
@@ -233,18 +234,18 @@ def test_zoomed_view_spreads_the_crowd(fight_db, fight_map):
     assert len(isolated) > np.sum(inside & (gap.min(axis=1) > 20))   # zooming separated points
     for i in isolated:
         cx, cy = zpx[i].astype(int)
-        assert tuple(img[cy, cx, :3]) == tuple(raster.type_colour(fight_db.types, fight_map.types[i]))
+        assert tuple(img[cy, cx, :3]) == tuple(colours.type_colour(fight_db.types, fight_map.types[i]))
     # points outside the view are not drawn: where the whole map shows them,
     # the zoomed image has no point colour unless an in-view point lies there
-    colours = {tuple(raster.type_colour(fight_db.types, t)) for t in fight_db.types}
-    whole = raster.render_map(fight_map, fight_db, size=512, legend=False, title="")
+    type_colours = {tuple(colours.type_colour(fight_db.types, t)) for t in fight_db.types}
+    whole = pictures.render_map(fight_map, fight_db, size=512, legend=False, title="")
     hidden = 0
     for i in np.flatnonzero(~np.all((zpx > -40) & (zpx < 552), axis=1) & (gap.min(axis=1) > 20)):
         fx, fy = px[i].astype(int)
         if np.hypot(*(zpx[inside] - (fx, fy)).T).min() < 15:
             continue
-        assert tuple(whole[fy, fx, :3]) in colours
-        assert tuple(img[fy, fx, :3]) not in colours
+        assert tuple(whole[fy, fx, :3]) in type_colours
+        assert tuple(img[fy, fx, :3]) not in type_colours
         hidden += 1
     assert hidden >= 3
     # picking through the view lands on the pose drawn under the pixel
