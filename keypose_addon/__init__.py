@@ -11,12 +11,11 @@ bl_info = {
 }
 
 
-
 def register():
-    from . import registration
+    from . import registration    # here, not at the top: importing the package must not import bpy
     registration.register()
 
 
 def unregister():
-    from . import registration
+    from . import registration    # see register()
     registration.unregister()

@@ -19,8 +19,11 @@ from dataclasses import dataclass, field
 
 import bpy
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from . import compat
+from . import compat, scene_read, scene_write
+from .core.bvh import read_bvh
+from .core.database import forward_kinematics
 
 TRACK_NAME = "BVH Clips"
 
@@ -61,9 +64,6 @@ def bvh_paths(sources) -> list:
 def detect_scale(path) -> float:
     """0.01 for centimetre data, else 1.  The rest skeleton's extent decides:
     a human is 1-2 units tall in metres and 100-200 in centimetres."""
-    from .core.bvh import read_bvh
-    from .core.database import forward_kinematics
-
     skel, clip, _ = read_bvh(path, scale=1.0, y_up=False)
     rest = forward_kinematics(skel, np.tile([0.0, 0.0, 0.0, 1.0], (1, skel.n_joints, 1)))[0]
     first = forward_kinematics(skel, clip.rotations[:1], clip.translations[:1])[0]
@@ -140,12 +140,6 @@ def retarget_bvh_action(target, first_path, path, scale, name):
     relative to the file's own offsets) are played on the first file's
     skeleton -- exactly what ``core.bvh.load_motion_set`` does -- and the
     resulting armature-space pose is converted to ``target``'s channels."""
-    from scipy.spatial.transform import Rotation
-
-    from . import scene_read, scene_write
-    from .core.bvh import read_bvh
-    from .core.database import forward_kinematics
-
     skel_first, _clip, _ = read_bvh(first_path, scale=scale)
     skel_b, clip, _ = read_bvh(path, scale=scale)
     order = [skel_b.names.index(n) for n in skel_first.names]
@@ -222,7 +216,6 @@ def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progre
     table = read_keyposes(keyposes) if keyposes else None
     # the strict reader first: a broken file is refused with its line before
     # Blender's importer (which fails with a traceback) sees it
-    from .core.bvh import read_bvh
     for path in paths:
         read_bvh(path, scale=1.0, y_up=False)
     compat.ensure_bvh_io()

@@ -7,19 +7,17 @@ action's keys, the markers, the NLA layout, rest pose, object transform and
 the graph settings) is unchanged, and rebuilds otherwise.  Nothing here is
 saved with the .blend: after loading a file the graph is rebuilt on first use.
 
-Shared by the operators and the CLI (one code path): ``build`` and
-``generate`` below.
+``pipeline.py`` builds through ``build`` and searches / writes on the
+entries; the panel reads them through ``view.py``.
 """
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
-
-import bpy
-
 from . import scene_read
+from .core.graph import build_motion_graph
+from .core.latent import build_latent_map
 
 
 @dataclass
@@ -43,7 +41,6 @@ class Entry:
         return self.data.warnings
 
 
-MAX_SEGMENT_FRAMES = 20000   # about 11 minutes at 30 fps
 _ENTRIES: dict = {}      # armature name -> Entry
 _STALE_MEMO: dict = {}   # armature name -> (time, fingerprint) to keep panel redraws cheap
 
@@ -105,9 +102,6 @@ def build(scene, obj, settings=None, *, progress=None, force=False, actions=None
     """Read the scene and build the motion graph and the full latent map
     (or return the cached entry when nothing changed).  ``progress(f)``
     gets fractions 0..1.  Raises ValueError with a user-facing message."""
-    from .core.graph import build_motion_graph
-    from .core.latent import build_latent_map
-
     if obj is None or obj.type != 'ARMATURE':
         raise ValueError("Choose an armature first (KeyPose panel > Armature)")
     gs = graph_settings(settings)
@@ -145,8 +139,6 @@ def build(scene, obj, settings=None, *, progress=None, force=False, actions=None
 
 def latent_map(entry, types=None):
     """The MDS map of ``entry``'s key poses of ``types`` (None: all), cached."""
-    from .core.latent import build_latent_map
-
     if isinstance(types, str):
         types = [types] if types else None
     key = None if not types else tuple(sorted(types))
@@ -157,80 +149,3 @@ def latent_map(entry, types=None):
 
 def last_paths(entry):
     return entry.last_paths if entry is not None else None
-
-
-def scene_frame(entry, clip, row) -> float:
-    """Scene frame at which row ``row`` of clip ``clip`` plays on the
-    armature (through its NLA strip; the action frame when it is the active
-    action or not placed at all)."""
-    c = entry.db.clips[clip]
-    action_frame = c.first_frame + row
-    obj = bpy.data.objects.get(entry.armature)
-    ad = obj.animation_data if obj is not None else None
-    if ad is not None:
-        active = ad.action
-        if active is not None and active.name == c.name:
-            return float(action_frame)
-        for track in ad.nla_tracks:
-            for strip in track.strips:
-                if strip.action is not None and strip.action.name == c.name and not strip.mute:
-                    scale = abs(strip.scale) or 1.0
-                    if strip.use_reverse:
-                        return strip.frame_start + (strip.action_frame_end - action_frame) * scale
-                    return strip.frame_start + (action_frame - strip.action_frame_start) * scale
-    return float(action_frame)
-
-
-# ---------------------------------------------------------------------------
-# generation (shared by keypose.generate and the CLI)
-# ---------------------------------------------------------------------------
-def resolve_key(entry, key) -> int:
-    """Key-pose index of a marker label, or of the first key pose of a type."""
-    db = entry.db
-    if isinstance(key, int):
-        if not 0 <= key < len(db.key_poses):
-            raise ValueError(f"Key pose index {key} is out of range (0..{len(db.key_poses) - 1})")
-        return key
-    text = str(key).strip()
-    for i, kp in enumerate(db.key_poses):
-        if kp.label == text:
-            return i
-    for i, kp in enumerate(db.key_poses):
-        if kp.type == text:
-            return i
-    types = ", ".join(db.types)
-    raise ValueError(f"Unknown key pose {text!r}: not a marker name nor a type (types: {types})")
-
-
-def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, transition_cost=0.0):
-    """Search and synthesise the motion through ``keys`` (marker labels,
-    types or indices; at least two).  Returns ``(motion, paths, timings)``;
-    raises ValueError (core PathError included) with the user-facing reason."""
-    from .core.search import plan_sequence
-    from .core.synthesis import synthesize
-
-    indices = [resolve_key(entry, k) for k in keys]
-    if len(indices) < 2:
-        raise ValueError("Pick at least two key poses (a start and an end)")
-    # The timed search and the output grow with the frame count: refuse a
-    # request that no animator means (a typo of a few zeros) before allocating.
-    for n in ([] if frames is None else np.atleast_1d(frames)):
-        if n and int(n) > MAX_SEGMENT_FRAMES:
-            raise ValueError(f"{int(n)} frames for one segment is more than the {MAX_SEGMENT_FRAMES} "
-                             f"this add-on generates at once; split the request into a sequence")
-    timings = {}
-    t = time.perf_counter()
-    paths = plan_sequence(entry.graph, entry.db, indices, avoid_unspecified=avoid_unspecified, frames=frames,
-                          transition_cost=transition_cost)
-    timings["search"] = time.perf_counter() - t
-    t = time.perf_counter()
-    motion = synthesize(entry.db, entry.graph, paths, blend=blend)
-    timings["synthesis"] = time.perf_counter() - t
-    entry.last_paths = paths
-    entry.last_motion = motion
-    return motion, paths, timings
-
-
-def result_name(entry, keys) -> str:
-    labels = [entry.db.key_poses[resolve_key(entry, k)].label for k in keys]
-    return "KP " + " > ".join(labels)

@@ -16,8 +16,8 @@ Input: --blend FILE, or --bvh-dir DIR [--keyposes JSON] [--scale auto|N], or the
 was started with.  Output: --out FILE.blend, --report FILE.json, --map FILE.png, --bvh PATH
 (a file; a folder with --all-pairs).  Errors: exit code 2 and one line on stderr.
 
-The commands call the same functions as the operators (operators.build_for_scene,
-operators.generate_for_scene, bvh_import.import_bvh).
+The commands call the same functions as the operators (pipeline.build_for_scene,
+pipeline.generate_for_scene, bvh_import.import_bvh).
 """
 from __future__ import annotations
 
@@ -35,6 +35,10 @@ if __package__ in (None, ""):
 
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
+
+from . import bvh_import, compat, pipeline, scene_read  # noqa: E402
+from . import register as register_addon  # noqa: E402
+from .core import pictures  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEMO_SEQUENCE = ("stance", "punch", "kick", "guard")
@@ -109,8 +113,7 @@ def _parser():
 # ---------------------------------------------------------------------------
 def _ensure_registered():
     if not hasattr(bpy.types.Scene, "keypose"):
-        from . import register
-        register()
+        register_addon()
 
 
 def _scale(text):
@@ -124,8 +127,6 @@ def _scale(text):
 
 def _load_inputs(args, report):
     """Open / import what the arguments name; returns the armature."""
-    from . import bvh_import, scene_read
-
     t = time.perf_counter()
     if args.blend:
         if not os.path.isfile(args.blend):
@@ -197,9 +198,7 @@ def _op_message(exc) -> str:
 
 
 def _build(obj, report):
-    from . import operators
-
-    entry = operators.build_for_scene(bpy.context.scene, obj)
+    entry = pipeline.build_for_scene(bpy.context.scene, obj)
     st = entry.graph.stats
     report["graph"] = {k: (float(st[k]) if k == "threshold" else int(st[k]))
                        for k in ("frames", "frames_kept", "nodes", "edges", "transitions", "key_poses",
@@ -234,7 +233,6 @@ def _add_timings(report, timings):
 
 def _export_bvh(obj, action, path, bvh_scale):
     """Export the frames of ``action`` (as it plays on ``obj``) with Blender's exporter."""
-    from . import compat
     scene = bpy.context.scene
     os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
     for o in scene.objects:
@@ -257,8 +255,6 @@ def _first_reachable(entry, kind):
 
 
 def _generate(args, obj, entry, report):
-    from . import operators
-
     scene = bpy.context.scene
     mode = (args.output_mode or ("nla" if args.all_pairs else "active")).upper()
     motions = report.setdefault("motions", [])
@@ -281,7 +277,7 @@ def _generate(args, obj, entry, report):
     last_action = None
     for keys, tag in requests:
         try:
-            action, rep, _ = operators.generate_for_scene(
+            action, rep, _ = pipeline.generate_for_scene(
                 scene, keys, obj=obj, frames=args.frames, avoid_unspecified=not args.shortest, mode=mode,
                 start_frame=start, transition_cost=args.transition_cost)
         except ValueError as exc:
@@ -305,9 +301,6 @@ def _generate(args, obj, entry, report):
 
 # ---------------------------------------------------------------------------
 def _demo(args, report):
-    from . import operators
-    from .core import pictures
-
     out = os.path.abspath(args.out_dir)
     os.makedirs(out, exist_ok=True)
     if not args.blend and not args.bvh_dir:
@@ -317,7 +310,7 @@ def _demo(args, report):
     scene = bpy.context.scene
     seq = list(args.sequence)
     try:
-        action, rep, entry = operators.generate_for_scene(
+        action, rep, entry = pipeline.generate_for_scene(
             scene, seq, obj=obj, frames=args.frames, avoid_unspecified=not args.shortest,
             mode=(args.output_mode or "active").upper(), transition_cost=args.transition_cost)
     except ValueError as exc:
@@ -327,8 +320,8 @@ def _demo(args, report):
     files = {}
     files["latent_map"] = os.path.join(out, "latent_map.png")
     img = pictures.render_map(entry.maps[None], entry.db, size=512,
-                            sequence=[cache_index(entry, k) for k in seq],
-                            start=cache_index(entry, seq[0]), end=cache_index(entry, seq[-1]),
+                            sequence=[pipeline.resolve_key(entry, k) for k in seq],
+                            start=pipeline.resolve_key(entry, seq[0]), end=pipeline.resolve_key(entry, seq[-1]),
                             reachable=entry.graph)
     pictures.write_png(files["latent_map"], img)
     files["motion_graph"] = os.path.join(out, "motion_graph.png")
@@ -345,11 +338,6 @@ def _demo(args, report):
     if not args.report:
         args.report = files["report"]
     return action
-
-
-def cache_index(entry, key):
-    from . import cache
-    return cache.resolve_key(entry, key)
 
 
 def _summary(report, command):
@@ -401,8 +389,7 @@ def run(argv) -> int:
             if args.command == "generate":
                 _action, failures = _generate(args, obj, entry, report)
             if args.map:
-                from .core import pictures
-                pictures.write_png(args.map, pictures.render_map(entry.maps[None], entry.db, size=512,
+                            pictures.write_png(args.map, pictures.render_map(entry.maps[None], entry.db, size=512,
                                                              reachable=entry.graph))
     if getattr(args, "out", None):
         os.makedirs(os.path.dirname(os.path.abspath(args.out)) or ".", exist_ok=True)

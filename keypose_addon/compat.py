@@ -30,7 +30,9 @@ from __future__ import annotations
 import builtins
 import contextlib
 
+import addon_utils
 import bpy
+from bpy_extras import anim_utils
 
 VERSION = tuple(bpy.app.version)
 SLOTTED_ACTIONS = VERSION >= (4, 4, 0)
@@ -47,11 +49,7 @@ def _channelbag(action, slot):
     """The channelbag of ``slot`` in the action's first keyframe strip (4.4+)."""
     if slot is None:
         return None
-    try:
-        from bpy_extras import anim_utils
-        getter = getattr(anim_utils, "action_get_channelbag_for_slot", None)
-    except ImportError:  # pragma: no cover - bpy_extras always ships
-        getter = None
+    getter = getattr(anim_utils, "action_get_channelbag_for_slot", None)
     if getter is not None:
         return getter(action, slot)
     for layer in action.layers:
@@ -238,7 +236,6 @@ def ensure_bvh_io():
     """Enable the bundled BVH importer/exporter if a user turned it off."""
     if hasattr(bpy.ops.import_anim, "bvh") and _op_exists("import_anim.bvh"):
         return
-    import addon_utils
     addon_utils.enable("io_anim_bvh", default_set=True)
 
 

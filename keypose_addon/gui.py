@@ -12,260 +12,19 @@ Panels (all ``bl_category = "KeyPose"``, children of KEYPOSE_PT_main):
 * Graph          the motion-graph picture with the last path highlighted
 
 Draw code only reads.  The images (map, graph) are written by
-``refresh_images`` which operators and update callbacks call after the data
-or the selection changed; the panel shows them through the image preview
-(``template_icon``), which works without ``gpu`` so the images also exist in
-background mode (scripts, tests).
+``state.refresh_images``, which operators and update callbacks call after
+the data or the selection changed.
 """
 from __future__ import annotations
 
 import json
 
 import bpy
-import numpy as np
 
-from . import selection
+from . import sequence, state
+from .core.database import key_pose_type
 
-MAP_IMAGE = ".KeyPose Map"
-GRAPH_IMAGE = ".KeyPose Graph"
 CATEGORY = "KeyPose"
-
-
-# ---------------------------------------------------------------------------
-# what is built (adapter over cache.py, so the panels read one small API)
-# ---------------------------------------------------------------------------
-class BuildView:
-    """Read-only view of the built motion graph of the scene's armature."""
-
-    def __init__(self, entry, scene):
-        self.entry = entry
-        self.scene = scene
-        self.db = entry.db
-        self.graph = entry.graph
-        self._names = [kp.label for kp in self.db.key_poses]
-        self._index = {n: k for k, n in enumerate(self._names)}
-
-    # key poses ---------------------------------------------------------
-    def key_pose_index(self, name):
-        return self._index.get(name)
-
-    def key_pose_name(self, k):
-        return self._names[k] if 0 <= k < len(self._names) else ""
-
-    def latent_map(self, types=None):
-        from . import cache
-        return cache.latent_map(self.entry, types)
-
-    def scene_frame(self, clip, row):
-        from . import cache
-        return cache.scene_frame(self.entry, clip, row)
-
-    def reachable(self):
-        return [k for k in range(len(self._names)) if int(self.graph.key_pose_edge[k]) >= 0]
-
-    # detail queries --------------------------------------------------------
-    def nearby(self, k, count):
-        from .core import postures
-        found = postures.nearby_postures(self.db, k, count=count, graph=self.graph)
-        return [(p.clip, p.row, p.distance, p.colour) for p in found]
-
-    def for_target(self, bone, target_world, count, reference_positions):
-        """Postures whose ``bone`` best reaches a world-space point, the
-        point taken in the character frame of ``reference_positions`` (the
-        armature's current posture, (J, 3) world)."""
-        from .core import postures
-        j = self.db.skeleton.index(bone)
-        local = postures.to_character_frame(self.db, np.asarray(reference_positions)[None],
-                                          np.asarray(target_world, dtype=np.float64)[None])[0]
-        found = postures.postures_for_target(self.db, j, local, count=count,
-                                           frames=postures.graph_frames(self.graph, self.db))
-        return [(m.clip, m.row, m.distance, m.colour) for m in found]
-
-
-def current_build(scene):
-    """BuildView of the scene's armature, or None when nothing is built."""
-    try:
-        from . import cache
-    except ImportError:  # cache.py not there (partial install)
-        return None
-    s = scene.keypose
-    if s.armature is None:
-        return None
-    entry = cache.get(s.armature)
-    if entry is None:
-        return None
-    return BuildView(entry, scene)
-
-
-def is_stale(scene):
-    """True when the armature's actions, markers or settings changed since
-    the build (the graph on screen no longer matches the scene)."""
-    try:
-        from . import cache
-        return bool(cache.is_stale(scene))
-    except (ImportError, AttributeError):
-        return False
-
-
-# ---------------------------------------------------------------------------
-# images (written by operators / update callbacks, never in draw)
-# ---------------------------------------------------------------------------
-def _ensure_image(name, width, height):
-    img = bpy.data.images.get(name)
-    if img is not None and tuple(img.size) != (width, height):
-        img.scale(width, height)
-    if img is None:
-        img = bpy.data.images.new(name, width, height, alpha=True)
-        img.use_fake_user = False
-    return img
-
-
-_PIXELS = {}   # image name -> (version, rgba top-down): the picker's texture source
-
-
-def last_pixels(name):
-    """(version, (H, W, 4) uint8) of the last picture written to ``name``;
-    the version grows with every write.  (0, None) when never drawn."""
-    return _PIXELS.get(name, (0, None))
-
-
-def set_image_pixels(name, rgba_top_down):
-    """Write an (H, W, 4) uint8 picture (row 0 at the top, as the rasteriser
-    draws it) into the image ``name`` and refresh its preview icon."""
-    rgba = np.asarray(rgba_top_down)
-    _PIXELS[name] = (_PIXELS.get(name, (0, None))[0] + 1, rgba)
-    h, w = rgba.shape[:2]
-    img = _ensure_image(name, w, h)
-    # Blender's pixel rows go bottom to top
-    flat = (np.ascontiguousarray(rgba[::-1], dtype=np.float32) / 255.0).reshape(-1)
-    img.pixels.foreach_set(flat)
-    img.update()
-    _refresh_preview(img, rgba)
-    return img
-
-
-def _refresh_preview(img, rgba_top_down):
-    """The preview icon of a generated image is not rebuilt when its pixels
-    change; write the preview's own pixel buffer (works on 3.4 and 4.x, and
-    in background where the icon system has no renderer)."""
-    prev = img.preview_ensure() if hasattr(img, "preview_ensure") else img.preview
-    if prev is None:
-        return
-    h, w = rgba_top_down.shape[:2]
-    # at most 512 px: the icon fills a wide sidebar and the map's small
-    # labels stay readable
-    step = max(1, int(np.ceil(max(w, h) / 512)))
-    small = np.ascontiguousarray(rgba_top_down[::step, ::step][::-1])
-    ph, pw = small.shape[:2]
-    try:
-        prev.image_size = (pw, ph)
-        prev.image_pixels_float.foreach_set((small.astype(np.float32) / 255.0).reshape(-1))
-    except (AttributeError, RuntimeError, TypeError, ValueError):
-        # fall back to the regular reload path
-        try:
-            prev.reload()
-        except (AttributeError, RuntimeError):
-            pass
-
-
-def _selection_indices(scene, view):
-    names = selection.sequence_names(scene)
-    idx = [view.key_pose_index(n) if n else None for n in names]
-    start = idx[0] if idx else None
-    end = idx[-1] if len(idx) >= 2 else None
-    via = [k for k in idx[1:-1] if k is not None]
-    return start, end, via
-
-
-def map_types(scene):
-    t = scene.keypose.map_type
-    return [t] if t else None
-
-
-def map_view(scene):
-    """The part of the latent map the panel and the picker show (core MapView)."""
-    from .core.latent import MapView
-    s = scene.keypose
-    return MapView.around(tuple(s.map_centre), s.map_zoom)
-
-
-def refresh_map(scene):
-    """Redraw the latent map image from the built data and the selection."""
-    from .core import pictures
-    view = current_build(scene)
-    s = scene.keypose
-    if view is None or not len(view.db.key_poses):
-        return None
-    try:
-        lmap = view.latent_map(map_types(scene))
-    except ValueError:
-        lmap = view.latent_map(None)
-    start, end, via = _selection_indices(scene, view)
-    hover = view.key_pose_index(s.hover_marker) if s.hover_marker else None
-    kwargs = dict(size=s.map_size, start=start, end=end, sequence=via, hover=hover,
-                  reachable=view.reachable(), view=map_view(scene))
-    highlights = _detail_highlights(scene, view)
-    if highlights:
-        kwargs["highlights"] = highlights
-    try:
-        rgba = pictures.render_map(lmap, view.db, **kwargs)
-    except TypeError:
-        kwargs.pop("highlights", None)
-        rgba = pictures.render_map(lmap, view.db, **kwargs)
-    return set_image_pixels(MAP_IMAGE, rgba)
-
-
-def _detail_highlights(scene, view):
-    """{key pose index: rgba} of detail results that are key poses, so the
-    map shows the ghosts' colours."""
-    det = getattr(scene, "keypose_detail", None)
-    if det is None:
-        return {}
-    out = {}
-    offsets = view.db.clip_offsets
-    kp_frame = {int(offsets[kp.clip] + kp.frame): k for k, kp in enumerate(view.db.key_poses)}
-    for item in det.items:
-        k = kp_frame.get(int(offsets[item.clip] + item.frame)) if item.clip < len(offsets) - 1 else None
-        if k is not None:
-            out[k] = tuple(item.color) + (1.0,)
-    return out
-
-
-def refresh_graph(scene):
-    """Redraw the motion-graph picture with the last generated path."""
-    from .core import pictures
-    view = current_build(scene)
-    if view is None:
-        return None
-    path = None
-    try:
-        from . import cache
-        path = cache.last_paths(view.entry)
-    except (ImportError, AttributeError):
-        path = None
-    # near-square: the panel shows it through a (square) preview icon
-    rgba = pictures.render_graph(view.graph, view.db, size=(800, 720), path=path)
-    return set_image_pixels(GRAPH_IMAGE, rgba)
-
-
-def refresh_images(scene, *, graph=True):
-    """Called by every operator that changes the data or the selection
-    (``graph=False``: the map alone, for a change of the map's view)."""
-    try:
-        refresh_map(scene)
-        if graph:
-            refresh_graph(scene)
-    except Exception as exc:  # a picture must never break an operator
-        print(f"KeyPose: could not redraw the map ({type(exc).__name__}: {exc})")
-
-
-def tag_redraw(context):
-    screen = getattr(context, "screen", None)
-    if screen is None:
-        return
-    for area in screen.areas:
-        if area.type == 'VIEW_3D':
-            area.tag_redraw()
 
 
 def _icon_id(name):
@@ -337,9 +96,8 @@ class KEYPOSE_UL_key_poses(bpy.types.UIList):
                                           description="Only show key poses of this type")
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
-        from .core.database import key_pose_type
         scene = context.scene
-        names = selection.sequence_names(scene)
+        names = sequence.sequence_names(scene)
         mark = 'NONE'
         if names and item.name == names[0]:
             mark = 'PLAY'
@@ -364,7 +122,6 @@ class KEYPOSE_UL_key_poses(bpy.types.UIList):
         row.prop(self, "use_filter_sort_alpha", text="", icon='SORTALPHA')
 
     def filter_items(self, context, data, propname):
-        from .core.database import key_pose_type
         markers = getattr(data, propname)
         helper = bpy.types.UI_UL_list
         flags = [self.bitflag_filter_item] * len(markers)
@@ -420,13 +177,13 @@ class KEYPOSE_PT_main(_Sidebar, bpy.types.Panel):
         layout = self.layout
         scene = context.scene
         s = scene.keypose
-        view = current_build(scene)
+        view = state.current_build(scene)
         row = layout.row()
         if s.armature is None:
             row.label(text="Choose the source armature below", icon='INFO')
         elif view is None:
             row.label(text=f"{s.armature.name}: not built yet", icon='INFO')
-        elif is_stale(scene):
+        elif state.is_stale(scene):
             row.alert = True
             row.label(text=f"{s.armature.name}: inputs changed, rebuild", icon='ERROR')
         else:
@@ -468,8 +225,8 @@ class KEYPOSE_PT_source(_Sidebar, bpy.types.Panel):
 
         # build ---------------------------------------------------------
         box = layout.box()
-        view = current_build(scene)
-        stale = view is not None and is_stale(scene)
+        view = state.current_build(scene)
+        stale = view is not None and state.is_stale(scene)
         row = box.row()
         row.scale_y = 1.4
         if stale:
@@ -551,7 +308,7 @@ class KEYPOSE_PT_latent(_Sidebar, bpy.types.Panel):
         layout = self.layout
         scene = context.scene
         s = scene.keypose
-        view = current_build(scene)
+        view = state.current_build(scene)
 
         # type filter -------------------------------------------------------
         types = sorted(_marker_counts(scene))
@@ -565,7 +322,7 @@ class KEYPOSE_PT_latent(_Sidebar, bpy.types.Panel):
             op.type = t
 
         # map ---------------------------------------------------------------
-        icon = _icon_id(MAP_IMAGE)
+        icon = _icon_id(state.MAP_IMAGE)
         box = layout.box()
         if view is None:
             box.label(text="Build the motion graph to see the map", icon='INFO')
@@ -605,7 +362,7 @@ class KEYPOSE_PT_latent(_Sidebar, bpy.types.Panel):
         row.operator("keypose.sequence_set_start", text="Start", icon='PLAY')
         row.operator("keypose.sequence_set_end", text="End", icon='FF')
         row.operator("keypose.sequence_append", text="Append", icon='ADD')
-        name = selection.active_marker_name(scene)
+        name = sequence.active_marker_name(scene)
         if name:
             layout.operator("keypose.select_key_pose", text=f"Show {name}", icon='HIDE_OFF').marker = name
 
@@ -626,7 +383,7 @@ class KEYPOSE_PT_detail(_Sidebar, bpy.types.Panel):
         layout.prop(det, "mode", expand=True)
         col = layout.column(align=True)
         if det.mode == 'NEARBY':
-            name = selection.active_marker_name(scene)
+            name = sequence.active_marker_name(scene)
             col.label(text=f"Around: {name or '(select a key pose)'}", icon='MARKER_HLT')
         else:
             col.prop(s, "target_object", text="Target")
@@ -671,7 +428,7 @@ class KEYPOSE_PT_generate(_Sidebar, bpy.types.Panel):
         else:
             col.label(text="Frames per segment: as fast as possible (set in the list)", icon='TIME')
         layout.row().prop(s, "output_mode", expand=True)
-        names = selection.sequence_names(scene)
+        names = sequence.sequence_names(scene)
         ready = len(names) >= 2 and all(names)
         row = layout.row()
         row.scale_y = 1.5
@@ -734,11 +491,11 @@ class KEYPOSE_PT_graph(_Sidebar, bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        view = current_build(context.scene)
+        view = state.current_build(context.scene)
         if view is None:
             layout.label(text="Build the motion graph first", icon='INFO')
             return
-        icon = _icon_id(GRAPH_IMAGE)
+        icon = _icon_id(state.GRAPH_IMAGE)
         if icon:
             layout.template_icon(icon_value=icon, scale=_icon_scale(context))
         st = view.graph.stats
@@ -747,7 +504,6 @@ class KEYPOSE_PT_graph(_Sidebar, bpy.types.Panel):
 
 
 def _marker_counts(scene):
-    from .core.database import key_pose_type
     counts = {}
     for m in scene.timeline_markers:
         t = key_pose_type(m.name)
@@ -772,7 +528,7 @@ def _redraw_after_undo(*_args):
     pictures are not part of the undo data: draw them again."""
     scene = bpy.context.scene
     if scene is not None and hasattr(scene, "keypose"):
-        refresh_images(scene)     # draws nothing without a build, never raises
+        state.refresh_images(scene)     # draws nothing without a build, never raises
 
 
 _HANDLER_LISTS = ("undo_post", "redo_post")

@@ -1,5 +1,5 @@
-"""KEYPOSE_OT_* operators: thin glue over scene_read / cache / scene_write /
-bvh_import (the CLI calls the same functions).
+"""KEYPOSE_OT_* operators: thin glue over pipeline / scene_read / bvh_import
+(the CLI calls the same functions).
 
 Every operator: ``poll``, ``bl_options = {'REGISTER', 'UNDO'}``, user errors
 through ``self.report({'ERROR'}, ...)`` and CANCELLED (never a traceback),
@@ -12,7 +12,6 @@ live in selection.py with the panel.)
 """
 from __future__ import annotations
 
-import json
 import os
 import sys
 import traceback
@@ -20,16 +19,8 @@ import traceback
 import bpy
 from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from . import bvh_import, cache, scene_read, scene_write
+from . import bvh_import, cache, pipeline, scene_read, state
 from .core.database import key_pose_type
-
-
-def _refresh_gui(scene):
-    try:
-        from . import gui
-        gui.refresh_images(scene)
-    except Exception:  # the panel module is optional (CLI, partial installs)
-        pass
 
 
 class _Progress:
@@ -93,59 +84,6 @@ def _report_warnings(op, warnings, limit=3):
 
 
 # ---------------------------------------------------------------------------
-def build_for_scene(scene, obj=None, *, progress=None, force=False):
-    """Sync the action list if needed and build (or fetch) the graph."""
-    settings = scene.keypose
-    obj = obj or settings.armature
-    if obj is None:
-        raise ValueError("Choose an armature first (KeyPose panel > Armature)")
-    if settings.armature != obj:
-        settings.armature = obj
-    if not len(settings.actions):
-        scene_read.sync_actions(settings, obj)
-    return cache.build(scene, obj, settings, progress=progress, force=force)
-
-
-def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=None, blend=None, mode=None,
-                       start_frame=None, progress=None, name=None, transition_cost=None):
-    """Build if needed, search, synthesise and write the result action.
-    Returns ``(action, report, entry)``."""
-    import time
-
-    settings = scene.keypose
-    entry = build_for_scene(scene, obj, progress=progress)
-    obj = bpy.data.objects[entry.armature]
-    avoid = settings.avoid_unspecified if avoid_unspecified is None else bool(avoid_unspecified)
-    if blend is None:
-        blend = settings.blend_frames or None
-    cost = settings.transition_cost if transition_cost is None else float(transition_cost)
-    motion, paths, timings = cache.generate(entry, keys, frames=frames, avoid_unspecified=avoid, blend=blend,
-                                            transition_cost=cost)
-    report = dict(motion.report)
-    report["transition_cost"] = cost
-    t = time.perf_counter()
-    action = scene_write.write_result(scene, obj, motion, entry.db.skeleton.names,
-                                      name=name or cache.result_name(entry, keys),
-                                      mode=mode or settings.output_mode, start_frame=start_frame,
-                                      report=report)
-    timings["write"] = time.perf_counter() - t
-    report["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
-    report["action"] = action.name
-    report["start_frame"] = int(action.frame_range[0])
-    action[scene_read.REPORT_PROP] = json.dumps(report)
-    settings.last_report = json.dumps(report)
-    return action, report, entry
-
-
-def sequence_keys(settings):
-    keys = [item.marker for item in settings.sequence if item.marker]
-    frames = [item.frames or None for item in list(settings.sequence)[1:]]
-    if all(f is None for f in frames):
-        frames = None
-    return keys, frames
-
-
-# ---------------------------------------------------------------------------
 class KEYPOSE_OT_sync_actions(bpy.types.Operator):
     """Refresh the list of source actions of the armature (keeps include toggles)"""
     bl_idname = "keypose.sync_actions"
@@ -186,14 +124,14 @@ class KEYPOSE_OT_build_graph(bpy.types.Operator):
     def execute(self, context):
         try:
             with _Progress(context) as progress:
-                entry = build_for_scene(context.scene, progress=progress, force=self.force)
+                entry = pipeline.build_for_scene(context.scene, progress=progress, force=self.force)
         except Exception as exc:
             return _fail(self, exc)
         _report_warnings(self, entry.warnings)
         st = entry.graph.stats
         self.report({'INFO'}, f"Motion graph: {st['nodes']} nodes, {st['transitions']} transitions, "
                               f"{st['key_poses_reachable']}/{st['key_poses']} key poses reachable")
-        _refresh_gui(context.scene)
+        state.refresh_images(context.scene)
         return {'FINISHED'}
 
 
@@ -232,7 +170,7 @@ class KEYPOSE_OT_generate(bpy.types.Operator):
             keys = [self.from_key] + [v.strip() for v in self.via.split(",") if v.strip()] + [self.to_key]
             frames = self.frames or None
         else:
-            keys, frames = sequence_keys(settings)
+            keys, frames = pipeline.sequence_keys(settings)
             if self.frames:
                 frames = self.frames
             if len(keys) < 2:
@@ -240,7 +178,7 @@ class KEYPOSE_OT_generate(bpy.types.Operator):
                 return {'CANCELLED'}
         try:
             with _Progress(context) as progress:
-                action, report, entry = generate_for_scene(
+                action, report, entry = pipeline.generate_for_scene(
                     context.scene, keys, frames=frames, avoid_unspecified=(False if self.shortest else None),
                     mode=None if self.output == 'SETTINGS' else self.output, progress=progress)
         except Exception as exc:
@@ -250,7 +188,7 @@ class KEYPOSE_OT_generate(bpy.types.Operator):
         if report.get("unspecified_types"):
             extra = f"; passes unrequested {', '.join(report['unspecified_types'])}"
         self.report({'INFO'}, f"{action.name}: {report['frames']} frames, {report['transitions']} transitions{extra}")
-        _refresh_gui(context.scene)
+        state.refresh_images(context.scene)
         return {'FINISHED'}
 
 
@@ -288,7 +226,7 @@ class KEYPOSE_OT_mark_key_pose(bpy.types.Operator):
         for m in scene.timeline_markers:
             m.select = m == marker
         self.report({'INFO'}, f"Marked {name!r} at frame {frame}")
-        _refresh_gui(scene)
+        state.refresh_images(scene)
         return {'FINISHED'}
 
 
@@ -349,7 +287,7 @@ class KEYPOSE_OT_import_bvh(bpy.types.Operator):
         _report_warnings(self, result.warnings)
         self.report({'INFO'}, f"{result.armature.name}: {len(result.actions)} clips, "
                               f"{len(result.markers)} key-pose markers (scale {result.scale:g})")
-        _refresh_gui(context.scene)
+        state.refresh_images(context.scene)
         return {'FINISHED'}
 
 

@@ -20,8 +20,12 @@ from __future__ import annotations
 import bpy
 import numpy as np
 from bpy.props import EnumProperty, FloatProperty
+from bpy_extras.view3d_utils import location_3d_to_region_2d
 
-from . import compat, gui, selection
+from . import compat, posing, sequence, state
+from .core.alignment import apply_floor_transform, posture_distance
+from .core.latent import MapView
+from .core.postures import character_frames
 
 HINT = ("KeyPose: move over the map to preview  \u2022  Click: {mode}  \u2022  Shift+Click: append  "
         "\u2022  Ctrl+Click: end  \u2022  Wheel / +/-: zoom, Home: whole map  \u2022  Esc / Right-click: done")
@@ -86,7 +90,6 @@ def ghost_positions(view, items, reference=None, mode='NEARBY', key_pose=None, s
     armature's current posture for 'TARGET').  With ``spacing`` > 0 they
     then stand in a row beside it (right, left, 2x right, ...), so each one
     reads on its own instead of hiding inside the character's mesh."""
-    from .core.alignment import apply_floor_transform, posture_distance
     db = view.db
     poses = np.stack([db.positions(it.clip)[it.frame] for it in items]) if len(items) else \
         np.zeros((0, db.skeleton.n_joints, 3))
@@ -99,21 +102,9 @@ def ghost_positions(view, items, reference=None, mode='NEARBY', key_pose=None, s
                                         db.joint_weights, up=db.up)
     out = apply_floor_transform(poses, theta[:, None], x0[:, None], z0[:, None], up=db.up)
     if spacing > 0.0:
-        from .core.postures import character_frames
         _, _, left, _ = character_frames(db, np.asarray(reference)[None])
         slots = np.array([(g // 2 + 1) * (-1.0 if g % 2 == 0 else 1.0) for g in range(len(out))])
         out = out + (slots * spacing)[:, None, None] * left[0][None, None, :]
-    return out
-
-
-def armature_positions(obj, names):
-    """World positions (J, 3) of the pose bones' heads for the core's joints."""
-    mw = obj.matrix_world
-    out = np.zeros((len(names), 3))
-    for j, n in enumerate(names):
-        pb = obj.pose.bones.get(n)
-        if pb is not None:
-            out[j] = tuple(mw @ pb.head)
     return out
 
 
@@ -122,7 +113,7 @@ def _ghost_setup(scene):
     det = getattr(scene, "keypose_detail", None)
     if det is None or not len(det.items):
         return None
-    view = gui.current_build(scene)
+    view = state.current_build(scene)
     if view is None:
         return None
     items = list(det.items)
@@ -138,7 +129,7 @@ def _ghost_setup(scene):
         if det.mode == 'NEARBY':
             kp = view.key_pose_index(det.source)
         elif scene.keypose.armature is not None:
-            ref = armature_positions(scene.keypose.armature, view.db.skeleton.names)
+            ref = posing.armature_positions(scene.keypose.armature, view.db.skeleton.names)
         pos = ghost_positions(view, items, reference=ref, mode=det.mode, key_pose=kp,
                               spacing=GHOST_SPACING)
         _GHOST_CACHE.update(key=key, pos=pos)
@@ -151,15 +142,24 @@ _GHOST_CACHE = {}
 # ---------------------------------------------------------------------------
 # GPU drawing (GUI only)
 # ---------------------------------------------------------------------------
-def _shader(kind):
+def _gpu_modules():
+    """(gpu, blf, batch_for_shader), imported at the first draw: the GPU
+    modules are unusable in background mode, where nothing here draws."""
+    import blf
     import gpu
+    from gpu_extras.batch import batch_for_shader
+    return gpu, blf, batch_for_shader
+
+
+def _shader(kind):
+    gpu, _, _ = _gpu_modules()
     return gpu.shader.from_builtin(compat.shader_name(kind, dim=2 if kind == "IMAGE" else 3))
 
 
 def _map_texture():
     """GPUTexture of the last map picture (rebuilt when the picture changed)."""
-    import gpu
-    version, rgba = gui.last_pixels(gui.MAP_IMAGE)
+    gpu, _, _ = _gpu_modules()
+    version, rgba = state.last_pixels(state.MAP_IMAGE)
     if rgba is None:
         return None
     if _OVERLAY["texture"] is None or _OVERLAY["texture_version"] != version:
@@ -175,9 +175,7 @@ def _map_texture():
 
 
 def _draw_overlay():
-    import blf
-    import gpu
-    from gpu_extras.batch import batch_for_shader
+    gpu, blf, batch_for_shader = _gpu_modules()
     op = _OVERLAY["op"]
     rect = _OVERLAY["rect"]
     if op is None or rect is None:
@@ -239,8 +237,7 @@ def srgb_to_linear(c):
 
 
 def _draw_ghosts():
-    import gpu
-    from gpu_extras.batch import batch_for_shader
+    gpu, _, batch_for_shader = _gpu_modules()
     context = bpy.context
     scene = context.scene
     if scene is None or not scene.keypose.show_ghosts:
@@ -300,8 +297,7 @@ _draw_ghosts_safe = _safe(_draw_ghosts)
 def zoom_map(scene, factor, x=0.5, y=0.5):
     """Zoom the scene's map view by ``factor`` about image point (x, y);
     ``factor <= 0``: the whole map."""
-    from .core.latent import MapView
-    set_view(scene, MapView() if factor <= 0.0 else gui.map_view(scene).zoomed(factor, x, y))
+    set_view(scene, MapView() if factor <= 0.0 else state.map_view(scene).zoomed(factor, x, y))
 
 
 def set_view(scene, view):
@@ -337,11 +333,11 @@ class KEYPOSE_OT_map_zoom(bpy.types.Operator):
 
 
 def _latent_map(scene):
-    view = gui.current_build(scene)
+    view = state.current_build(scene)
     if view is None:
         return None, None
     try:
-        lmap = view.latent_map(gui.map_types(scene))
+        lmap = view.latent_map(state.map_types(scene))
     except ValueError:
         lmap = view.latent_map(None)
     return view, lmap
@@ -357,7 +353,7 @@ def pick_at(scene, u, v, mode, *, max_distance=None):
     if k < 0:
         return None
     name = view.key_pose_name(k)
-    selection.apply_pick(scene, name, mode)
+    sequence.apply_pick(scene, name, mode)
     return name
 
 
@@ -403,15 +399,15 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
         if self.u < 0.0 or self.v < 0.0:
             self.report({'ERROR'}, "Give map coordinates u and v (0..1), or run the picker from the panel")
             return {'CANCELLED'}
-        if gui.current_build(context.scene) is None:
+        if state.current_build(context.scene) is None:
             self.report({'ERROR'}, "Build the motion graph first (KeyPose > Source > Build)")
             return {'CANCELLED'}
         name = pick_at(context.scene, self.u, self.v, self._mode(context))
         if name is None:
             self.report({'ERROR'}, "No key pose on the map")
             return {'CANCELLED'}
-        gui.refresh_images(context.scene)
-        gui.tag_redraw(context)
+        state.refresh_images(context.scene)
+        state.tag_redraw(context)
         self.report({'INFO'}, f"{self._mode(context).title()}: {name}")
         return {'FINISHED'}
 
@@ -423,17 +419,17 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
             self.report({'ERROR'}, "The map picker needs a 3D viewport (scripts: pass u and v)")
             return {'CANCELLED'}
         scene = context.scene
-        if gui.current_build(scene) is None:
+        if state.current_build(scene) is None:
             self.report({'ERROR'}, "Build the motion graph first (KeyPose > Source > Build)")
             return {'CANCELLED'}
         if _OVERLAY["op"] is not None:
             self.report({'WARNING'}, "The map picker is already running")
             return {'CANCELLED'}
-        if gui.last_pixels(gui.MAP_IMAGE)[1] is None:
-            gui.refresh_images(scene)
+        if state.last_pixels(state.MAP_IMAGE)[1] is None:
+            state.refresh_images(scene)
         self._frame = scene.frame_current
         arm = scene.keypose.armature
-        self._pose = selection.save_pose(arm) if arm is not None and arm.type == 'ARMATURE' else None
+        self._pose = posing.save_pose(arm) if arm is not None and arm.type == 'ARMATURE' else None
         self._hover = scene.keypose.hover_marker
         self._area = context.area
         self._region = next((r for r in context.area.regions if r.type == 'WINDOW'), context.region)
@@ -467,13 +463,13 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
             restore_needed = arm.animation_data is None or (arm.animation_data.action is None
                                                             and not len(arm.animation_data.nla_tracks))
             if restore_needed:
-                selection.restore_pose(arm, self._pose)
+                posing.restore_pose(arm, self._pose)
         try:
             self._area.header_text_set(None)
             self._area.tag_redraw()
         except ReferenceError:
             pass
-        gui.refresh_images(scene)
+        state.refresh_images(scene)
         return {'CANCELLED'} if cancelled else {'FINISHED'}
 
     def _mouse_image(self, event):
@@ -486,11 +482,11 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
     def _mouse_uv(self, event):
         """Map point under the mouse (through the zoomed view), None outside."""
         xy = self._mouse_image(event)
-        return None if xy is None else gui.map_view(bpy.context.scene).to_map(*xy)
+        return None if xy is None else state.map_view(bpy.context.scene).to_map(*xy)
 
     def _hover_image(self, scene, k):
         """Image point of key pose k in the current view, None when out of view."""
-        x, y = gui.map_view(scene).to_image(*self._lmap.position(k))
+        x, y = state.map_view(scene).to_image(*self._lmap.position(k))
         x, y = float(x), float(y)
         return (x, y) if 0.0 <= x <= 1.0 and 0.0 <= y <= 1.0 else None
 
@@ -524,7 +520,7 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
                 name = self._view.key_pose_name(k)
                 scene.keypose.hover_marker = name
                 kp = self._view.db.key_poses[k]
-                selection.show_posture(scene, self._view, kp.clip, kp.frame)
+                posing.show_posture(scene, self._view, kp.clip, kp.frame)
                 _OVERLAY.update(hover_uv=self._hover_image(scene, k), hover_label=name)
                 self._area.tag_redraw()
             return {'RUNNING_MODAL'}
@@ -540,8 +536,8 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
                 # what Adjust Last Operation / repeat would replay
                 self.u, self.v = uv
                 self.mode = mode
-                gui.refresh_images(scene)
-                gui.tag_redraw(context)
+                state.refresh_images(scene)
+                state.tag_redraw(context)
                 self.report({'INFO'}, f"{mode.title()}: {name}")
             return {'RUNNING_MODAL'}
         over_map = self._mouse_image(event) is not None
@@ -580,7 +576,6 @@ class KEYPOSE_OT_pick_detail(bpy.types.Operator):
         return {'RUNNING_MODAL'}
 
     def _nearest(self, context, event):
-        from bpy_extras.view3d_utils import location_3d_to_region_2d
         setup = _ghost_setup(context.scene)
         region = next((r for r in self._area.regions if r.type == 'WINDOW'), None)
         rv3d = self._area.spaces.active.region_3d

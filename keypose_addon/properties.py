@@ -9,15 +9,16 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
+from . import state
+
 
 def _is_armature(_self, obj):
     return obj.type == 'ARMATURE'
 
 
 def _redraw_map(_self, context):
-    from . import gui
-    gui.refresh_images(context.scene, graph=False)
-    gui.tag_redraw(context)
+    state.refresh_images(context.scene, graph=False)
+    state.tag_redraw(context)
 
 
 class KEYPOSE_PG_action_item(bpy.types.PropertyGroup):

@@ -2,26 +2,18 @@
 
 Kept apart from ``__init__`` so that importing the package (for example the
 bpy-free core in plain pytest) never imports bpy."""
+from . import gui, operators, picker, properties, selection
 
-
-def _modules():
-    # Order matters: properties first (operators and panels read them).
-    from . import properties
-    mods = [properties]
-    # operators (issue 6): before the UI, whose panels call them
-    from . import operators
-    mods += [operators]
-    # UI (issue 7): after the operators, which the panels call
-    from . import selection, gui, picker
-    mods += [selection, gui, picker]
-    return mods
+# Order matters: properties first (operators and panels read them), then the
+# operators the panels call, then the UI.
+MODULES = (properties, operators, selection, gui, picker)
 
 
 def register():
-    for mod in _modules():
+    for mod in MODULES:
         mod.register()
 
 
 def unregister():
-    for mod in reversed(_modules()):
+    for mod in reversed(MODULES):
         mod.unregister()

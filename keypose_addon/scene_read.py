@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import re
 from dataclasses import dataclass, field
 
@@ -27,8 +28,8 @@ import bpy
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import compat
-from .core.database import Clip, KeyPose, MotionDatabase, Skeleton, key_pose_type
+from . import compat, nla
+from .core.database import Clip, KeyPose, MotionDatabase, Skeleton, estimate_database_bytes, key_pose_type
 
 REPORT_PROP = "keypose_report"          # custom property on generated actions
 REPLACED_PROP = "keypose_replaced_action"  # source action a generated one replaced as active
@@ -246,7 +247,6 @@ def read_action(action, obj, names):
 def memory_limit_bytes() -> int:
     """Most memory a build may need: ``KEYPOSE_MEMORY_LIMIT_MB`` if set, else
     half the physical RAM (8 GiB where that is unknown)."""
-    import os
     text = os.environ.get("KEYPOSE_MEMORY_LIMIT_MB", "").strip()
     if text:
         try:
@@ -262,7 +262,6 @@ def memory_limit_bytes() -> int:
 def check_memory(actions, n_joints, window=10):
     """Refuse input whose database would exceed ``memory_limit_bytes`` before
     reading (allocating) it; the message gives the estimate."""
-    from .core.database import estimate_database_bytes
     frames = sum(action_rows(a)[1] for a in actions)
     need = estimate_database_bytes(frames, n_joints, window)
     limit = memory_limit_bytes()
@@ -276,24 +275,6 @@ def check_memory(actions, n_joints, window=10):
 # ---------------------------------------------------------------------------
 # markers
 # ---------------------------------------------------------------------------
-def strip_action_frame(strip, frame):
-    """Action frame an NLA action strip plays at scene ``frame`` (Blender's
-    mapping: strip start, scale, repeat, reverse), or None outside the strip."""
-    if frame < strip.frame_start - 1e-6 or frame > strip.frame_end + 1e-6:
-        return None
-    a0, a1 = strip.action_frame_start, strip.action_frame_end
-    length = a1 - a0
-    scale = abs(strip.scale) or 1.0
-    local = (frame - strip.frame_start) / scale
-    if length <= 0:
-        r = 0.0
-    elif frame >= strip.frame_end - 1e-6:
-        r = length
-    else:
-        r = math.fmod(local, length)
-    return a1 - r if strip.use_reverse else a0 + r
-
-
 def _playing_at(obj, frame, usable):
     """(action, action_frame) playing on obj at scene ``frame`` among ``usable``
     actions, else (None, None) and the name of an unusable action found there."""
@@ -301,10 +282,8 @@ def _playing_at(obj, frame, usable):
     if ad is None:
         return None, None, None
     other = None
-    # In NLA tweak mode ``ad.action`` is the tweaked strip's action, played
-    # through that strip's timing: the strip loop below maps it (the
-    # action that was active before is not evaluated meanwhile).
-    active = None if getattr(ad, "use_tweak_mode", False) else ad.action
+    # in NLA tweak mode the tweaked action plays through its strip: the strip loop maps it
+    active = nla.active_action(ad)
     if active is not None and is_generated(active):
         # a result replaced a source as active action: the source's markers
         # still mean the source's frames
@@ -316,18 +295,13 @@ def _playing_at(obj, frame, usable):
             if active in usable:
                 return active, float(frame), None
             other = active.name
-    for track in reversed(list(ad.nla_tracks)):
-        if track.mute:
+    for strip in nla.playing_strips(ad, top_first=True):
+        af = nla.strip_action_frame(strip, frame)
+        if af is None:
             continue
-        for strip in track.strips:
-            if strip.mute or strip.action is None or getattr(strip, "type", 'CLIP') != 'CLIP':
-                continue
-            af = strip_action_frame(strip, frame)
-            if af is None:
-                continue
-            if strip.action in usable:
-                return strip.action, af, None
-            other = other or strip.action.name
+        if strip.action in usable:
+            return strip.action, af, None
+        other = other or strip.action.name
     return None, None, other
 
 
@@ -344,10 +318,8 @@ class SceneData:
         return [kp.label for kp in self.db.key_poses]
 
     def key_pose_index(self, label: str) -> int:
-        for i, kp in enumerate(self.db.key_poses):
-            if kp.label == label:
-                return i
-        raise KeyError(label)
+        """Index of the key pose with this marker label (KeyError if none)."""
+        return self.db.key_pose_index(str(label), types=False)
 
     def scene_frame_hint(self, k):
         kp = self.db.key_poses[k]

@@ -6,96 +6,27 @@ operators, so it is scriptable, undoable and found by F3 search.  Key poses
 are referred to by timeline-marker name (``scene.keypose.sequence[i].marker``);
 item 0 of the sequence is the start, the last item the end.
 
-After each change the map image is redrawn (``gui.refresh_images``) so the
-panel and the picker overlay show the new selection; drawing code never
-writes data.
+After each change the map image is redrawn (``state.refresh_images``) so
+the panel and the picker overlay show the new selection; drawing code never
+writes data.  The sequence itself is kept by ``sequence.py``.
 """
 import bpy
-from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
-                       FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
+from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
+                       PointerProperty, StringProperty)
 
-
-# -- helpers shared with gui.py / picker.py ---------------------------------
-
-def settings(context_or_scene):
-    scene = getattr(context_or_scene, "scene", context_or_scene)
-    return scene.keypose
-
-
-def active_marker_name(scene):
-    """Name of the key pose highlighted in the key-pose list ('' if none)."""
-    markers = scene.timeline_markers
-    i = scene.keypose.key_pose_index
-    if 0 <= i < len(markers):
-        return markers[i].name
-    return ""
-
-
-def sequence_names(scene):
-    return [item.marker for item in scene.keypose.sequence]
-
-
-def start_name(scene):
-    seq = scene.keypose.sequence
-    return seq[0].marker if len(seq) else ""
-
-
-def end_name(scene):
-    seq = scene.keypose.sequence
-    return seq[len(seq) - 1].marker if len(seq) >= 2 else ""
-
-
-def set_start(scene, name):
-    seq = scene.keypose.sequence
-    if len(seq) == 0:
-        seq.add().marker = name
-    else:
-        seq[0].marker = name
-    scene.keypose.sequence_index = 0
-
-
-def set_end(scene, name):
-    seq = scene.keypose.sequence
-    if len(seq) < 2:
-        if len(seq) == 0:
-            # an end without a start: the start stays to be chosen, keep an
-            # empty slot so "end" really is the last item
-            seq.add().marker = ""
-        seq.add().marker = name
-    else:
-        seq[len(seq) - 1].marker = name
-    scene.keypose.sequence_index = len(seq) - 1
-
-
-def append(scene, name):
-    seq = scene.keypose.sequence
-    seq.add().marker = name
-    scene.keypose.sequence_index = len(seq) - 1
-
-
-def apply_pick(scene, name, mode):
-    """One pick (panel button, picker click or script) in mode START/END/APPEND."""
-    if mode == 'START':
-        set_start(scene, name)
-    elif mode == 'END':
-        set_end(scene, name)
-    elif mode == 'APPEND':
-        append(scene, name)
-    else:
-        raise ValueError(f"unknown pick mode {mode!r}")
+from . import posing, sequence, state
 
 
 def _refresh(context):
-    from . import gui
-    gui.refresh_images(context.scene)
-    gui.tag_redraw(context)
+    state.refresh_images(context.scene)
+    state.tag_redraw(context)
 
 
 def _marker_or_active(self, context):
     """The operator's ``marker`` argument, or the key pose active in the list.
     Returns ``None`` (after reporting) when there is none or it does not exist."""
     scene = context.scene
-    name = self.marker or active_marker_name(scene)
+    name = self.marker or sequence.active_marker_name(scene)
     if not name:
         self.report({'ERROR'}, "No key pose chosen: select one in the key-pose list or pass marker=")
         return None
@@ -108,15 +39,13 @@ def _marker_or_active(self, context):
 def _is_built_key_pose(scene, name):
     # key poses can also come from pose markers of the source actions
     # (listed as "Action:name"): accept every label of the built graph
-    from . import gui
-    view = gui.current_build(scene)
+    view = state.current_build(scene)
     return view is not None and view.key_pose_index(name) is not None
 
 
 def key_pose_scene_frame(scene, name):
     """Scene frame showing key pose ``name`` (None if unknown)."""
-    from . import gui
-    view = gui.current_build(scene)
+    view = state.current_build(scene)
     if view is not None:
         k = view.key_pose_index(name)
         if k is not None:
@@ -154,21 +83,21 @@ class KEYPOSE_OT_sequence_set_start(_MarkerToSequence, bpy.types.Operator):
     """Use the key pose as the start of the generated motion"""
     bl_idname = "keypose.sequence_set_start"
     bl_label = "Set Start Pose"
-    apply = staticmethod(set_start)
+    apply = staticmethod(sequence.set_start)
 
 
 class KEYPOSE_OT_sequence_set_end(_MarkerToSequence, bpy.types.Operator):
     """Use the key pose as the end of the generated motion"""
     bl_idname = "keypose.sequence_set_end"
     bl_label = "Set End Pose"
-    apply = staticmethod(set_end)
+    apply = staticmethod(sequence.set_end)
 
 
 class KEYPOSE_OT_sequence_append(_MarkerToSequence, bpy.types.Operator):
     """Append the key pose to the sequence (it becomes the new end; the old end is passed through)"""
     bl_idname = "keypose.sequence_append"
     bl_label = "Append Pose"
-    apply = staticmethod(append)
+    apply = staticmethod(sequence.append)
 
 
 def _has_sequence(context):
@@ -306,12 +235,11 @@ class KEYPOSE_OT_select_key_pose(bpy.types.Operator):
             self.report({'ERROR'}, f"No timeline marker named {self.marker!r}")
             return {'CANCELLED'}
         scene.keypose.key_pose_index = i
-        from . import gui
-        view = gui.current_build(scene)
+        view = state.current_build(scene)
         k = view.key_pose_index(self.marker) if view is not None else None
         if k is not None:
             kp = view.db.key_poses[k]
-            show_posture(scene, view, kp.clip, kp.frame)
+            posing.show_posture(scene, view, kp.clip, kp.frame)
         else:
             scene.frame_set(scene.timeline_markers[i].frame)
         _refresh(context)
@@ -345,8 +273,7 @@ def _detail_index_changed(self, context):
     # not draw, are where data may change)
     if 0 <= self.index < len(self.items):
         _preview_detail(context, self.items[self.index])
-    from . import gui
-    gui.tag_redraw(context)
+    state.tag_redraw(context)
 
 
 class KEYPOSE_PG_detail(bpy.types.PropertyGroup):
@@ -368,58 +295,13 @@ PALETTE = (
 
 
 def _preview_detail(context, item):
-    from . import gui
     scene = context.scene
-    view = gui.current_build(scene)
+    view = state.current_build(scene)
     if view is None or item.clip >= len(view.db.clips):
         if item.scene_frame != scene.frame_current:
             scene.frame_set(item.scene_frame)
         return
-    show_posture(scene, view, item.clip, item.frame)
-
-
-# -- previewing a posture on the armature -----------------------------------
-
-def save_pose(obj):
-    """The armature's current pose-bone channels (to undo a preview)."""
-    return {pb.name: (tuple(pb.location), tuple(pb.rotation_quaternion), tuple(pb.rotation_euler),
-                      tuple(pb.rotation_axis_angle), tuple(pb.scale)) for pb in obj.pose.bones}
-
-
-def restore_pose(obj, saved):
-    for pb in obj.pose.bones:
-        vals = saved.get(pb.name)
-        if vals is not None:
-            pb.location, pb.rotation_quaternion, pb.rotation_euler, pb.rotation_axis_angle, pb.scale = vals
-
-
-def apply_posture(obj, view, clip, row):
-    """Pose the armature in row ``row`` of clip ``clip`` of the built
-    database (every bone in its own rotation mode).  This is the preview:
-    it holds until the next frame change re-evaluates the animation, so it
-    shows the source posture even when a generated action is active."""
-    from .scene_write import bone_channels
-    c = view.db.clips[clip]
-    rot = c.rotations[row]
-    loc = c.translations[row]
-    for j, name in enumerate(view.db.skeleton.names):
-        pb = obj.pose.bones.get(name)
-        if pb is None:
-            continue
-        suffix, values = bone_channels(pb.rotation_mode, rot[None, j])
-        setattr(pb, suffix, tuple(values[0]))
-        pb.location = tuple(loc[j])
-
-
-def show_posture(scene, view, clip, row):
-    """Jump to the posture's scene frame (timeline feedback) and pose the
-    armature in it exactly."""
-    frame = int(round(view.scene_frame(clip, row)))
-    if frame != scene.frame_current:
-        scene.frame_set(frame)
-    obj = scene.keypose.armature
-    if obj is not None and obj.type == 'ARMATURE' and obj.name == view.entry.armature:
-        apply_posture(obj, view, clip, row)
+    posing.show_posture(scene, view, item.clip, item.frame)
 
 
 class KEYPOSE_OT_detail_find(bpy.types.Operator):
@@ -441,10 +323,9 @@ class KEYPOSE_OT_detail_find(bpy.types.Operator):
         return self.execute(context)
 
     def execute(self, context):
-        from . import gui
         scene = context.scene
         s = scene.keypose
-        build = gui.current_build(scene)
+        build = state.current_build(scene)
         if build is None:
             self.report({'ERROR'}, "Build the motion graph first (KeyPose > Source > Build)")
             return {'CANCELLED'}
@@ -468,8 +349,7 @@ class KEYPOSE_OT_detail_find(bpy.types.Operator):
                 if s.armature is None:
                     self.report({'ERROR'}, "Choose the source armature first")
                     return {'CANCELLED'}
-                from .picker import armature_positions
-                here = armature_positions(s.armature, build.db.skeleton.names)
+                here = posing.armature_positions(s.armature, build.db.skeleton.names)
                 found = build.for_target(s.target_bone, tuple(target), s.detail_count, here)
                 source = f"{s.target_bone} \u2192 " + (s.target_object.name if s.target_object else "3D cursor")
         except (KeyError, ValueError) as exc:

@@ -551,12 +551,12 @@ def section_blender(report, reps, do_query, do_read):
         return
     out = report.setdefault("query", {}).setdefault("blender", {})
     try:
-        from keypose_addon import operators
+        from keypose_addon import pipeline
     except ImportError as exc:
-        out["skipped"] = f"keypose_addon.operators not importable ({exc})"
+        out["skipped"] = f"keypose_addon.pipeline not importable ({exc})"
         return
     t = time.perf_counter()
-    entry = operators.build_for_scene(scene, obj)
+    entry = pipeline.build_for_scene(scene, obj)
     out["cold_build_s"] = time.perf_counter() - t      # read + graph + map, through the cache
     out["cold_build_timings_s"] = dict(entry.timings)
     out["graph_settings"] = dict(entry.settings)
@@ -566,7 +566,7 @@ def section_blender(report, reps, do_query, do_read):
     pairs = list(itertools.permutations(sorted(first), 2))
     use_op = hasattr(bpy.ops.keypose, "generate")
     out["path"] = ("bpy.ops.keypose.generate(from_key, to_key) with the graph cached" if use_op else
-                   "operators.generate_for_scene (operator missing)")
+                   "pipeline.generate_for_scene (operator missing)")
     times, failed, parts = [], [], []
 
     def generate(ta, tb):
@@ -575,7 +575,7 @@ def section_blender(report, reps, do_query, do_read):
             if r != {'FINISHED'}:
                 raise RuntimeError(f"operator returned {r}")
             return json.loads(scene.keypose.last_report or "{}").get("timings_s", {})
-        _action, rep, _entry = operators.generate_for_scene(scene, [ta, tb])
+        _action, rep, _entry = pipeline.generate_for_scene(scene, [ta, tb])
         return rep.get("timings_s", {})
 
     for ta, tb in pairs:      # warm-up: the first pair the add-on answers

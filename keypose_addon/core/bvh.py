@@ -10,12 +10,13 @@ joints.
 """
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .database import Clip, Skeleton
+from .database import Clip, KeyPose, MotionDatabase, Skeleton
 
 # Y-up file -> Blender Z-up, the default axis conversion of Blender's importer.
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -214,10 +215,6 @@ def load_motion_set(folder, keyposes_json=None, *, scale: float = 0.01, y_up: bo
     """A folder of BVH files (sorted by name) plus an optional key-pose JSON
     ``{file name: [{"frame": 0-based BVH frame, "type": name}, ...]}`` as a
     MotionDatabase.  The default scale turns centimetres into metres."""
-    import json
-
-    from .database import KeyPose, MotionDatabase
-
     folder = os.fspath(folder)
     if not os.path.isdir(folder):
         raise BVHError(f"{folder}: not a folder")

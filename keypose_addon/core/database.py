@@ -302,7 +302,7 @@ class MotionDatabase:
         label answers to its type.  Raises ``IndexError`` for an index out of
         range and ``KeyError`` for an unknown name; callers turn both into
         their own user-facing message."""
-        if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+        if isinstance(key, (int, np.integer)):
             if not 0 <= int(key) < len(self.key_poses):
                 raise IndexError(int(key))
             return int(key)

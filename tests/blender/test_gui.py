@@ -45,6 +45,9 @@ def mods(addon_module):
         gui=importlib.import_module(name + ".gui"),
         selection=importlib.import_module(name + ".selection"),
         picker=importlib.import_module(name + ".picker"),
+        state=importlib.import_module(name + ".state"),
+        posing=importlib.import_module(name + ".posing"),
+        sequence=importlib.import_module(name + ".sequence"),
     )
 
 
@@ -80,7 +83,7 @@ def fighter(clean_scene, mods):
         s.armature = bpy.data.objects["Fighter"]
     result = bpy.ops.keypose.build_graph()
     assert result == {'FINISHED'}
-    assert mods.gui.current_build(scene) is not None
+    assert mods.state.current_build(scene) is not None
     return scene
 
 
@@ -599,24 +602,24 @@ def test_selection_is_undoable_state_on_the_scene(marked_scene):
 # with a built motion graph (sample_blends/fighter.blend)
 # ---------------------------------------------------------------------------
 def _uv_of(scene, mods, name):
-    view = mods.gui.current_build(scene)
-    lmap = view.latent_map(mods.gui.map_types(scene))
+    view = mods.state.current_build(scene)
+    lmap = view.latent_map(mods.state.map_types(scene))
     return lmap.position(view.key_pose_index(name))
 
 
 def test_map_image_drawn_after_build_and_updated_by_selection(fighter, mods):
-    gui = mods.gui
+    state = mods.state
     scene = fighter
-    img = bpy.data.images.get(gui.MAP_IMAGE)
+    img = bpy.data.images.get(state.MAP_IMAGE)
     if img is None:      # the build operator may leave drawing to the panel's first refresh
-        gui.refresh_images(scene)
-        img = bpy.data.images[gui.MAP_IMAGE]
+        state.refresh_images(scene)
+        img = bpy.data.images[state.MAP_IMAGE]
     size = scene.keypose.map_size
     assert tuple(img.size) == (size, size)
     before = np.empty(size * size * 4, dtype=np.float32)
     img.pixels.foreach_get(before)
     assert before.reshape(-1, 4)[:, :3].std() > 0.02           # a picture, not a blank
-    view = gui.current_build(scene)
+    view = state.current_build(scene)
     name = view.key_pose_name(view.reachable()[0])
     bpy.ops.keypose.sequence_set_start(marker=name)
     after = np.empty_like(before)
@@ -631,40 +634,37 @@ def test_map_image_drawn_after_build_and_updated_by_selection(fighter, mods):
     near = np.hypot(rows - cy, cols - cx) < size * 0.12
     assert near.mean() > 0.5
     # the exact picture the rasteriser draws
-    from importlib import import_module
-    raster = import_module(gui.__name__.rsplit(".", 1)[0] + ".core.raster")
-    version, rgba = gui.last_pixels(gui.MAP_IMAGE)
+    version, rgba = state.last_pixels(state.MAP_IMAGE)
     np.testing.assert_allclose(after.reshape(size, size, 4), rgba[::-1] / 255.0, atol=1.0 / 255)
-    assert raster is not None
 
 
 def test_undo_redraws_the_map_for_the_restored_selection(fighter, mods):
     """Ctrl+Z after picking a start: the map must not keep showing the
     undone start (pictures are not undo data; a handler redraws them)."""
     scene = fighter
-    gui = mods.gui
-    gui.refresh_images(scene)
-    _, before = gui.last_pixels(gui.MAP_IMAGE)
+    state = mods.state
+    state.refresh_images(scene)
+    _, before = state.last_pixels(state.MAP_IMAGE)
     before = before.copy()
-    view = gui.current_build(scene)
+    view = state.current_build(scene)
     name = view.key_pose_name(view.reachable()[0])
     bpy.ops.ed.undo_push(message="before the pick")
     assert bpy.ops.keypose.sequence_set_start('EXEC_DEFAULT', True, marker=name) == {'FINISHED'}
-    _, picked = gui.last_pixels(gui.MAP_IMAGE)
+    _, picked = state.last_pixels(state.MAP_IMAGE)
     assert not np.array_equal(picked, before)
     bpy.ops.ed.undo()
     scene = bpy.context.scene
     assert seq(scene) in ([], [""])
-    _, after = gui.last_pixels(gui.MAP_IMAGE)
+    _, after = state.last_pixels(state.MAP_IMAGE)
     assert np.array_equal(after, before)
     bpy.ops.ed.redo()
     assert seq(bpy.context.scene)[0] == name
-    assert np.array_equal(gui.last_pixels(gui.MAP_IMAGE)[1], picked)
+    assert np.array_equal(state.last_pixels(state.MAP_IMAGE)[1], picked)
 
 
 def test_pick_pose_execute_sets_start_end_append_at_map_points(fighter, mods):
     scene = fighter
-    view = mods.gui.current_build(scene)
+    view = mods.state.current_build(scene)
     names = [view.key_pose_name(k) for k in view.reachable()]
     a, b, c = names[0], names[len(names) // 2], names[-1]
     ua, va = _uv_of(scene, mods, a)
@@ -686,19 +686,19 @@ def test_map_zoom_operator_and_picks_in_map_coordinates(fighter, mods):
     out or switching the map shows the whole map again."""
     scene = fighter
     s = scene.keypose
-    gui = mods.gui
-    view = gui.current_build(scene)
+    state = mods.state
+    view = state.current_build(scene)
     k = view.reachable()[0]
     name = view.key_pose_name(k)
     u, v = _uv_of(scene, mods, name)
-    _, whole = gui.last_pixels(gui.MAP_IMAGE)
+    _, whole = state.last_pixels(state.MAP_IMAGE)
     whole = whole.copy()
     # zoom about the pose's own image point: it stays under it
     assert bpy.ops.keypose.map_zoom(factor=4.0, x=u, y=v) == {'FINISHED'}
     assert s.map_zoom == pytest.approx(4.0)
-    mv = gui.map_view(scene)
+    mv = state.map_view(scene)
     assert mv.to_map(u, v) == pytest.approx((u, v), abs=1e-5)
-    _, zoomed = gui.last_pixels(gui.MAP_IMAGE)
+    _, zoomed = state.last_pixels(state.MAP_IMAGE)
     assert np.abs(zoomed.astype(int) - whole.astype(int)).max() > 0
     assert bpy.ops.keypose.pick_pose(u=u, v=v, mode='START') == {'FINISHED'}
     assert seq(scene)[0] == name
@@ -714,7 +714,7 @@ def test_map_zoom_operator_and_picks_in_map_coordinates(fighter, mods):
 
 def test_pick_respects_the_type_filter(fighter, mods):
     scene = fighter
-    view = mods.gui.current_build(scene)
+    view = mods.state.current_build(scene)
     kind = view.db.types[0]
     bpy.ops.keypose.set_map_type(type=kind)
     for u, v in ((0.1, 0.1), (0.5, 0.5), (0.9, 0.8)):
@@ -725,7 +725,7 @@ def test_pick_respects_the_type_filter(fighter, mods):
 
 def test_detail_nearby_lists_ghosts_and_selecting_previews(fighter, mods):
     scene = fighter
-    view = mods.gui.current_build(scene)
+    view = mods.state.current_build(scene)
     name = view.key_pose_name(view.reachable()[0])
     scene.keypose.detail_count = 5
     assert bpy.ops.keypose.detail_find(mode='NEARBY', marker=name) == {'FINISHED'}
@@ -760,13 +760,13 @@ def test_detail_nearby_lists_ghosts_and_selecting_previews(fighter, mods):
 def test_detail_target_with_empty(fighter, mods):
     scene = fighter
     s = scene.keypose
-    view = mods.gui.current_build(scene)
+    view = mods.state.current_build(scene)
     hand = next(n for n in view.db.skeleton.names if "hand" in n.lower())
     s.target_bone = hand
     empty = bpy.data.objects.new("Target", None)
     scene.collection.objects.link(empty)
     arm = s.armature
-    here = mods.picker.armature_positions(arm, view.db.skeleton.names)
+    here = mods.posing.armature_positions(arm, view.db.skeleton.names)
     j = view.db.skeleton.names.index(hand)
     empty.location = here[j]                  # where the hand is now
     s.target_object = empty

@@ -25,7 +25,7 @@ MM = 1e-3
 def mods(addon_module):
     base = addon_module.__name__
     return {m: importlib.import_module(f"{base}.{m}")
-            for m in ("compat", "scene_read", "cache", "operators", "bvh_import")}
+            for m in ("compat", "scene_read", "cache", "pipeline", "bvh_import")}
 
 
 @pytest.fixture
@@ -91,7 +91,7 @@ def test_no_armature_chosen_refuses_build_and_generate(scene, compat, mods):
     op_error(compat, bpy.ops.keypose.build_graph, match=r"Choose an armature first \(KeyPose panel > Armature\)")
     op_error(compat, bpy.ops.keypose.generate, from_key="punch", to_key="kick", match=r"Choose an armature first")
     with pytest.raises(ValueError, match=r"Choose an armature first"):
-        mods["operators"].build_for_scene(scene)
+        mods["pipeline"].build_for_scene(scene)
 
 
 def test_object_that_is_not_an_armature_is_refused(scene, compat, mods):
@@ -351,7 +351,7 @@ def check_generated_endpoints(scene, obj, mods, a, b):
     scene.frame_set(first)
     mw = obj.matrix_world
     got = np.array([tuple(mw @ obj.pose.bones[n].head) for n in db.skeleton.names])
-    k = mods["cache"].resolve_key(entry, a)
+    k = mods["pipeline"].resolve_key(entry, a)
     want = db.positions(db.key_poses[k].clip)[db.key_poses[k].frame]
     assert np.abs(got - want).max() < MM
     return result

@@ -261,7 +261,9 @@ def posture_match(addon, view, positions, k):
 def scenario():
     gui = importlib.import_module(MODULE + ".gui")
     picker = importlib.import_module(MODULE + ".picker")
-    selection = importlib.import_module(MODULE + ".selection")
+    state = importlib.import_module(MODULE + ".state")
+    posing = importlib.import_module(MODULE + ".posing")
+    sequence = importlib.import_module(MODULE + ".sequence")
     import numpy as np
 
     bpy.ops.wm.open_mainfile(filepath=str(FIGHTER), load_ui=False)
@@ -290,9 +292,9 @@ def scenario():
     with override():
         res = bpy.ops.keypose.build_graph()
     check("build_graph", res == {'FINISHED'}, str(res))
-    view = gui.current_build(scene)
+    view = state.current_build(scene)
     check("graph built", view is not None)
-    img = bpy.data.images.get(gui.MAP_IMAGE)
+    img = bpy.data.images.get(state.MAP_IMAGE)
     check("map image", img is not None and img.preview is not None and img.preview.icon_id > 0,
           str(img and tuple(img.size)))
     yield from redraw(4)
@@ -338,27 +340,27 @@ def scenario():
     yield from request("move", ax, ay)
     yield from redraw(2)
     check("hover previews A", s.hover_marker == name_a, f"hover={s.hover_marker!r} want {name_a!r}")
-    here = picker.armature_positions(arm, view.db.skeleton.names)
+    here = posing.armature_positions(arm, view.db.skeleton.names)
     d_a, nearest, _ = posture_match(MODULE, view, here, a)
     check("armature shows A while hovering", nearest == a or d_a < 1e-3, f"D={d_a:.5f} nearest={nearest}")
     screenshot("picker")
     RESULT["crops"]["picker"] = rect_on_screen(win, area.x, area.y, area.width, area.height)
     yield from request("click", ax, ay)
-    check("click sets the start", selection.start_name(scene) == name_a,
-          f"sequence={selection.sequence_names(scene)}")
+    check("click sets the start", sequence.start_name(scene) == name_a,
+          f"sequence={sequence.sequence_names(scene)}")
     bx, by = target(b)
     RESULT["click_B"] = [bx, by]
     yield from request("move", bx, by)
     yield from request("click", bx, by, mods=["ctrl"])
-    check("ctrl+click sets the end", selection.end_name(scene) == name_b,
-          f"sequence={selection.sequence_names(scene)}")
+    check("ctrl+click sets the end", sequence.end_name(scene) == name_b,
+          f"sequence={sequence.sequence_names(scene)}")
     # zoom with the keyboard about the pointer (on B): B stays under it, and
     # hovering goes through the zoomed view
     yield from request("key", key="KP_Add")
     yield from request("key", key="KP_Add")
     yield from redraw(2)
     check("+ zooms the map", abs(s.map_zoom - picker.ZOOM_STEP ** 2) < 1e-3, f"zoom={s.map_zoom}")
-    mv = gui.map_view(scene)
+    mv = state.map_view(scene)
     bu, bv = lmap.position(b)
     ix, iy = (float(t) for t in mv.to_image(bu, bv))
     want_x, want_y = bu, bv              # where B was on the whole map, under the pointer
@@ -387,8 +389,8 @@ def scenario():
     yield from redraw(1)
     check("Esc ends the picker", picker._OVERLAY["op"] is None)
     check("frame restored", scene.frame_current == frame0, f"{scene.frame_current} != {frame0}")
-    check("selection kept", selection.sequence_names(scene) == [name_a, name_b],
-          str(selection.sequence_names(scene)))
+    check("selection kept", sequence.sequence_names(scene) == [name_a, name_b],
+          str(sequence.sequence_names(scene)))
 
     # generate ----------------------------------------------------------------
     before = set(bpy.data.actions.keys())
@@ -402,9 +404,9 @@ def scenario():
     check("it is the armature's active action", arm.animation_data.action == action)
     first, last = (int(round(f)) for f in action.frame_range)
     scene.frame_set(first)
-    d0, n0, _ = posture_match(MODULE, view, picker.armature_positions(arm, view.db.skeleton.names), a)
+    d0, n0, _ = posture_match(MODULE, view, posing.armature_positions(arm, view.db.skeleton.names), a)
     scene.frame_set(last)
-    d1, n1, _ = posture_match(MODULE, view, picker.armature_positions(arm, view.db.skeleton.names), b)
+    d1, n1, _ = posture_match(MODULE, view, posing.armature_positions(arm, view.db.skeleton.names), b)
     RESULT["result"] = {"action": action.name, "frames": [first, last], "D_first_A": d0, "D_last_B": d1}
     check("first frame is pose A", n0 == a, f"D={d0:.5f}, nearest key pose {view.key_pose_name(n0)}")
     check("last frame is pose B", n1 == b, f"D={d1:.5f}, nearest key pose {view.key_pose_name(n1)}")
@@ -424,7 +426,7 @@ def scenario():
         bpy.ops.keypose.detail_select(index=0)
     # put the armature back on A (the ghosts are aligned onto it)
     kp = view.db.key_poses[a]
-    selection.show_posture(scene, view, kp.clip, kp.frame)
+    posing.show_posture(scene, view, kp.clip, kp.frame)
     frame_character(arm, distance=2.6, select=False)
     win, area, main, ui = view3d()
     # wheel in the sidebar's right margin (over a UI list it would scroll the

@@ -1,0 +1,131 @@
+"""Build and generate for a scene: the one code path of the operators, the
+panel and the CLI.
+
+``build_for_scene`` reads the armature's included actions and markers and
+builds (or fetches from ``cache``) the motion graph and the latent map;
+``generate_for_scene`` resolves the requested key poses, searches,
+synthesises and writes the result as a new action with its report.  Key
+poses are named by marker label, by type (its first key pose) or by index
+(``resolve_key``, over ``MotionDatabase.key_pose_index``).  ``scene_frame``
+says where a clip row plays on the armature (``nla.scene_frame``).
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import bpy
+import numpy as np
+
+from . import cache, nla, scene_read, scene_write
+from .core.search import plan_sequence
+from .core.synthesis import synthesize
+
+MAX_SEGMENT_FRAMES = 20000   # about 11 minutes at 30 fps
+
+
+def build_for_scene(scene, obj=None, *, progress=None, force=False):
+    """Sync the action list if needed and build (or fetch) the graph."""
+    settings = scene.keypose
+    obj = obj or settings.armature
+    if obj is None:
+        raise ValueError("Choose an armature first (KeyPose panel > Armature)")
+    if settings.armature != obj:
+        settings.armature = obj
+    if not len(settings.actions):
+        scene_read.sync_actions(settings, obj)
+    return cache.build(scene, obj, settings, progress=progress, force=force)
+
+
+def resolve_key(entry, key) -> int:
+    """Key-pose index of a marker label, or of the first key pose of a type."""
+    db = entry.db
+    if isinstance(key, int):
+        try:
+            return db.key_pose_index(key)
+        except IndexError:
+            raise ValueError(f"Key pose index {key} is out of range (0..{len(db.key_poses) - 1})") from None
+    text = str(key).strip()
+    try:
+        return db.key_pose_index(text)
+    except KeyError:
+        types = ", ".join(db.types)
+        raise ValueError(f"Unknown key pose {text!r}: not a marker name nor a type (types: {types})") from None
+
+
+def result_name(entry, keys) -> str:
+    """Name of the generated action: the key poses it goes through."""
+    labels = [entry.db.key_poses[resolve_key(entry, k)].label for k in keys]
+    return "KP " + " > ".join(labels)
+
+
+def scene_frame(entry, clip, row) -> float:
+    """Scene frame at which row ``row`` of clip ``clip`` plays on the
+    armature (through its NLA strip; the action frame when it is the active
+    action or not placed at all)."""
+    c = entry.db.clips[clip]
+    return nla.scene_frame(bpy.data.objects.get(entry.armature), c.name, c.first_frame + row)
+
+
+def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, transition_cost=0.0):
+    """Search and synthesise the motion through ``keys`` (marker labels,
+    types or indices; at least two).  Returns ``(motion, paths, timings)``;
+    raises ValueError (core PathError included) with the user-facing reason."""
+    indices = [resolve_key(entry, k) for k in keys]
+    if len(indices) < 2:
+        raise ValueError("Pick at least two key poses (a start and an end)")
+    # The timed search and the output grow with the frame count: refuse a
+    # request that no animator means (a typo of a few zeros) before allocating.
+    for n in ([] if frames is None else np.atleast_1d(frames)):
+        if n and int(n) > MAX_SEGMENT_FRAMES:
+            raise ValueError(f"{int(n)} frames for one segment is more than the {MAX_SEGMENT_FRAMES} "
+                             f"this add-on generates at once; split the request into a sequence")
+    timings = {}
+    t = time.perf_counter()
+    paths = plan_sequence(entry.graph, entry.db, indices, avoid_unspecified=avoid_unspecified, frames=frames,
+                          transition_cost=transition_cost)
+    timings["search"] = time.perf_counter() - t
+    t = time.perf_counter()
+    motion = synthesize(entry.db, entry.graph, paths, blend=blend)
+    timings["synthesis"] = time.perf_counter() - t
+    entry.last_paths = paths
+    entry.last_motion = motion
+    return motion, paths, timings
+
+
+def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=None, blend=None, mode=None,
+                       start_frame=None, progress=None, name=None, transition_cost=None):
+    """Build if needed, search, synthesise and write the result action.
+    Returns ``(action, report, entry)``."""
+    settings = scene.keypose
+    entry = build_for_scene(scene, obj, progress=progress)
+    obj = bpy.data.objects[entry.armature]
+    avoid = settings.avoid_unspecified if avoid_unspecified is None else bool(avoid_unspecified)
+    if blend is None:
+        blend = settings.blend_frames or None
+    cost = settings.transition_cost if transition_cost is None else float(transition_cost)
+    motion, paths, timings = generate(entry, keys, frames=frames, avoid_unspecified=avoid, blend=blend,
+                                      transition_cost=cost)
+    report = dict(motion.report)
+    report["transition_cost"] = cost
+    t = time.perf_counter()
+    action = scene_write.write_result(scene, obj, motion, entry.db.skeleton.names,
+                                      name=name or result_name(entry, keys),
+                                      mode=mode or settings.output_mode, start_frame=start_frame,
+                                      report=report)
+    timings["write"] = time.perf_counter() - t
+    report["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
+    report["action"] = action.name
+    report["start_frame"] = int(action.frame_range[0])
+    action[scene_read.REPORT_PROP] = json.dumps(report)
+    settings.last_report = json.dumps(report)
+    return action, report, entry
+
+
+def sequence_keys(settings):
+    """(marker names, frames per segment or None) of the panel's sequence."""
+    keys = [item.marker for item in settings.sequence if item.marker]
+    frames = [item.frames or None for item in list(settings.sequence)[1:]]
+    if all(f is None for f in frames):
+        frames = None
+    return keys, frames
