@@ -2,11 +2,11 @@
 
 Kept apart from ``__init__`` so that importing the package (for example the
 bpy-free core in plain pytest) never imports bpy."""
-from . import gui, operators, picker, properties, selection
+from . import ghosts, gui, operators, picker, properties, selection
 
 # Order matters: properties first (operators and panels read them), then the
 # operators the panels call, then the UI.
-MODULES = (properties, operators, selection, gui, picker)
+MODULES = (properties, operators, selection, gui, picker, ghosts)
 
 
 def register():

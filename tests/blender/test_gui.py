@@ -48,6 +48,7 @@ def mods(addon_module):
         state=importlib.import_module(name + ".state"),
         posing=importlib.import_module(name + ".posing"),
         sequence=importlib.import_module(name + ".sequence"),
+        ghosts=importlib.import_module(name + ".ghosts"),
     )
 
 
@@ -311,7 +312,7 @@ def test_panels_are_a_keypose_sidebar_tab_with_sub_panels(mods):
 
 
 def test_every_operator_has_a_readable_name_and_tooltip(mods):
-    for module in (mods.selection, mods.picker):
+    for module in (mods.selection, mods.picker, mods.ghosts):
         for cls in module.classes:
             if not issubclass(cls, bpy.types.Operator):
                 continue
@@ -741,13 +742,13 @@ def test_detail_nearby_lists_ghosts_and_selecting_previews(fighter, mods):
     # the others land on it (same floor position of the root)
     kp = view.db.key_poses[view.key_pose_index(name)]
     ref = view.db.positions(kp.clip)[kp.frame]
-    ghosts = mods.picker.ghost_positions(view, list(det.items), key_pose=view.key_pose_index(name))
+    ghosts = mods.ghosts.ghost_positions(view, list(det.items), key_pose=view.key_pose_index(name))
     assert ghosts.shape == (5,) + ref.shape
     root = view.db.root
     floor = list(view.db.floor)
     assert np.abs(ghosts[:, root, floor] - ref[root, floor]).max() < 0.5
     # in the viewport they stand in a row beside it, 0.8 m apart, same height
-    row = mods.picker.ghost_positions(view, list(det.items), key_pose=view.key_pose_index(name),
+    row = mods.ghosts.ghost_positions(view, list(det.items), key_pose=view.key_pose_index(name),
                                       spacing=0.8)
     shift = row[:, root] - ghosts[:, root]
     np.testing.assert_allclose(np.linalg.norm(shift, axis=1), [0.8, 0.8, 1.6, 1.6, 2.4], atol=1e-9)

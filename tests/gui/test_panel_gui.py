@@ -264,6 +264,7 @@ def scenario():
     state = importlib.import_module(MODULE + ".state")
     posing = importlib.import_module(MODULE + ".posing")
     sequence = importlib.import_module(MODULE + ".sequence")
+    ghosts = importlib.import_module(MODULE + ".ghosts")
     import numpy as np
 
     bpy.ops.wm.open_mainfile(filepath=str(FIGHTER), load_ui=False)
@@ -437,7 +438,7 @@ def scenario():
     px, py = to_screen(win, main.x + 40, main.y + 40)
     yield from request("move", px, py)
     yield from redraw(4)
-    check("ghost geometry", picker._ghost_setup(scene) is not None)
+    check("ghost geometry", ghosts._ghost_setup(scene) is not None)
     screenshot("detail")
     RESULT["crops"]["detail"] = rect_on_screen(win, area.x, area.y, area.width, area.height)
     # scroll the sidebar down to the Generate panel and its result
