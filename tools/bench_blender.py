@@ -25,7 +25,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import bpy  # noqa: E402
-import numpy as np  # noqa: E402
+
+from tests.builders import make_armature, random_motion  # noqa: E402
 
 BONES = ("joint_Root Hips Spine Chest Neck Head Shoulder_L UpperArm_L LowerArm_L Hand_L Shoulder_R UpperArm_R "
          "LowerArm_R Hand_R UpperLeg_L LowerLeg_L Foot_L Toes_L UpperLeg_R LowerLeg_R Foot_R Toes_R").split()
@@ -37,30 +38,15 @@ PARENT = {"Hips": "joint_Root", "Spine": "Hips", "Chest": "Spine", "Neck": "Ches
 
 
 def _rig(name="BenchRig"):
-    arm = bpy.data.armatures.new(name)
-    obj = bpy.data.objects.new(name, arm)
-    bpy.context.scene.collection.objects.link(obj)
-    bpy.context.view_layer.objects.active = obj
-    bpy.ops.object.mode_set(mode='EDIT')
-    for i, bone in enumerate(BONES):
-        eb = arm.edit_bones.new(bone)
-        eb.head = (0.05 * i, 0.0, 1.0)
-        eb.tail = (0.05 * i, 0.0, 1.1)
-        if bone in PARENT:
-            eb.parent = arm.edit_bones[PARENT[bone]]
-    bpy.ops.object.mode_set(mode='OBJECT')
+    obj = make_armature(name, [(bone, PARENT.get(bone), (0.05 * i, 0.0, 1.0), (0.05 * i, 0.0, 1.1))
+                               for i, bone in enumerate(BONES)])
     for pb in obj.pose.bones:
         pb.rotation_mode = 'QUATERNION'
     return obj
 
 
 def _motion(n_frames, n_joints, seed=0):
-    from scipy.spatial.transform import Rotation
-    rng = np.random.default_rng(seed)
-    rv = np.cumsum(rng.normal(scale=0.05, size=(n_frames, n_joints, 3)), axis=0)
-    rot = Rotation.from_rotvec(rv.reshape(-1, 3)).as_quat().reshape(n_frames, n_joints, 4)
-    trans = np.cumsum(rng.normal(scale=0.005, size=(n_frames, n_joints, 3)), axis=0)
-    return rot, trans
+    return random_motion(n_frames, n_joints, seed, rotation_step=0.05, translation_step=0.005)
 
 
 def bench_write(report: dict, *, frames: int = 1800, insert_frames: int | None = None) -> dict:

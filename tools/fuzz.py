@@ -40,43 +40,12 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-TINY_BVH = """HIERARCHY
-ROOT Hips
-{
-  OFFSET 0 0 0
-  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
-  JOINT Spine
-  {
-    OFFSET 0 10 0
-    CHANNELS 3 Zrotation Xrotation Yrotation
-    JOINT Head
-    {
-      OFFSET 0 10 0
-      CHANNELS 3 Zrotation Xrotation Yrotation
-      End Site
-      {
-        OFFSET 0 5 0
-      }
-    }
-  }
-  JOINT Leg
-  {
-    OFFSET 5 -10 0
-    CHANNELS 3 Zrotation Xrotation Yrotation
-    End Site
-    {
-      OFFSET 0 -10 0
-    }
-  }
-}
-MOTION
-Frames: 4
-Frame Time: 0.0333333
-0 90 0 0 0 0 0 0 0 0 0 0 0 0 0
-0 90 5 0 0 0 0 30 0 0 5 0 0 10 0
-0 90 10 0 0 0 0 60 0 0 10 0 0 20 0
-0 90 15 0 0 0 0 90 0 0 15 0 0 30 0
-"""
+from tests.builders import bvh_text  # noqa: E402
+
+TINY_BVH = bvh_text([("Hips", None, (0, 0, 0)), ("Spine", "Hips", (0, 10, 0)), ("Head", "Spine", (0, 10, 0)),
+                     ("Leg", "Hips", (5, -10, 0))],
+                    [[0, 90, 5 * f, 0, 0, 0, 0, 30 * f, 0, 0, 5 * f, 0, 0, 10 * f, 0] for f in range(4)],
+                    end_sites={"Head": (0, 5, 0), "Leg": (0, -10, 0)})
 
 
 class Fuzz:

@@ -19,7 +19,9 @@ import bpy
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import sample_motion  # noqa: E402  (bpy-free generator next to this file)
+from tests.builders import make_armature  # noqa: E402
 
 ARMATURE = "Fighter"
 BODY = "Fighter_Body"
@@ -78,23 +80,10 @@ def reset_scene():
 
 
 def build_armature(scene, sk):
-    data = bpy.data.armatures.new(ARMATURE)
-    obj = bpy.data.objects.new(ARMATURE, data)
-    scene.collection.objects.link(obj)
-    bpy.context.view_layer.objects.active = obj
-    obj.select_set(True)
-    bpy.ops.object.mode_set(mode='EDIT')
-    ebones = []
-    for j, name in enumerate(sk.names):
-        eb = data.edit_bones.new(name)
-        eb.head = sk.heads[j]
-        eb.tail = sk.tails[j]
-        eb.roll = float(sk.rolls[j])
-        if sk.parents[j] >= 0:
-            eb.parent = ebones[sk.parents[j]]
-            eb.use_connect = sk.connected[j]
-        ebones.append(eb)
-    bpy.ops.object.mode_set(mode='OBJECT')
+    bones = [(name, sk.names[sk.parents[j]] if sk.parents[j] >= 0 else None, sk.heads[j], sk.tails[j],
+              float(sk.rolls[j]), sk.connected[j]) for j, name in enumerate(sk.names)]
+    obj = make_armature(ARMATURE, bones, scene=scene, select=True)
+    data = obj.data
     # the generator computed the rest frames itself: they must be Blender's
     for j, name in enumerate(sk.names):
         m = np.array(data.bones[name].matrix_local)[:3, :3]

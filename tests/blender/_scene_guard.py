@@ -21,6 +21,8 @@ import numpy as np
 
 from test_integration import source_checksum
 
+from tests import builders
+
 REPORT_PROP = "keypose_report"
 
 # name, parent, head, tail
@@ -54,21 +56,7 @@ def scene_checksum(compat) -> str:
 
 
 def make_armature(name="Walker", scene=None):
-    scene = scene or bpy.context.scene
-    arm = bpy.data.armatures.new(name)
-    obj = bpy.data.objects.new(name, arm)
-    scene.collection.objects.link(obj)
-    bpy.context.view_layer.objects.active = obj
-    obj.select_set(True)
-    bpy.ops.object.mode_set(mode='EDIT')
-    for bname, parent, head, tail in BONES:
-        eb = arm.edit_bones.new(bname)
-        eb.head, eb.tail = head, tail
-        if parent:
-            eb.parent = arm.edit_bones[parent]
-            eb.use_connect = tuple(arm.edit_bones[parent].tail) == tuple(head)
-    bpy.ops.object.mode_set(mode='OBJECT')
-    return obj
+    return builders.make_armature(name, BONES, scene=scene, select=True, connect="touching")
 
 
 def _put(writer, path, index, group, frames, values):

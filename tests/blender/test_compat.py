@@ -6,6 +6,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+from tests.builders import bvh_text, make_armature  # noqa: E402
+
 
 @pytest.fixture
 def compat(addon_module):
@@ -13,18 +15,7 @@ def compat(addon_module):
 
 
 def make_rig(name="Rig", bones=(("Root", None, (0, 0, 0), (0, 0, 1)), ("Arm", "Root", (0, 0, 1), (0, 1, 1)))):
-    arm = bpy.data.armatures.new(name)
-    obj = bpy.data.objects.new(name, arm)
-    bpy.context.scene.collection.objects.link(obj)
-    bpy.context.view_layer.objects.active = obj
-    bpy.ops.object.mode_set(mode='EDIT')
-    for bname, parent, head, tail in bones:
-        eb = arm.edit_bones.new(bname)
-        eb.head, eb.tail = head, tail
-        if parent:
-            eb.parent = arm.edit_bones[parent]
-    bpy.ops.object.mode_set(mode='OBJECT')
-    return obj
+    return make_armature(name, bones)
 
 
 def write_keys(fc, frames, values):
@@ -97,28 +88,9 @@ def test_shader_names(compat):
         assert compat.shader_name("IMAGE") == "IMAGE"
 
 
-TINY_BVH = """HIERARCHY
-ROOT Hips
-{
-  OFFSET 0 0 0
-  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
-  JOINT Spine
-  {
-    OFFSET 0 10 0
-    CHANNELS 3 Zrotation Xrotation Yrotation
-    End Site
-    {
-      OFFSET 0 10 0
-    }
-  }
-}
-MOTION
-Frames: 3
-Frame Time: 0.0333333
-0 90 0 0 0 0 0 0 0
-0 90 5 0 0 0 0 30 0
-0 90 10 0 0 0 0 60 0
-"""
+TINY_BVH = bvh_text([("Hips", None, (0, 0, 0)), ("Spine", "Hips", (0, 10, 0))],
+                    [[0, 90, 0, 0, 0, 0, 0, 0, 0], [0, 90, 5, 0, 0, 0, 0, 30, 0], [0, 90, 10, 0, 0, 0, 0, 60, 0]],
+                    end_sites={"Spine": (0, 10, 0)})
 
 
 def test_bvh_importer_runs_on_every_version(clean_scene, compat, tmp_path):

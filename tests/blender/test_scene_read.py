@@ -8,6 +8,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+from tests.builders import make_armature  # noqa: E402
+
 MM = 1e-3
 
 
@@ -67,11 +69,7 @@ def test_bandai_clip_agrees_with_core_bvh_reader(clean_scene, mods, fight_dir):
 
 
 def make_rig(name="Rig"):
-    arm = bpy.data.armatures.new(name)
-    obj = bpy.data.objects.new(name, arm)
-    bpy.context.scene.collection.objects.link(obj)
-    bpy.context.view_layer.objects.active = obj
-    bpy.ops.object.mode_set(mode='EDIT')
+    """An armature with an odd rest pose: rolls, connected bones."""
     spec = [("Root", None, (0, 0, 1), (0, 0.3, 1.2), 0.3, False),
             ("A", "Root", (0.1, 0.2, 1.3), (0.4, 0.3, 1.6), 1.0, False),
             ("B", "A", (0.4, 0.3, 1.6), (0.5, 0.9, 1.7), -0.7, True),
@@ -80,14 +78,7 @@ def make_rig(name="Rig"):
             ("E", "D", (-0.3, -0.5, 0.4), (-0.3, -0.4, 0.0), 0.5, True),
             ("F", "E", (-0.3, -0.4, 0.0), (-0.1, -0.7, 0.0), 1.2, False),
             ("G", "Root", (0.0, 0.1, 1.5), (0.0, 0.1, 1.9), 0.1, False)]
-    for bname, parent, head, tail, roll, connect in spec:
-        eb = arm.edit_bones.new(bname)
-        eb.head, eb.tail, eb.roll = head, tail, roll
-        if parent:
-            eb.parent = arm.edit_bones[parent]
-            eb.use_connect = connect
-    bpy.ops.object.mode_set(mode='OBJECT')
-    return obj
+    return make_armature(name, spec)
 
 
 MODES = {"Root": 'QUATERNION', "A": 'XYZ', "B": 'XZY', "C": 'YXZ', "D": 'YZX', "E": 'ZXY', "F": 'ZYX',

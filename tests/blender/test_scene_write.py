@@ -7,6 +7,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+from tests.builders import random_motion  # noqa: E402
+
 MM = 1e-3
 
 
@@ -28,16 +30,6 @@ MODES = {"Root": 'QUATERNION', "A": 'XYZ', "B": 'XZY', "C": 'YXZ', "D": 'YZX', "
 class FakeMotion:
     def __init__(self, rotations, translations, report):
         self.rotations, self.translations, self.report, self.fps = rotations, translations, report, 30.0
-
-
-def random_motion(n_frames, n_joints, seed=0):
-    from scipy.spatial.transform import Rotation
-    rng = np.random.default_rng(seed)
-    # smooth random rotations: slerp-free, small increments of a random walk
-    rv = np.cumsum(rng.normal(scale=0.08, size=(n_frames, n_joints, 3)), axis=0)
-    rot = Rotation.from_rotvec(rv.reshape(-1, 3)).as_quat().reshape(n_frames, n_joints, 4)
-    trans = np.cumsum(rng.normal(scale=0.01, size=(n_frames, n_joints, 3)), axis=0)
-    return rot, trans
 
 
 def pose_heads(obj, names):

@@ -5,6 +5,7 @@ from scipy.spatial.transform import Rotation
 
 from keypose_addon.core.bvh import BVHError, Y_UP_TO_Z_UP, load_motion_set, read_bvh
 from keypose_addon.core.database import Skeleton, forward_kinematics, key_pose_type
+from tests.builders import bvh_text
 
 IDENTITY = [0.0, 0.0, 0.0, 1.0]
 
@@ -77,27 +78,9 @@ def test_key_pose_type_rules(name, expected):
 
 # -- BVH ----------------------------------------------------------------------
 
-TINY_BVH = """HIERARCHY
-ROOT Hips
-{
-  OFFSET 0 100 0
-  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
-  JOINT Chest
-  {
-    OFFSET 0 50 0
-    CHANNELS 3 Zrotation Xrotation Yrotation
-    End Site
-    {
-      OFFSET 0 10 0
-    }
-  }
-}
-MOTION
-Frames: 2
-Frame Time: 0.0333333
-0 100 0 0 0 0 0 0 0
-10 100 0 90 0 0 0 0 0
-"""
+TINY_BVH = bvh_text([("Hips", None, (0, 100, 0)), ("Chest", "Hips", (0, 50, 0))],
+                    [[0, 100, 0, 0, 0, 0, 0, 0, 0], [10, 100, 0, 90, 0, 0, 0, 0, 0]],
+                    end_sites={"Chest": (0, 10, 0)})
 
 
 def test_tiny_bvh_reads_in_metres_z_up(tmp_path):

@@ -1,0 +1,96 @@
+"""Test builders shared by every tier and the tools: a BVH writer, an
+armature builder, random motion and a random motion database.
+
+Plain Python and numpy at import time, so the bpy-free core tests use it
+too; ``make_armature`` imports bpy when it is called.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+ROOT_CHANNELS = "Xposition Yposition Zposition Zrotation Xrotation Yrotation"
+JOINT_CHANNELS = "Zrotation Xrotation Yrotation"
+
+
+def _number(v) -> str:
+    return f"{v:g}"
+
+
+def bvh_text(joints, rows, *, end_sites=None, frame_time="0.0333333") -> str:
+    """A BVH file's text.
+
+    ``joints``: ``(name, parent name or None, offset)`` in file order, the
+    root first (6 channels, position then ZXY rotation; 3 rotation channels
+    for the others).  ``end_sites``: ``{leaf joint: offset}``.  ``rows``: one
+    sequence of channel values per frame."""
+    end_sites = end_sites or {}
+    children = {}
+    for name, parent, _ in joints:
+        children.setdefault(parent, []).append(name)
+    offsets = {name: offset for name, _, offset in joints}
+    out = ["HIERARCHY"]
+
+    def emit(name, depth, root):
+        pad = "  " * depth
+        out.append(f"{pad}{'ROOT' if root else 'JOINT'} {name}")
+        out.append(f"{pad}{{")
+        out.append(f"{pad}  OFFSET {' '.join(_number(v) for v in offsets[name])}")
+        out.append(f"{pad}  CHANNELS {6 if root else 3} {ROOT_CHANNELS if root else JOINT_CHANNELS}")
+        for child in children.get(name, []):
+            emit(child, depth + 1, False)
+        if name in end_sites:
+            out.append(f"{pad}  End Site")
+            out.append(f"{pad}  {{")
+            out.append(f"{pad}    OFFSET {' '.join(_number(v) for v in end_sites[name])}")
+            out.append(f"{pad}  }}")
+        out.append(f"{pad}}}")
+
+    emit(joints[0][0], 0, True)
+    out += ["MOTION", f"Frames: {len(rows)}", f"Frame Time: {frame_time}"]
+    out += [" ".join(_number(v) for v in row) for row in rows]
+    return "\n".join(out) + "\n"
+
+
+def make_armature(name, bones, *, scene=None, select=False, connect=False):
+    """A new armature object ``name`` linked to ``scene`` (default: the
+    context's), made active.  ``bones``: ``(name, parent or None, head,
+    tail[, roll[, connected]])``, parents first.  ``connect`` for bones that
+    say nothing: False, True, or ``"touching"`` (connected where the
+    parent's tail is the bone's head)."""
+    import bpy   # here: the core tests import this module without Blender
+
+    scene = scene or bpy.context.scene
+    data = bpy.data.armatures.new(name)
+    obj = bpy.data.objects.new(name, data)
+    scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    if select:
+        obj.select_set(True)
+    bpy.ops.object.mode_set(mode='EDIT')
+    for bone in bones:
+        bname, parent, head, tail = bone[:4]
+        eb = data.edit_bones.new(bname)
+        eb.head, eb.tail = head, tail
+        if len(bone) > 4:
+            eb.roll = float(bone[4])
+        if parent:
+            eb.parent = data.edit_bones[parent]
+            if len(bone) > 5:
+                eb.use_connect = bool(bone[5])
+            elif connect == "touching":
+                eb.use_connect = tuple(data.edit_bones[parent].tail) == tuple(head)
+            elif connect:
+                eb.use_connect = True
+    bpy.ops.object.mode_set(mode='OBJECT')
+    return obj
+
+
+def random_motion(n_frames, n_joints, seed=0, *, rotation_step=0.08, translation_step=0.01):
+    """(rotations (F, J, 4) xyzw, translations (F, J, 3)): smooth random
+    walks, ``rotation_step`` radians and ``translation_step`` per frame."""
+    rng = np.random.default_rng(seed)
+    rv = np.cumsum(rng.normal(scale=rotation_step, size=(n_frames, n_joints, 3)), axis=0)
+    rot = Rotation.from_rotvec(rv.reshape(-1, 3)).as_quat().reshape(n_frames, n_joints, 4)
+    trans = np.cumsum(rng.normal(scale=translation_step, size=(n_frames, n_joints, 3)), axis=0)
+    return rot, trans
