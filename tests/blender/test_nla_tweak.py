@@ -71,3 +71,30 @@ def test_result_in_tweak_mode(sample):
     assert len(new) == 1
     strips = [s for t in obj.animation_data.nla_tracks for s in t.strips if s.action and s.action.name in new]
     assert len(strips) == 1
+
+
+def test_nla_frames_both_ways_with_repeat_scale_mute_and_tweak(sample, addon_module):
+    """A key pose's row maps to the scene frame its take plays it at, and
+    back: through scale and repeat, past a muted track, in tweak mode."""
+    scene, _ = sample
+    nla = importlib.import_module(f"{addon_module.__name__}.nla")
+    obj = bpy.data.objects["Fighter"]
+    takes = obj.animation_data.nla_tracks[0]
+    strip = takes.strips[2]
+    name, a0 = strip.action.name, strip.action_frame_start
+    strip.scale, strip.repeat = 2.0, 3.0
+    action_frame = a0 + 7
+    frame = nla.scene_frame(obj, name, action_frame)
+    assert frame == strip.frame_start + 14                     # scale 2: twice as far into the strip
+    assert nla.strip_action_frame(strip, frame) == action_frame
+    length = (strip.action_frame_end - strip.action_frame_start) * strip.scale
+    # the second repetition plays the same action frame again
+    assert abs(nla.strip_action_frame(strip, frame + length) - action_frame) < 1e-6
+    # with the takes' track muted, the copy on another track is what plays
+    copy = obj.animation_data.nla_tracks.new().strips.new("copy", int(strip.frame_end) + 1000, strip.action)
+    takes.mute = True
+    assert nla.scene_frame(obj, name, action_frame) == copy.frame_start + 7
+    takes.mute = False
+    # in tweak mode the tweaked action plays through its strip, not as the active action
+    tweak(obj, 2)
+    assert nla.scene_frame(obj, name, action_frame) == frame
