@@ -219,91 +219,23 @@ def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progre
     for path in paths:
         read_bvh(path, scale=1.0, y_up=False)
     compat.ensure_bvh_io()
-    if isinstance(scale, str):
-        if scale.upper() != "AUTO":
-            raise ValueError(f"scale must be 'AUTO' or a number, not {scale!r}")
-        try:
-            scale = detect_scale(paths[0])
-        except ValueError as exc:
-            raise ValueError(str(exc)) from None
-    scale = float(scale)
-    if not (math.isfinite(scale) and scale > 0):
-        raise ValueError(f"scale must be positive, not {scale}")
+    scale = _checked_scale(scale, paths[0])
     if bpy.context.object is not None and bpy.context.object.mode != 'OBJECT':
         bpy.ops.object.mode_set(mode='OBJECT')
 
     made_objects, made_actions = [], []
     result = ImportResult(armature=None, scale=scale)
     try:
-        target = None
-        layout = []  # (action, slot, path)
-        for i, path in enumerate(paths):
-            obj = _import_one(path, scale, update_fps=(i == 0))
-            made_objects.append(obj)
-            action = obj.animation_data.action if obj.animation_data else None
-            if action is None:
-                raise ValueError(f"{os.path.basename(path)} has no motion")
-            made_actions.append(action)
-            stem = os.path.splitext(os.path.basename(path))[0]
-            action.name = stem
-            slot = compat.object_slot(obj, action)
-            if target is None:
-                target = obj
-            else:
-                problem = _bone_mismatch(target, obj)
-                if problem:
-                    raise ValueError(f"{os.path.basename(path)}: bones differ from "
-                                     f"{os.path.basename(paths[0])} ({problem}); import refused")
-                differs, _worst = _rest_differs(target, obj)
-                if differs:
-                    # offsets differ: re-key the motion for the target's rest pose
-                    ad_b = obj.animation_data
-                    ad_b.action = None
-                    made_actions.remove(action)
-                    bpy.data.actions.remove(action)
-                    action, slot = retarget_bvh_action(target, paths[0], path, scale, stem)
-                    made_actions.append(action)
-                    action.name = stem
-            layout.append((action, slot, path))
-            if progress:
-                progress((i + 1) / len(paths))
-
-        # lay the clips out on one track of the target
-        ad = target.animation_data
-        ad.action = None
-        track = ad.nla_tracks.new()
-        track.name = TRACK_NAME
-        start = 1
-        starts = {}
-        for action, slot, path in layout:
-            strip = compat.add_nla_strip(target, action, start, track=track, name=action.name, slot=slot)
-            starts[os.path.basename(path)] = int(round(strip.frame_start))
-            result.strips.append((action.name, strip.frame_start, strip.frame_end))
-            start = int(math.ceil(strip.frame_end)) + 1
+        target, layout = _import_all(paths, scale, made_objects, made_actions, progress)
+        starts = _lay_out(scene, target, layout, result)
         for obj in made_objects[1:]:
             _remove_object(obj)
-        made_objects = made_objects[:1]
-        for action, _slot, _path in layout:
-            action.use_fake_user = False
+        del made_objects[1:]
         if name:
             target.name = name
             target.data.name = name
-        scene.frame_start = 1
-        scene.frame_end = max(int(math.ceil(result.strips[-1][2])), 1)
-        result.armature = target
-        result.actions = [a.name for a, _s, _p in layout]
-
         if table is not None:
-            unknown = sorted(set(table) - set(starts))
-            if unknown:
-                result.warnings.append(f"Key poses for files that were not imported: {', '.join(unknown)}")
-            used: dict = {}
-            for fname in [os.path.basename(p) for _a, _s, p in layout]:
-                for entry in table.get(fname, []):
-                    kind = str(entry["type"]).strip()
-                    mname = _unique_marker_name(scene, kind, used)
-                    scene.timeline_markers.new(mname, frame=starts[fname] + int(entry["frame"]))
-                    result.markers.append(mname)
+            _mark_key_poses(scene, table, layout, starts, result)
         for o in scene.objects:
             if o is not None:
                 o.select_set(o == target)
@@ -317,3 +249,95 @@ def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progre
             if action.name in bpy.data.actions and action.users == 0:
                 bpy.data.actions.remove(action)
         raise
+
+
+def _checked_scale(scale, first_path) -> float:
+    """'AUTO' (detected from the first file) or a positive number."""
+    if isinstance(scale, str):
+        if scale.upper() != "AUTO":
+            raise ValueError(f"scale must be 'AUTO' or a number, not {scale!r}")
+        try:
+            scale = detect_scale(first_path)
+        except ValueError as exc:
+            raise ValueError(str(exc)) from None
+    scale = float(scale)
+    if not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale must be positive, not {scale}")
+    return scale
+
+
+def _import_all(paths, scale, made_objects, made_actions, progress):
+    """Import every file with Blender's importer; the first armature is the
+    target, the others' actions are checked against it (and re-keyed when
+    their rest offsets differ).  Returns ``(target, [(action, slot, path)])``;
+    what it makes is appended to ``made_objects`` / ``made_actions``."""
+    target = None
+    layout = []
+    for i, path in enumerate(paths):
+        obj = _import_one(path, scale, update_fps=(i == 0))
+        made_objects.append(obj)
+        action = obj.animation_data.action if obj.animation_data else None
+        if action is None:
+            raise ValueError(f"{os.path.basename(path)} has no motion")
+        made_actions.append(action)
+        stem = os.path.splitext(os.path.basename(path))[0]
+        action.name = stem
+        slot = compat.object_slot(obj, action)
+        if target is None:
+            target = obj
+        else:
+            problem = _bone_mismatch(target, obj)
+            if problem:
+                raise ValueError(f"{os.path.basename(path)}: bones differ from "
+                                 f"{os.path.basename(paths[0])} ({problem}); import refused")
+            differs, _worst = _rest_differs(target, obj)
+            if differs:
+                # offsets differ: re-key the motion for the target's rest pose
+                ad_b = obj.animation_data
+                ad_b.action = None
+                made_actions.remove(action)
+                bpy.data.actions.remove(action)
+                action, slot = retarget_bvh_action(target, paths[0], path, scale, stem)
+                made_actions.append(action)
+                action.name = stem
+        layout.append((action, slot, path))
+        if progress:
+            progress((i + 1) / len(paths))
+    return target, layout
+
+
+def _lay_out(scene, target, layout, result) -> dict:
+    """The clips one after another on one NLA track of the target; the scene
+    range covers them.  Returns {file name: scene frame of its first frame}."""
+    ad = target.animation_data
+    ad.action = None
+    track = ad.nla_tracks.new()
+    track.name = TRACK_NAME
+    start = 1
+    starts = {}
+    for action, slot, path in layout:
+        strip = compat.add_nla_strip(target, action, start, track=track, name=action.name, slot=slot)
+        starts[os.path.basename(path)] = int(round(strip.frame_start))
+        result.strips.append((action.name, strip.frame_start, strip.frame_end))
+        start = int(math.ceil(strip.frame_end)) + 1
+    for action, _slot, _path in layout:
+        action.use_fake_user = False
+    scene.frame_start = 1
+    scene.frame_end = max(int(math.ceil(result.strips[-1][2])), 1)
+    result.armature = target
+    result.actions = [a.name for a, _s, _p in layout]
+    return starts
+
+
+def _mark_key_poses(scene, table, layout, starts, result):
+    """Timeline markers for the key-pose table's entries of the imported files."""
+    unknown = sorted(set(table) - set(starts))
+    if unknown:
+        result.warnings.append(f"Key poses for files that were not imported: {', '.join(unknown)}")
+    used: dict = {}
+    for fname in [os.path.basename(p) for _a, _s, p in layout]:
+        for entry in table.get(fname, []):
+            kind = str(entry["type"]).strip()
+            mname = _unique_marker_name(scene, kind, used)
+            scene.timeline_markers.new(mname, frame=starts[fname] + int(entry["frame"]))
+            result.markers.append(mname)

@@ -168,6 +168,7 @@ def _up_quat(theta, up):
 
 def _blend_chunk(tab: BlendTables, ca, sa, cb, sb, align, w_in):
     """Largest body-joint step (m, k) of m transitions (see transition_blend_steps)."""
+    # Over 80 lines: the blend is replayed step by step exactly as synthesis does it; the steps share (k, m) row tables.
     k = len(w_in)
     m = len(ca)
     rel = np.arange(k)[:, None]

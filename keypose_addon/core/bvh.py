@@ -55,6 +55,8 @@ def read_bvh(path, *, scale: float = 1.0, y_up: bool = True):
 
 
 def _parse(text, name, scale, y_up):
+    # Over 80 lines: one recursive-descent pass over the tokens; the cursor and
+    # the error messages (file, line) live in its closures.
     toks = list(_tokens(text))
     pos = 0
 

@@ -304,6 +304,7 @@ def synthesize(db, graph, paths, *, blend=None) -> Motion:
     """One motion from one PathResult or a list of consecutive ones (each
     starting at the previous one's end key pose).  ``blend``: frames of each
     transition blend, default ``graph.window`` (at most the window)."""
+    # Over 80 lines: one pass over the segments carrying the root placement and the blend state from piece to piece.
     if not isinstance(paths, (list, tuple)):
         paths = [paths]
     paths = list(paths)

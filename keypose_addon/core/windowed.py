@@ -205,6 +205,8 @@ class WindowedDistance:
 
     def __init__(self, clips, weights, window: int, *, up: int = 2, frame_weights=None,
                  dtype=np.float32, stride: int = 1, separation: int = 1):
+        # Over 80 lines: every per-window table the tiles read (lattice, centroids,
+        # folded weights, clip bookkeeping) is built once here, in dependency order.
         self.window = k = int(window)
         self.v = window_weights(k, frame_weights)
         self.uniform = frame_weights is None or bool(np.all(self.v == self.v[0]))

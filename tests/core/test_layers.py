@@ -118,3 +118,19 @@ def test_the_maths_never_imports_the_pictures():
     maths = [m for m in GRAPH if m.startswith("core.") and not m.startswith("core.pictures")]
     wrong = [f"{m} imports {t}" for m in maths for t in GRAPH[m][1] if t.startswith("core.pictures")]
     assert not wrong, "\n".join(wrong)
+
+
+def test_files_and_functions_stay_short():
+    """No file over 500 lines; a function over 80 lines says why in a comment
+    ("Over 80 lines: ...") near its top."""
+    long_files, long_functions = [], []
+    for name, path in _modules().items():
+        lines = path.read_text(encoding="utf-8").split("\n")
+        if len(lines) > 500:
+            long_files.append(f"{name}: {len(lines)} lines")
+        for node in ast.walk(ast.parse("\n".join(lines))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 80:
+                head = "\n".join(lines[node.lineno - 1:node.lineno + 30])
+                if "Over 80 lines:" not in head:
+                    long_functions.append(f"{name}.{node.name}: {node.end_lineno - node.lineno + 1} lines")
+    assert not long_files and not long_functions, "\n".join(long_files + long_functions)

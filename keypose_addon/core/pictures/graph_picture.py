@@ -93,6 +93,7 @@ def render_graph(graph, db, *, size=(1024, 512), path=None, title=None) -> np.nd
     key poses as ticks coloured by type (grey when lost to pruning), the
     chosen ``path`` (PathResult(s) or edge indices) drawn on top in yellow
     with S / E marks.  Returns ``(H, W, 4)`` uint8 RGBA, rows top to bottom."""
+    # Over 80 lines: the layers are drawn in painter's order (bars, arcs, ticks, path, labels) over one layout.
     if np.ndim(size) == 0:
         size = (int(size), int(size) // 2)
     width = int(np.clip(int(size[0]), 256, 2048))

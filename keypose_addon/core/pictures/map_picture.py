@@ -67,6 +67,7 @@ def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequenc
     numbered by rank).  ``size`` is clamped to 256..1024.  ``view``: a
     ``latent.MapView``, the part of the map to show (zoomed in, points keep
     their size and spread apart); None = the whole map."""
+               # Over 80 lines: the layers are drawn in painter's order (grid, points, rings, labels, legend) over one layout.
     size = int(np.clip(int(size), 256, 1024))
     fs = _font_scale(size)
     def paint_grid(c):
