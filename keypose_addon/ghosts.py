@@ -27,11 +27,11 @@ def ghost_positions(view, items, reference=None, mode='NEARBY', key_pose=None, s
     then stand in a row beside it (right, left, 2x right, ...), so each one
     reads on its own instead of hiding inside the character's mesh."""
     db = view.db
-    poses = np.stack([db.positions(it.clip)[it.frame] for it in items]) if len(items) else \
+    poses = np.stack([db.positions(it.clip)[it.row] for it in items]) if len(items) else \
         np.zeros((0, db.skeleton.n_joints, 3))
     if reference is None and key_pose is not None:
         kp = db.key_poses[key_pose]
-        reference = db.positions(kp.clip)[kp.frame]
+        reference = db.positions(kp.clip)[kp.row]
     if reference is None or not len(poses):
         return poses
     _, theta, x0, z0 = posture_distance(np.broadcast_to(reference, poses.shape), poses,
@@ -53,9 +53,9 @@ def _ghost_setup(scene):
     if view is None:
         return None
     items = list(det.items)
-    if any(it.clip >= len(view.db.clips) or it.frame >= view.db.clips[it.clip].n_frames for it in items):
+    if any(it.clip >= len(view.db.clips) or it.row >= view.db.clips[it.clip].n_frames for it in items):
         return None
-    key = (id(view.entry), det.mode, det.source, tuple((it.clip, it.frame) for it in items))
+    key = (id(view.entry), det.mode, det.source, tuple((it.clip, it.row) for it in items))
     cached = _GHOST_CACHE.get("key")
     if cached == key and det.mode == 'NEARBY':
         pos = _GHOST_CACHE["pos"]

@@ -384,7 +384,7 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
                 name = self._view.key_pose_name(k)
                 scene.keypose.hover_marker = name
                 kp = self._view.db.key_poses[k]
-                posing.show_posture(scene, self._view, kp.clip, kp.frame)
+                posing.show_posture(scene, self._view, kp.clip, kp.row)
                 _OVERLAY.update(hover_uv=self._hover_image(scene, k), hover_label=name)
                 self._area.tag_redraw()
             return {'RUNNING_MODAL'}

@@ -323,7 +323,7 @@ class SceneData:
 
     def scene_frame_hint(self, k):
         kp = self.db.key_poses[k]
-        return self.db.clips[kp.clip].first_frame + kp.frame
+        return self.db.clips[kp.clip].first_frame + kp.row
 
 
 def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
@@ -398,7 +398,7 @@ def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
             warnings.append(f"Several markers are named {name!r}; the one at {where} is listed as {label!r}")
         seen_frame[(c, row)] = name
         seen_label.add(label)
-        key_poses.append(KeyPose(clip=c, frame=row, type=kind, label=label))
+        key_poses.append(KeyPose(clip=c, row=row, type=kind, label=label))
         sources.append(source)
     db = MotionDatabase(skeleton, clips, key_poses, up_axis="Z")
     return SceneData(db=db, actions=[a.name for a in actions], warnings=warnings, sources=sources)

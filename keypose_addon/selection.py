@@ -50,7 +50,7 @@ def key_pose_scene_frame(scene, name):
         k = view.key_pose_index(name)
         if k is not None:
             kp = view.db.key_poses[k]
-            return int(round(view.scene_frame(kp.clip, kp.frame)))
+            return int(round(view.scene_frame(kp.clip, kp.row)))
     marker = scene.timeline_markers.get(name)
     return marker.frame if marker is not None else None
 
@@ -239,7 +239,7 @@ class KEYPOSE_OT_select_key_pose(bpy.types.Operator):
         k = view.key_pose_index(self.marker) if view is not None else None
         if k is not None:
             kp = view.db.key_poses[k]
-            posing.show_posture(scene, view, kp.clip, kp.frame)
+            posing.show_posture(scene, view, kp.clip, kp.row)
         else:
             scene.frame_set(scene.timeline_markers[i].frame)
         _refresh(context)
@@ -258,7 +258,7 @@ class KEYPOSE_PG_detail_item(bpy.types.PropertyGroup):
     """One posture found by the detail query (a frame of a source action)."""
     clip: IntProperty(name="Clip", default=0)
     clip_name: StringProperty(name="Action", default="")
-    frame: IntProperty(name="Frame", default=0, description="Row of the clip (0-based)")
+    row: IntProperty(name="Row", default=0, description="Row of the clip (0-based)")
     scene_frame: IntProperty(name="Scene Frame", default=0)
     distance: FloatProperty(name="Distance", default=0.0, precision=4,
                             description="Posture distance to the selected key pose, or target distance (m)")
@@ -301,7 +301,7 @@ def _preview_detail(context, item):
         if item.scene_frame != scene.frame_current:
             scene.frame_set(item.scene_frame)
         return
-    posing.show_posture(scene, view, item.clip, item.frame)
+    posing.show_posture(scene, view, item.clip, item.row)
 
 
 class KEYPOSE_OT_detail_find(bpy.types.Operator):
@@ -359,12 +359,12 @@ class KEYPOSE_OT_detail_find(bpy.types.Operator):
         det.mode = self.mode
         det.items.clear()
         det.source = source
-        for n, (clip, frame, dist, colour) in enumerate(found):
+        for n, (clip, row, dist, colour) in enumerate(found):
             it = det.items.add()
             it.clip = clip
             it.clip_name = build.db.clips[clip].name
-            it.frame = frame
-            it.scene_frame = int(round(build.scene_frame(clip, frame)))
+            it.row = row
+            it.scene_frame = int(round(build.scene_frame(clip, row)))
             it.distance = dist
             # the core's result colours: render_map rings matched key poses
             # in the same colour, so ghost and map agree

@@ -203,9 +203,9 @@ def _detail_highlights(scene, view):
         return {}
     out = {}
     offsets = view.db.clip_offsets
-    kp_frame = {int(offsets[kp.clip] + kp.frame): k for k, kp in enumerate(view.db.key_poses)}
+    kp_frame = {int(offsets[kp.clip] + kp.row): k for k, kp in enumerate(view.db.key_poses)}
     for item in det.items:
-        k = kp_frame.get(int(offsets[item.clip] + item.frame)) if item.clip < len(offsets) - 1 else None
+        k = kp_frame.get(int(offsets[item.clip] + item.row)) if item.clip < len(offsets) - 1 else None
         if k is not None:
             out[k] = tuple(item.color) + (1.0,)
     return out

@@ -192,7 +192,7 @@ def _db_digest(db):
     for c in db.clips:
         h.update(c.rotations.tobytes())
         h.update(c.translations.tobytes())
-    h.update(repr([(k.clip, k.frame, k.type, k.label) for k in db.key_poses]).encode())
+    h.update(repr([(k.clip, k.row, k.type, k.label) for k in db.key_poses]).encode())
     return h.hexdigest()
 
 

@@ -240,7 +240,7 @@ def load_motion_set(folder, keyposes_json=None, *, scale: float = 0.01, y_up: bo
                 kind = str(entry["type"])
                 n = counters.get(kind, 0)
                 counters[kind] = n + 1
-                key_poses.append(KeyPose(clip=index[fname], frame=int(entry["frame"]), type=kind,
+                key_poses.append(KeyPose(clip=index[fname], row=int(entry["frame"]), type=kind,
                                          label=f"{kind}.{n:03d}" if n else kind))
     # labels unique over the whole set, the way Blender names markers
     seen: dict[str, int] = {}
@@ -248,5 +248,5 @@ def load_motion_set(folder, keyposes_json=None, *, scale: float = 0.01, y_up: bo
     for kp in key_poses:
         n = seen.get(kp.type, 0)
         seen[kp.type] = n + 1
-        unique.append(KeyPose(kp.clip, kp.frame, kp.type, kp.type if n == 0 else f"{kp.type}.{n:03d}"))
+        unique.append(KeyPose(kp.clip, kp.row, kp.type, kp.type if n == 0 else f"{kp.type}.{n:03d}"))
     return MotionDatabase(skeleton, clips, unique, up_axis="Z" if y_up else "Y")

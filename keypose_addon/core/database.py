@@ -148,10 +148,10 @@ class Clip:
 
 @dataclass(frozen=True)
 class KeyPose:
-    """A marked posture: row ``frame`` of clip ``clip`` (index into the database)."""
+    """A marked posture: row ``row`` of clip ``clip`` (index into the database)."""
 
     clip: int
-    frame: int
+    row: int
     type: str
     label: str = ""
 
@@ -249,8 +249,8 @@ class MotionDatabase:
         for kp in self.key_poses:
             if not 0 <= kp.clip < len(self.clips):
                 raise ValueError(f"key pose {kp.label or kp.type!r}: clip index {kp.clip} out of range")
-            if not 0 <= kp.frame < self.clips[kp.clip].n_frames:
-                raise ValueError(f"key pose {kp.label or kp.type!r}: frame {kp.frame} outside clip "
+            if not 0 <= kp.row < self.clips[kp.clip].n_frames:
+                raise ValueError(f"key pose {kp.label or kp.type!r}: row {kp.row} outside clip "
                                  f"{self.clips[kp.clip].name!r} (0..{self.clips[kp.clip].n_frames - 1})")
         self.root = self._detect_root() if root is None else int(root)
         if joint_weights is None:
@@ -318,7 +318,7 @@ class MotionDatabase:
 
     def key_pose_global_frames(self) -> np.ndarray:
         offsets = self.clip_offsets
-        return np.array([offsets[kp.clip] + kp.frame for kp in self.key_poses], dtype=np.int64)
+        return np.array([offsets[kp.clip] + kp.row for kp in self.key_poses], dtype=np.int64)
 
     # -- poses ----------------------------------------------------------------
     def positions(self, clip: int) -> np.ndarray:
@@ -336,7 +336,7 @@ class MotionDatabase:
         """(K, J, 3) joint positions of the key poses."""
         if not self.key_poses:
             return np.zeros((0, self.skeleton.n_joints, 3))
-        return np.stack([self.positions(kp.clip)[kp.frame] for kp in self.key_poses])
+        return np.stack([self.positions(kp.clip)[kp.row] for kp in self.key_poses])
 
     def estimate_bytes(self, window: int = 1) -> int:
         """Rough memory the core needs for this database (positions and the

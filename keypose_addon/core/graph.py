@@ -426,10 +426,10 @@ def _map_key_poses(graph, db):
     for q, kp in enumerate(db.key_poses):
         lo = np.searchsorted(e_clip, kp.clip, side="left")
         hi = np.searchsorted(e_clip, kp.clip, side="right")
-        pos = lo + np.searchsorted(e_start[lo:hi], kp.frame, side="right") - 1
-        if lo <= pos < hi and e_start[pos] <= kp.frame < e_end[pos]:
+        pos = lo + np.searchsorted(e_start[lo:hi], kp.row, side="right") - 1
+        if lo <= pos < hi and e_start[pos] <= kp.row < e_end[pos]:
             edge[q] = order[pos]
-            offset[q] = kp.frame - e_start[pos]
+            offset[q] = kp.row - e_start[pos]
     graph.key_pose_edge = edge
     graph.key_pose_offset = offset
     graph.lost_key_poses = [int(q) for q in np.flatnonzero(edge < 0)]

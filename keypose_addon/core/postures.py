@@ -71,7 +71,7 @@ def _gather_positions(db, frames) -> np.ndarray:
 @dataclass(frozen=True)
 class NearbyPosture:
     rank: int
-    frame: int          # global frame (clips concatenated)
+    global_frame: int   # frame index of the clips concatenated (db.clip_offsets)
     clip: int
     row: int            # row of the clip (Clip.first_frame maps it to the action)
     distance: float     # sqrt of the posture distance to the chosen key pose
@@ -92,7 +92,7 @@ def nearby_postures(db, key_pose: int, *, count: int = 8, neighbourhood: int = 1
         raise ValueError(f"key pose {key_pose} does not exist (database has {len(db.key_poses)})")
     neighbourhood = max(1, int(neighbourhood))
     kp = db.key_poses[int(key_pose)]
-    cloud = db.positions(kp.clip)[kp.frame][None]
+    cloud = db.positions(kp.clip)[kp.row][None]
     n = db.n_frames
     weights = db.joint_weights
     dist = np.full(n, np.inf)
@@ -119,7 +119,7 @@ def nearby_postures(db, key_pose: int, *, count: int = 8, neighbourhood: int = 1
         dist[lo:hi] = np.inf
 
     if not include_self:
-        suppress(offsets[kp.clip] + kp.frame)
+        suppress(offsets[kp.clip] + kp.row)
     kp_of = _key_pose_of_frame(db)
     picks = []
     while len(picks) < count:
@@ -132,7 +132,7 @@ def nearby_postures(db, key_pose: int, *, count: int = 8, neighbourhood: int = 1
     out = []
     for r, (g, d) in enumerate(picks):
         c = int(clip_of[g])
-        out.append(NearbyPosture(rank=r, frame=g, clip=c, row=int(g - offsets[c]), distance=d,
+        out.append(NearbyPosture(rank=r, global_frame=g, clip=c, row=int(g - offsets[c]), distance=d,
                                  key_pose=kp_of.get(g, -1), colour=colours[r]))
     return out
 
@@ -234,7 +234,7 @@ def to_character_frame(db, positions, points):
 @dataclass(frozen=True)
 class TargetMatch:
     rank: int
-    frame: int             # global frame
+    global_frame: int      # frame index of the clips concatenated
     clip: int
     row: int
     key_pose: int          # index into db.key_poses, or -1
@@ -314,7 +314,7 @@ def postures_for_target(db, joint, target, *, facing=None, count: int = 8, frame
     order = np.argsort(cost, kind="stable")[:count]
     colours = result_colours(len(order))
     clip, row = _frame_owner(db, cand[order])
-    return [TargetMatch(rank=r, frame=int(cand[i]), clip=int(clip[r]), row=int(row[r]),
+    return [TargetMatch(rank=r, global_frame=int(cand[i]), clip=int(clip[r]), row=int(row[r]),
                         key_pose=kp_of.get(int(cand[i]), -1), error=float(cost[i]),
                         distance=float(dist[i]), position=tuple(float(x) for x in local[i]),
                         facing_error=float(face_err[i]), colour=colours[r])

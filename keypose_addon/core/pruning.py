@@ -77,7 +77,7 @@ def key_poses_on_clip_edges(db, pruned):
     key = nc[cs] * scale + nf[cs]
     order = np.argsort(key)
     kp_c = np.array([kp.clip for kp in db.key_poses])
-    kp_f = np.array([kp.frame for kp in db.key_poses])
+    kp_f = np.array([kp.row for kp in db.key_poses])
     pos = np.searchsorted(key[order], kp_c * scale + kp_f, side="right") - 1
     e = order[np.clip(pos, 0, None)]
     ok = (pos >= 0) & (nc[cs[e]] == kp_c) & (nf[cs[e]] <= kp_f) & (kp_f < nf[cd[e]])

@@ -97,12 +97,12 @@ def _lost_error(graph, db, k, role):
     hints = []
     if kept:
         best = min(kept, key=lambda i: (db.key_poses[i].clip != kp.clip,
-                                        abs(db.key_poses[i].frame - kp.frame)))
+                                        abs(db.key_poses[i].row - kp.row)))
         hints.append(f"e.g. {db.key_poses[best].label or db.key_poses[best].type!r}, same type")
     idx = edge_index(graph, db)
-    if role == "end" and idx.next_node(kp.clip, kp.frame) is not None:
+    if role == "end" and idx.next_node(kp.clip, kp.row) is not None:
         hints.append("it can only start a motion: no transition reaches the frames before it")
-    elif role == "start" and idx.prev_node(kp.clip, kp.frame) is not None:
+    elif role == "start" and idx.prev_node(kp.clip, kp.row) is not None:
         hints.append("it can only end a motion: no transition leaves the frames after it")
     hint = f" ({'; '.join(hints)})" if hints else ""
     raise PathError(f"key pose {label!r} is not on the graph after pruning; raise the threshold "

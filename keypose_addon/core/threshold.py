@@ -33,7 +33,7 @@ def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
     k = int(window)
     bit = {t: 1 << n for n, t in enumerate(types)}
     kp_c = np.array([kp.clip for kp in db.key_poses])
-    kp_f = np.array([kp.frame for kp in db.key_poses])
+    kp_f = np.array([kp.row for kp in db.key_poses])
     kp_b = np.array([bit[kp.type] for kp in db.key_poses], dtype=np.int64)
     kp_t = np.array([types.index(kp.type) for kp in db.key_poses])
     possible = structurally_reachable(db, k)
@@ -99,7 +99,7 @@ def structurally_reachable(db, window: int) -> np.ndarray:
     pose in the first ``k`` or last ``k`` rows of its clip is never on a clip
     edge of a strongly connected graph."""
     k = int(window)
-    return np.array([k <= kp.frame < db.clips[kp.clip].n_frames - k for kp in db.key_poses], dtype=bool)
+    return np.array([k <= kp.row < db.clips[kp.clip].n_frames - k for kp in db.key_poses], dtype=bool)
 
 
 # Window pairs closer than this (m^2 per weighted point, 1 mm RMS) are

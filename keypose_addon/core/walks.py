@@ -39,7 +39,7 @@ class EdgeIndex:
         offsets = db.clip_offsets
         self.offsets = offsets
         kp_clip = np.array([kp.clip for kp in db.key_poses], dtype=np.int64)
-        kp_frame = np.array([kp.frame for kp in db.key_poses], dtype=np.int64)
+        kp_frame = np.array([kp.row for kp in db.key_poses], dtype=np.int64)
         self.kp_global = offsets[kp_clip] + kp_frame if self.n_kp else np.zeros(0, np.int64)
         self.order = np.argsort(self.kp_global, kind="stable")
         self.sorted_global = self.kp_global[self.order]
@@ -161,25 +161,25 @@ class Query:
         # precedes it.
         if self.ea >= 0:
             self.src = int(graph.edge_dst[self.ea])
-            self.head = (kpa.clip, kpa.frame, int(graph.edge_end[self.ea]))
+            self.head = (kpa.clip, kpa.row, int(graph.edge_end[self.ea]))
         else:
-            nxt = idx.next_node(kpa.clip, kpa.frame)
+            nxt = idx.next_node(kpa.clip, kpa.row)
             self.src = None if nxt is None else nxt[0]
-            self.head = None if nxt is None else (kpa.clip, kpa.frame, nxt[1])
+            self.head = None if nxt is None else (kpa.clip, kpa.row, nxt[1])
         if self.eb >= 0:
             self.dst = int(graph.edge_src[self.eb])
-            self.tail = (kpb.clip, int(graph.edge_start[self.eb]), kpb.frame + 1)
+            self.tail = (kpb.clip, int(graph.edge_start[self.eb]), kpb.row + 1)
         else:
-            prv = idx.prev_node(kpb.clip, kpb.frame)
+            prv = idx.prev_node(kpb.clip, kpb.row)
             self.dst = None if prv is None else prv[0]
-            self.tail = None if prv is None else (kpb.clip, prv[1], kpb.frame + 1)
+            self.tail = None if prv is None else (kpb.clip, prv[1], kpb.row + 1)
         self.head_count = self._rows_count(*self.head) if self.head else 0
         self.tail_count = self._rows_count(*self.tail) if self.tail else 0
         self.direct = None
-        if kpa.clip == kpb.clip and kpa.frame <= kpb.frame:
+        if kpa.clip == kpb.clip and kpa.row <= kpb.row:
             # plain source rows A .. B: never longer than a walk through the
             # same clip's edges, and it shows exactly what lies between them
-            rows = (kpa.clip, kpa.frame, kpb.frame + 1)
+            rows = (kpa.clip, kpa.row, kpb.row + 1)
             self.direct = (rows, self._rows_count(*rows))
 
     def rows_types(self, clip, start, end):

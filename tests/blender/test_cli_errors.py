@@ -1,4 +1,4 @@
-"""Issue 10, CLI side: every bad input is one `keypose: error: ...` line on
+"""The CLI on bad input: every bad input is one `keypose: error: ...` line on
 stderr with exit code 2 (no traceback), and the input .blend is never changed.
 
 Most cases call ``cli.main(argv)`` in-process (fast); one runs the real

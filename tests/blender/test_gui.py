@@ -741,7 +741,7 @@ def test_detail_nearby_lists_ghosts_and_selecting_previews(fighter, mods):
     # the ghosts: the key pose's own posture aligned onto itself stays put,
     # the others land on it (same floor position of the root)
     kp = view.db.key_poses[view.key_pose_index(name)]
-    ref = view.db.positions(kp.clip)[kp.frame]
+    ref = view.db.positions(kp.clip)[kp.row]
     ghosts = mods.ghosts.ghost_positions(view, list(det.items), key_pose=view.key_pose_index(name))
     assert ghosts.shape == (5,) + ref.shape
     root = view.db.root

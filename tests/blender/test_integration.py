@@ -123,8 +123,8 @@ def test_build_and_generate_hits_the_key_poses_and_keeps_sources(mods, fight_ble
     # and do not move with the floor alignment of the transitions.
     body = [j for j in range(len(names)) if _below(db.skeleton.parents, j, db.root)]
     assert len(body) == len(names) - 1
-    want_a = db.positions(db.key_poses[start].clip)[db.key_poses[start].frame][body]
-    want_b = db.positions(db.key_poses[end].clip)[db.key_poses[end].frame][body]
+    want_a = db.positions(db.key_poses[start].clip)[db.key_poses[start].row][body]
+    want_b = db.positions(db.key_poses[end].clip)[db.key_poses[end].row][body]
     got_a, got_b = evaluated(first)[body], evaluated(last)[body]
     # the start stays where the key pose is in the source
     assert np.abs(got_a - want_a).max() < MM

@@ -37,7 +37,7 @@ def tweak(obj, strip_index):
 
 def key_poses(scene_read, scene, obj):
     data = scene_read.read_scene(scene, obj, actions=scene_read.armature_actions(obj))
-    return sorted((data.actions[k.clip], k.frame, k.label) for k in data.db.key_poses), data.warnings
+    return sorted((data.actions[k.clip], k.row, k.label) for k in data.db.key_poses), data.warnings
 
 
 def test_tweaking_a_take_keeps_every_key_pose_on_its_own_take(sample):

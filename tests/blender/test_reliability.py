@@ -1,4 +1,4 @@
-"""Issue 10: bad input gets a clear message, nothing the user made is ever lost.
+"""Bad input gets a clear message, nothing the user made is ever lost.
 
 Every case runs the real operators on a small synthetic scene (six bones,
 two keyed actions as NLA strips, see _scene_guard.make_walker) and checks
@@ -352,7 +352,7 @@ def check_generated_endpoints(scene, obj, mods, a, b):
     mw = obj.matrix_world
     got = np.array([tuple(mw @ obj.pose.bones[n].head) for n in db.skeleton.names])
     k = mods["pipeline"].resolve_key(entry, a)
-    want = db.positions(db.key_poses[k].clip)[db.key_poses[k].frame]
+    want = db.positions(db.key_poses[k].clip)[db.key_poses[k].row]
     assert np.abs(got - want).max() < MM
     return result
 

@@ -31,7 +31,7 @@ def import_bvh(path, compat, scale=0.01):
 
 
 def test_bandai_clip_fk_matches_evaluated_pose(clean_scene, mods, fight_dir):
-    """Issue 3 acceptance: core FK == obj.matrix_world @ pose_bone.head (1 mm)."""
+    """The core FK of a read clip == obj.matrix_world @ pose_bone.head (1 mm)."""
     scene_read, compat = mods
     obj = import_bvh(fight_dir / "dataset-1_punch_normal_001.bvh", compat)
     # a moved, turned armature object: the world matrix must be respected
@@ -166,13 +166,13 @@ def test_markers_map_through_active_action_and_nla_strip(clean_scene, mods):
     markers.new("kick.001", frame=101 + 58 + 8)  # second repeat: local 4 -> action frame 5 -> row 4
     data = scene_read.read_scene(clean_scene, obj, actions=[a, b])
     assert data.warnings == []
-    got = {kp.label: (data.actions[kp.clip], kp.frame, kp.type) for kp in data.db.key_poses}
+    got = {kp.label: (data.actions[kp.clip], kp.row, kp.type) for kp in data.db.key_poses}
     assert got == {"punch": ("ClipA", 4, "punch"), "kick": ("ClipB", 5, "kick"), "kick.001": ("ClipB", 4, "kick")}
     # the key pose is the pose the animator sees at the marker
     for kp in data.db.key_poses:
         marker = markers[kp.label]
         clean_scene.frame_set(marker.frame)
-        err = np.abs(heads(obj, data.db.skeleton.names) - data.db.positions(kp.clip)[kp.frame]).max()
+        err = np.abs(heads(obj, data.db.skeleton.names) - data.db.positions(kp.clip)[kp.row]).max()
         assert err < MM, f"{kp.label}: {err * 1000:.3f} mm"
 
 
@@ -210,7 +210,7 @@ def test_pose_markers_are_key_poses(clean_scene, mods):
     pm.frame = 12
     data = scene_read.read_scene(clean_scene, obj, actions=[a, b])
     (kp,) = data.db.key_poses
-    assert (data.actions[kp.clip], kp.frame, kp.type, kp.label) == ("ClipB", 11, "slash", "slash.002")
+    assert (data.actions[kp.clip], kp.row, kp.type, kp.label) == ("ClipB", 11, "slash", "slash.002")
     assert data.sources == ["pose_marker"]
 
 

@@ -89,7 +89,7 @@ def test_result_is_not_a_source_and_keeps_replaced_action_alive(clean_scene, mod
     assert result[scene_read.REPLACED_PROP] == "Source"
     # and its marker still maps onto it
     data = scene_read.read_scene(clean_scene, obj, actions=[src])
-    assert [(kp.label, kp.frame) for kp in data.db.key_poses] == [("punch", 4)]
+    assert [(kp.label, kp.row) for kp in data.db.key_poses] == [("punch", 4)]
     assert data.warnings == []
 
 

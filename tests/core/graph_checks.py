@@ -12,6 +12,6 @@ def assert_key_poses_mapped(g, db):
             assert q in g.lost_key_poses
             continue
         assert g.edge_kind[e] == CLIP_EDGE and g.edge_clip[e] == kp.clip
-        assert g.edge_start[e] <= kp.frame < g.edge_end[e]
-        assert g.key_pose_offset[q] == kp.frame - g.edge_start[e]
+        assert g.edge_start[e] <= kp.row < g.edge_end[e]
+        assert g.key_pose_offset[q] == kp.row - g.edge_start[e]
     assert g.lost_key_poses == [q for q in range(len(db.key_poses)) if g.key_pose_edge[q] < 0]

@@ -133,19 +133,19 @@ def test_nearby_postures_respects_neighbourhood(fight_db):
         dists = [r.distance for r in res]
         assert dists == sorted(dists)
         for a in range(len(res)):
-            assert res[a].frame == offsets[res[a].clip] + res[a].row
+            assert res[a].global_frame == offsets[res[a].clip] + res[a].row
             # not the key pose itself (nor its neighbourhood)
-            assert not (res[a].clip == kp.clip and abs(res[a].row - kp.frame) < 15)
+            assert not (res[a].clip == kp.clip and abs(res[a].row - kp.row) < 15)
             for b in range(a):
                 if res[a].clip == res[b].clip:
                     assert abs(res[a].row - res[b].row) >= 15
         # truly the nearest: brute force over the allowed frames
         w = fight_db.joint_weights
         all_pos = fight_db.all_positions()
-        d = np.sqrt(pairwise_posture_distance(fight_db.positions(kp.clip)[kp.frame][None], all_pos, w,
+        d = np.sqrt(pairwise_posture_distance(fight_db.positions(kp.clip)[kp.row][None], all_pos, w,
                                               up=fight_db.up)[0])
         assert res[0].distance == pytest.approx(
-            d[np.array([not (c == kp.clip and abs(f - kp.frame) < 15)
+            d[np.array([not (c == kp.clip and abs(f - kp.row) < 15)
                         for c in range(len(fight_db.clips))
                         for f in range(fight_db.clips[c].n_frames)])].min())
 
@@ -153,7 +153,7 @@ def test_nearby_postures_respects_neighbourhood(fight_db):
 def test_nearby_postures_include_self(fight_db):
     res = postures.nearby_postures(fight_db, 42, count=3, include_self=True)
     kp = fight_db.key_poses[42]
-    assert (res[0].clip, res[0].row, res[0].key_pose) == (kp.clip, kp.frame, 42)
+    assert (res[0].clip, res[0].row, res[0].key_pose) == (kp.clip, kp.row, 42)
     assert res[0].distance == pytest.approx(0.0, abs=1e-6)
     with pytest.raises(ValueError, match="does not exist"):
         postures.nearby_postures(fight_db, 10_000)

@@ -119,7 +119,7 @@ def _synthetic_graph(db):
     to_frame = [-1] * n_clip + [t[3] for t in trans]
     kp_edge = []
     for kp in db.key_poses:
-        e = [i for i, (c, s, en) in enumerate(spans) if c == kp.clip and s <= kp.frame < en]
+        e = [i for i, (c, s, en) in enumerate(spans) if c == kp.clip and s <= kp.row < en]
         kp_edge.append(e[0] if e else -1)
     return MotionGraph(window=10, threshold=1.0, node_clip=a(range(n)), node_frame=a(range(n)),
                        edge_src=a(range(n)), edge_dst=a(range(n)), edge_kind=a(kind),

@@ -126,8 +126,8 @@ def random_db(seed, n_clips, frames, n_keys):
     # one key pose per frame (the glue guarantees it)
     seen, unique = set(), []
     for kp in key_poses:
-        if (kp.clip, kp.frame) not in seen:
-            seen.add((kp.clip, kp.frame))
+        if (kp.clip, kp.row) not in seen:
+            seen.add((kp.clip, kp.row))
             unique.append(kp)
     return MotionDatabase(SKELETON, clips, unique)
 
@@ -189,8 +189,8 @@ def test_graph_invariants_at_a_given_threshold(seed, n_clips, frames, n_keys, wi
 def check_walk(db, g, res):
     kpa, kpb = db.key_poses[res.start], db.key_poses[res.end]
     segs = res.segments
-    assert segs and segs[0].clip == kpa.clip and segs[0].start == kpa.frame
-    assert segs[-1].clip == kpb.clip and segs[-1].end == kpb.frame + 1
+    assert segs and segs[0].clip == kpa.clip and segs[0].start == kpa.row
+    assert segs[-1].clip == kpb.clip and segs[-1].end == kpb.row + 1
     for s, t in zip(segs[:-1], segs[1:]):
         nxt = (s.to_clip, s.to_end) if s.is_transition else (s.clip, s.end)
         assert (t.clip, t.start) == nxt, "every piece continues where the previous one left"
@@ -234,8 +234,8 @@ def test_found_paths_are_walks_and_synthesis_hits_the_endpoints(seed, n_clips, f
     pos = forward_kinematics(db.skeleton, m.rotations, m.translations)
     kpa, kpb = db.key_poses[a], db.key_poses[b]
     # the first frame is the start key pose in place; the last the end key pose up to a floor transform
-    assert np.abs(pos[0] - db.positions(kpa.clip)[kpa.frame]).max() <= 1e-3
-    d, *_ = posture_distance(pos[-1], db.positions(kpb.clip)[kpb.frame], np.ones(SKELETON.n_joints), up=db.up)
+    assert np.abs(pos[0] - db.positions(kpa.clip)[kpa.row]).max() <= 1e-3
+    d, *_ = posture_distance(pos[-1], db.positions(kpb.clip)[kpb.row], np.ones(SKELETON.n_joints), up=db.up)
     assert d <= 1e-5
 
 

@@ -56,9 +56,9 @@ def make_graph(db, transitions, window=2, drop_nodes=()):
     kp_edge, kp_off = [], []
     for n, kp in enumerate(db.key_poses):
         e = next((e for e, row in enumerate(rows)
-                  if row[2] == CLIP_EDGE and row[4] == kp.clip and row[5] <= kp.frame < row[6]), -1)
+                  if row[2] == CLIP_EDGE and row[4] == kp.clip and row[5] <= kp.row < row[6]), -1)
         kp_edge.append(e)
-        kp_off.append(kp.frame - rows[e][5] if e >= 0 else 0)
+        kp_off.append(kp.row - rows[e][5] if e >= 0 else 0)
     lost = [n for n, e in enumerate(kp_edge) if e < 0]
     return MotionGraph(window=k, threshold=1.0, node_clip=np.asarray(node_clip), node_frame=np.asarray(node_frame),
                        edge_src=arr(0), edge_dst=arr(1), edge_kind=arr(2), edge_length=arr(3),
@@ -89,7 +89,7 @@ def random_db(rng, n_clips=3, types=("a", "b", "c", "d")):
     for kp in kps:
         n = seen.get(kp.type, 0)
         seen[kp.type] = n + 1
-        labelled.append(KeyPose(kp.clip, kp.frame, kp.type, kp.type if n == 0 else f"{kp.type}.{n:03d}"))
+        labelled.append(KeyPose(kp.clip, kp.row, kp.type, kp.type if n == 0 else f"{kp.type}.{n:03d}"))
     return MotionDatabase(tiny_skeleton(), clips, labelled)
 
 
@@ -115,7 +115,7 @@ def random_graph(rng, db, n_trans, k=2):
 # ---------------------------------------------------------------------------
 # independent reference: counts from the database, walks enumerated
 def rows_unspecified(db, clip, start, end, allowed):
-    return sum(1 for kp in db.key_poses if kp.clip == clip and start <= kp.frame < end
+    return sum(1 for kp in db.key_poses if kp.clip == clip and start <= kp.row < end
                and kp.type not in allowed)
 
 
@@ -125,12 +125,12 @@ def edge_unspecified(db, g, e, allowed):
         return rows_unspecified(db, c, s, t, allowed)
     b, j, k = int(g.edge_to_clip[e]), int(g.edge_to_frame[e]), int(g.window)
     hits = {n for n, kp in enumerate(db.key_poses) if kp.type not in allowed and (
-        (kp.clip == c and s <= kp.frame < s + k) or (kp.clip == b and j - k + 1 <= kp.frame <= j))}
+        (kp.clip == c and s <= kp.row < s + k) or (kp.clip == b and j - k + 1 <= kp.row <= j))}
     return len(hits)
 
 
 def rows_types(db, clip, start, end, allowed):
-    return {kp.type for kp in db.key_poses if kp.clip == clip and start <= kp.frame < end
+    return {kp.type for kp in db.key_poses if kp.clip == clip and start <= kp.row < end
             and kp.type not in allowed}
 
 
@@ -149,19 +149,19 @@ def reference_candidates(db, g, a, b, avoid, max_len=None, simple=True):
     kpa, kpb = db.key_poses[a], db.key_poses[b]
     allowed = {kpa.type, kpb.type}
     ea, eb = int(g.key_pose_edge[a]), int(g.key_pose_edge[b])
-    head = int(g.edge_end[ea]) - kpa.frame
-    tail = kpb.frame - int(g.edge_start[eb]) + 1
-    hc = rows_unspecified(db, kpa.clip, kpa.frame, int(g.edge_end[ea]), allowed)
-    tc = rows_unspecified(db, kpb.clip, int(g.edge_start[eb]), kpb.frame + 1, allowed)
+    head = int(g.edge_end[ea]) - kpa.row
+    tail = kpb.row - int(g.edge_start[eb]) + 1
+    hc = rows_unspecified(db, kpa.clip, kpa.row, int(g.edge_end[ea]), allowed)
+    tc = rows_unspecified(db, kpb.clip, int(g.edge_start[eb]), kpb.row + 1, allowed)
     out = []
-    if kpa.clip == kpb.clip and kpa.frame <= kpb.frame:
-        out.append((rows_unspecified(db, kpa.clip, kpa.frame, kpb.frame + 1, allowed),
-                    kpb.frame - kpa.frame + 1, "direct",
-                    len(rows_types(db, kpa.clip, kpa.frame, kpb.frame + 1, allowed))))
+    if kpa.clip == kpb.clip and kpa.row <= kpb.row:
+        out.append((rows_unspecified(db, kpa.clip, kpa.row, kpb.row + 1, allowed),
+                    kpb.row - kpa.row + 1, "direct",
+                    len(rows_types(db, kpa.clip, kpa.row, kpb.row + 1, allowed))))
     cnt = [edge_unspecified(db, g, e, allowed) for e in range(g.n_edges)]
     typ = [edge_types(db, g, e, allowed) for e in range(g.n_edges)]
-    ends_t = (rows_types(db, kpa.clip, kpa.frame, int(g.edge_end[ea]), allowed)
-              | rows_types(db, kpb.clip, int(g.edge_start[eb]), kpb.frame + 1, allowed))
+    ends_t = (rows_types(db, kpa.clip, kpa.row, int(g.edge_end[ea]), allowed)
+              | rows_types(db, kpb.clip, int(g.edge_start[eb]), kpb.row + 1, allowed))
     src, dst = int(g.edge_dst[ea]), int(g.edge_src[eb])
     out_edges = {}
     for e in range(g.n_edges):
@@ -202,10 +202,10 @@ def check_valid_walk(db, g, res):
         for e, f in zip(inner[:-1], inner[1:]):
             assert g.edge_dst[e] == g.edge_src[f], "consecutive edges must share a node"
     else:
-        assert kpa.clip == kpb.clip and kpa.frame <= kpb.frame
+        assert kpa.clip == kpb.clip and kpa.row <= kpb.row
     segs = res.segments
-    assert segs[0].clip == kpa.clip and segs[0].start == kpa.frame
-    assert segs[-1].clip == kpb.clip and segs[-1].end == kpb.frame + 1
+    assert segs[0].clip == kpa.clip and segs[0].start == kpa.row
+    assert segs[-1].clip == kpb.clip and segs[-1].end == kpb.row + 1
     for s, t in zip(segs[:-1], segs[1:]):
         nxt_clip, nxt_row = (s.to_clip, s.to_end) if s.is_transition else (s.clip, s.end)
         assert (t.clip, t.start) == (nxt_clip, nxt_row), "pieces must continue where the last one left"
@@ -288,10 +288,10 @@ def reference_timed(db, g, a, b, avoid, max_len, types=None):
     allowed = {kpa.type, kpb.type}
     usable = [types is None or edge_types(db, g, e, allowed) <= set(types) for e in range(g.n_edges)]
     ea, eb = int(g.key_pose_edge[a]), int(g.key_pose_edge[b])
-    head = int(g.edge_end[ea]) - kpa.frame
-    tail = kpb.frame - int(g.edge_start[eb]) + 1
-    hc = rows_unspecified(db, kpa.clip, kpa.frame, int(g.edge_end[ea]), allowed)
-    tc = rows_unspecified(db, kpb.clip, int(g.edge_start[eb]), kpb.frame + 1, allowed)
+    head = int(g.edge_end[ea]) - kpa.row
+    tail = kpb.row - int(g.edge_start[eb]) + 1
+    hc = rows_unspecified(db, kpa.clip, kpa.row, int(g.edge_end[ea]), allowed)
+    tc = rows_unspecified(db, kpb.clip, int(g.edge_start[eb]), kpb.row + 1, allowed)
     cnt = [edge_unspecified(db, g, e, allowed) for e in range(g.n_edges)]
     src, dst = int(g.edge_dst[ea]), int(g.edge_src[eb])
     best = {(src, 0): 0}
@@ -304,10 +304,10 @@ def reference_timed(db, g, a, b, avoid, max_len, types=None):
                 if c < best.get(key, 1 << 30):
                     best[key] = c
     out = [(c + hc + tc, l + head + tail) for (v, l), c in best.items() if v == dst]
-    if kpa.clip == kpb.clip and kpa.frame <= kpb.frame and (
-            types is None or rows_types(db, kpa.clip, kpa.frame, kpb.frame + 1, allowed) <= set(types)):
-        out.append((rows_unspecified(db, kpa.clip, kpa.frame, kpb.frame + 1, allowed),
-                    kpb.frame - kpa.frame + 1))
+    if kpa.clip == kpb.clip and kpa.row <= kpb.row and (
+            types is None or rows_types(db, kpa.clip, kpa.row, kpb.row + 1, allowed) <= set(types)):
+        out.append((rows_unspecified(db, kpa.clip, kpa.row, kpb.row + 1, allowed),
+                    kpb.row - kpa.row + 1))
     return out
 
 

@@ -102,9 +102,9 @@ def test_endpoints_and_ancestors_at_rest(synth):
     pos = fk(db, m)
     a, b = db.key_poses[0], db.key_poses[3]
     # first frame: key pose A where it stands in the source
-    assert np.abs(pos[0] - src_pos(db, a.clip)[a.frame]).max() <= 1e-3
+    assert np.abs(pos[0] - src_pos(db, a.clip)[a.row]).max() <= 1e-3
     # last frame: key pose B after the root alignment
-    assert aligned_error(pos[-1], src_pos(db, b.clip)[b.frame], db.joint_weights[db.root:], db.up) <= 1e-3
+    assert aligned_error(pos[-1], src_pos(db, b.clip)[b.row], db.joint_weights[db.root:], db.up) <= 1e-3
     # joint_Root (ancestor of Hips) at rest although the source rotates and moves it
     np.testing.assert_allclose(m.rotations[:, 0], np.tile([0, 0, 0, 1.0], (res.frames, 1)), atol=1e-12)
     np.testing.assert_allclose(m.translations[:, 0], 0.0, atol=1e-12)
@@ -240,8 +240,8 @@ def test_timed_segment_has_exact_length_and_endpoints(synth):
         assert m.n_frames == n and m.report["frames"] == n
         pos = fk(db, m)
         a, b = db.key_poses[0], db.key_poses[3]
-        assert np.abs(pos[0] - src_pos(db, a.clip)[a.frame]).max() <= 1e-3
-        assert aligned_error(pos[-1], src_pos(db, b.clip)[b.frame], db.joint_weights[db.root:], db.up) <= 1e-3
+        assert np.abs(pos[0] - src_pos(db, a.clip)[a.row]).max() <= 1e-3
+        assert aligned_error(pos[-1], src_pos(db, b.clip)[b.row], db.joint_weights[db.root:], db.up) <= 1e-3
         # monotone retiming: no frame jumps more than the natural motion scaled by the rate
         rate = res.frames / n
         natural = synthesize(db, g, find_path(g, db, 0, 3))
@@ -258,7 +258,7 @@ def test_sequence_continues_where_previous_segment_left(synth):
     pos = fk(db, m)
     for f, k in zip(m.key_pose_frames, [0, 2, 3, 1]):
         kp = db.key_poses[k]
-        assert aligned_error(pos[f], src_pos(db, kp.clip)[kp.frame], db.joint_weights[db.root:], db.up) <= 1e-3
+        assert aligned_error(pos[f], src_pos(db, kp.clip)[kp.row], db.joint_weights[db.root:], db.up) <= 1e-3
     src = source_stats(db)
     assert frame_jumps(pos).max() <= src["source_jump_max_m"] * 3
     assert m.report["via"] == ["punch", "kick"]
@@ -325,8 +325,8 @@ def check_fight_motions(db, g, pairs):
             t_synth += t2 - t1
             pos = fk(db, m)
             ka, kb = db.key_poses[a], db.key_poses[b]
-            assert np.abs(pos[0] - src_pos(db, ka.clip)[ka.frame]).max() <= 1e-3
-            assert aligned_error(pos[-1], src_pos(db, kb.clip)[kb.frame], db.joint_weights[db.root:], db.up) <= 1e-3
+            assert np.abs(pos[0] - src_pos(db, ka.clip)[ka.row]).max() <= 1e-3
+            assert aligned_error(pos[-1], src_pos(db, kb.clip)[kb.row], db.joint_weights[db.root:], db.up) <= 1e-3
             where = (m.report["from"], m.report["to"])
             jumps = frame_jumps(pos)
             steps = np.flatnonzero(np.isfinite(m.reference_steps))
@@ -379,5 +379,5 @@ def test_fight_set_timed_sequence(fight_db, fight_graph):
     pos = fk(db, m)
     for f, k in zip(m.key_pose_frames, [a, b, c]):
         kp = db.key_poses[k]
-        assert aligned_error(pos[f], src_pos(db, kp.clip)[kp.frame], db.joint_weights[db.root:], db.up) <= 1e-3
+        assert aligned_error(pos[f], src_pos(db, kp.clip)[kp.row], db.joint_weights[db.root:], db.up) <= 1e-3
     assert m.report["max_joint_jump_m"] <= source_stats(db)["source_jump_max_m"] * 1.5

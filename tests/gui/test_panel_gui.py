@@ -427,7 +427,7 @@ def scenario():
         bpy.ops.keypose.detail_select(index=0)
     # put the armature back on A (the ghosts are aligned onto it)
     kp = view.db.key_poses[a]
-    posing.show_posture(scene, view, kp.clip, kp.frame)
+    posing.show_posture(scene, view, kp.clip, kp.row)
     frame_character(arm, distance=2.6, select=False)
     win, area, main, ui = view3d()
     # wheel in the sidebar's right margin (over a UI list it would scroll the

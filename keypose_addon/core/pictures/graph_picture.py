@@ -161,7 +161,7 @@ def render_graph(graph, db, *, size=(1024, 512), path=None, title=None) -> np.nd
         # key poses: ticks across the bar
         kp_edge = np.asarray(getattr(graph, "key_pose_edge", np.full(len(db.key_poses), 0)))
         for k, kp in enumerate(db.key_poses):
-            x = fx(kp.frame + 0.5)
+            x = fx(kp.row + 0.5)
             lost = k < len(kp_edge) and kp_edge[k] < 0
             colour = UNREACHABLE if lost else type_colour(types_all, kp.type)
             canvas.fill_rect(x - tick_w, yc[kp.clip] - bar_h * 0.85, x + tick_w,

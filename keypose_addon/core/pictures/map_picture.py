@@ -176,7 +176,7 @@ def _hover_lines(db, k, reachable):
     first = kp.label or kp.type or "(no type)"
     if not reachable:
         first += " (unreachable)"
-    return [first, f"{clip.name} @{kp.frame + clip.first_frame}"]
+    return [first, f"{clip.name} @{kp.row + clip.first_frame}"]
 
 
 def _tooltip(cv, x, y, r, lines, fs):
