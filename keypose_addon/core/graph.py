@@ -216,18 +216,18 @@ class _Layout:
 
 
 def _layout(options) -> _Layout:
-    k = int(options.window)
-    if k < 1:
+    window = int(options.window)
+    if window < 1:
         raise ValueError(f"window must be at least 1 frame, got {options.window}")
     threshold = options.threshold
     if threshold is not None and not (np.isfinite(threshold) and threshold > 0):
         raise ValueError(f"threshold must be a positive number (m^2 per weighted point), got {threshold}")
-    radius = max(1, k // 2) if options.radius is None else int(options.radius)
-    radius = max(1, min(radius, k - 1)) if k > 1 else 1
-    gap = 2 * k if options.gap is None else int(options.gap)
-    segment = max(1, k // 2) if options.segment is None else max(1, int(options.segment))
-    stride = max(1, k // 2) if options.stride is None else max(1, min(int(options.stride), k))
-    return _Layout(k, radius, gap, segment, stride, max(1, int(round(radius / stride))))
+    radius = max(1, window // 2) if options.radius is None else int(options.radius)
+    radius = max(1, min(radius, window - 1)) if window > 1 else 1
+    gap = 2 * window if options.gap is None else int(options.gap)
+    segment = max(1, window // 2) if options.segment is None else max(1, int(options.segment))
+    stride = max(1, window // 2) if options.stride is None else max(1, min(int(options.stride), window))
+    return _Layout(window, radius, gap, segment, stride, max(1, int(round(radius / stride))))
 
 
 @dataclass
@@ -266,10 +266,10 @@ def _build(db, options, progress, failed_threshold):
     loop, retried over all the minima to name one that does."""
     t_start = time.perf_counter()
     lay = _layout(options)
-    k = lay.window
+    window = lay.window
     threshold = options.threshold
     positions = [db.positions(c) for c in range(len(db.clips))]
-    engine = WindowedDistance(positions, db.joint_weights, k, up=db.up, frame_weights=options.frame_weights,
+    engine = WindowedDistance(positions, db.joint_weights, window, up=db.up, frame_weights=options.frame_weights,
                               dtype=options.dtype, stride=lay.stride, separation=lay.lattice_radius)
     total = engine.total_weight
     t_prep = time.perf_counter()
@@ -298,13 +298,13 @@ def _build(db, options, progress, failed_threshold):
     if failed_threshold is not None:
         threshold = failed_threshold
     elif threshold is None:
-        threshold, auto_info = auto_threshold(db, k, found.distance, found.uncapped, found.rows,
+        threshold, auto_info = auto_threshold(db, window, found.distance, found.uncapped, found.rows,
                                               ceiling=auto_ceiling, **rule_options)
         rule = auto_info.pop("threshold_rule")
     threshold = float(threshold)
     below = found.distance <= threshold
     use = below & found.uncapped
-    pruned = prune(db, k, found.rows, use)
+    pruned = prune(db, window, found.rows, use)
     if pruned is None and options.check_blends:
         # no loop of clean transitions: a graph of rough ones beats no graph
         # (the search still works; the motion's report shows the roughness)
@@ -314,7 +314,7 @@ def _build(db, options, progress, failed_threshold):
     if pruned is None:
         if np.isfinite(ceiling):     # only minima under the threshold were kept: look at all of them
             return _build(db, replace(options, threshold=None), None, failed_threshold=threshold)
-        raise _no_loop_error(db, k, found, threshold, smallest, rule_options)
+        raise _no_loop_error(db, window, found, threshold, smallest, rule_options)
     graph = _graph_of(db, options, lay, positions, total, found, pruned, threshold)
     t_end = time.perf_counter()
     n_trans = int(np.sum(graph.edge_kind == TRANSITION_EDGE))
@@ -325,7 +325,7 @@ def _build(db, options, progress, failed_threshold):
         "key_poses": len(db.key_poses),
         "key_poses_reachable": int(np.sum(graph.key_pose_edge >= 0)),
         "threshold": threshold, "threshold_units": "m^2 per weighted point", "threshold_rule": rule,
-        "window": k, "radius": lay.radius, "lattice_radius": lay.lattice_radius, "gap": lay.gap,
+        "window": window, "radius": lay.radius, "lattice_radius": lay.lattice_radius, "gap": lay.gap,
         "local_minima": n_minima, "minima_dropped": n_dropped, "candidates": int(below.sum()),
         "capped": int(np.sum(below & found.blend_ok & ~found.uncapped)), "stride": lay.stride,
         "segment": lay.segment, "max_per_segment": options.max_per_segment,
@@ -342,29 +342,29 @@ def _build(db, options, progress, failed_threshold):
     return graph
 
 
-def _no_loop_error(db, k, found, threshold, smallest, rule_options) -> GraphError:
+def _no_loop_error(db, window, found, threshold, smallest, rule_options) -> GraphError:
     """The error for a threshold that keeps no loop: names one that does."""
-    suggestion = smallest_working_threshold(db, k, found.distance, found.uncapped, found.rows)
+    suggestion = smallest_working_threshold(db, window, found.distance, found.uncapped, found.rows)
     if suggestion is None:
         hint = ("no two windows of the motion form a loop at any threshold: add motion, or use a shorter "
-                f"window (clips need at least {k} frames)" if not np.isfinite(smallest) else
+                f"window (clips need at least {window} frames)" if not np.isfinite(smallest) else
                 f"even accepting every local minimum (the smallest is {smallest:.6g}) leaves no loop: "
                 "add motion that returns to earlier poses, or lower the window")
         return GraphError(f"no transitions under threshold {threshold:.6g} m^2 per weighted point "
-                          f"(window {k}): {hint}")
+                          f"(window {window}): {hint}")
     auto = ""
     try:
-        t_auto, _ = auto_threshold(db, k, found.distance, found.uncapped, found.rows, **rule_options)
+        t_auto, _ = auto_threshold(db, window, found.distance, found.uncapped, found.rows, **rule_options)
         if np.isfinite(t_auto) and t_auto > suggestion:
             auto = f" (the automatic threshold would be {round_up(t_auto)})"
     except (ValueError, IndexError):       # no usable candidate steps: keep the basic message
         pass
-    return GraphError(f"no transitions under threshold {threshold:.6g} m^2 per weighted point (window {k}); "
+    return GraphError(f"no transitions under threshold {threshold:.6g} m^2 per weighted point (window {window}); "
                       f"the smallest local minimum is {smallest:.6g}; a threshold of {round_up(suggestion)} "
                       f"or more keeps a loop of transitions{auto}")
 
 
-def _exact_alignment(db, options, k, positions, found, sel) -> np.ndarray:
+def _exact_alignment(db, options, window, positions, found, sel) -> np.ndarray:
     """(n, 4) exact float64 (distance, theta, x0, z0) of the kept transitions
     (the blend check computed it already for every kept one)."""
     if found.checked_align is not None and not np.isnan(found.checked_align[sel]).any():
@@ -377,7 +377,7 @@ def _exact_alignment(db, options, k, positions, found, sel) -> np.ndarray:
     for lo in range(0, len(ti), 4096):       # bounded temporaries
         sl = slice(lo, lo + 4096)
         out[sl] = np.stack(window_alignment(frames_all, frames_all, starts[ca[sl]] + ti[sl],
-                                            starts[cb[sl]] + ts[sl], db.joint_weights, k, up=db.up,
+                                            starts[cb[sl]] + ts[sl], db.joint_weights, window, up=db.up,
                                             frame_weights=options.frame_weights), axis=1)
     return out
 
@@ -385,21 +385,21 @@ def _exact_alignment(db, options, k, positions, found, sel) -> np.ndarray:
 def _graph_of(db, options, lay, positions, total, found, pruned, threshold) -> MotionGraph:
     """The MotionGraph of the pruned nodes and edges (renumbered), with the
     exact distance and alignment of every kept transition."""
-    k = lay.window
+    window = lay.window
     node_clip, node_frame, in_scc = pruned["node_clip"], pruned["node_frame"], pruned["in_scc"]
     clip_src, clip_dst, t_src, t_dst = pruned["clip_src"], pruned["clip_dst"], pruned["t_src"], pruned["t_dst"]
     new_id = np.cumsum(in_scc) - 1
     sel = pruned["rows"]
     ca, ti, cb, ts = (c[sel] for c in found.rows)
-    exact = _exact_alignment(db, options, k, positions, found, sel)
+    exact = _exact_alignment(db, options, window, positions, found, sel)
     align = exact[:, 1:]
     dist_exact = exact[:, 0] / total
     n_clip_edges, n_trans = len(clip_src), len(t_src)
     e_clip = np.concatenate([node_clip[clip_src], ca])
     e_start = np.concatenate([node_frame[clip_src], ti])
-    e_end = np.concatenate([node_frame[clip_dst], ti + k])
+    e_end = np.concatenate([node_frame[clip_dst], ti + window])
     graph = MotionGraph(
-        window=k, threshold=threshold,
+        window=window, threshold=threshold,
         node_clip=node_clip[in_scc].astype(np.int64), node_frame=node_frame[in_scc].astype(np.int64),
         edge_src=new_id[np.concatenate([clip_src, t_src])].astype(np.int64),
         edge_dst=new_id[np.concatenate([clip_dst, t_dst])].astype(np.int64),
@@ -407,7 +407,7 @@ def _graph_of(db, options, lay, positions, total, found, pruned, threshold) -> M
         edge_length=(e_end - e_start).astype(np.int64),
         edge_clip=e_clip.astype(np.int64), edge_start=e_start.astype(np.int64), edge_end=e_end.astype(np.int64),
         edge_to_clip=np.r_[np.full(n_clip_edges, -1), cb].astype(np.int64),
-        edge_to_frame=np.r_[np.full(n_clip_edges, -1), ts + k - 1].astype(np.int64),
+        edge_to_frame=np.r_[np.full(n_clip_edges, -1), ts + window - 1].astype(np.int64),
         edge_align=np.concatenate([np.zeros((n_clip_edges, 3)), align]),
         key_pose_edge=np.zeros(0, np.int64), key_pose_offset=np.zeros(0, np.int64),
         edge_distance=np.r_[np.zeros(n_clip_edges), dist_exact])

@@ -17,11 +17,11 @@ def assemble(db, window, trans_a, trans_i, trans_b, trans_s):
 
     Transition ``n`` blends ``A[i .. i+k-1]`` with ``B[s .. s+k-1]``
     (``j = s + k - 1``): it leaves node ``(A, i)`` and arrives at ``(B, s + k)``."""
-    k = int(window)
+    window = int(window)
     lengths = np.array([c.n_frames for c in db.clips], dtype=np.int64)
     n_clips = len(lengths)
     node_c = np.concatenate([np.arange(n_clips), np.arange(n_clips), trans_a, trans_b])
-    node_f = np.concatenate([np.zeros(n_clips, np.int64), lengths, trans_i, trans_s + k])
+    node_f = np.concatenate([np.zeros(n_clips, np.int64), lengths, trans_i, trans_s + window])
     key = np.unique(node_c * (int(lengths.max()) + 1) + node_f)        # sorted by (clip, frame)
     node_clip = key // (int(lengths.max()) + 1)
     node_frame = key % (int(lengths.max()) + 1)
@@ -33,7 +33,7 @@ def assemble(db, window, trans_a, trans_i, trans_b, trans_s):
     clip_src = np.flatnonzero(same)
     clip_dst = clip_src + 1
     t_src = node_id(trans_a, trans_i)
-    t_dst = node_id(trans_b, trans_s + k)
+    t_dst = node_id(trans_b, trans_s + window)
     return node_clip, node_frame, clip_src, clip_dst, t_src, t_dst
 
 

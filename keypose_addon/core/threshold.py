@@ -30,13 +30,13 @@ def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
     types = sorted({kp.type for kp in db.key_poses})
     if len(types) < 2 or pruned is None:
         return 0, 0
-    k = int(window)
+    window = int(window)
     bit = {t: 1 << n for n, t in enumerate(types)}
     kp_c = np.array([kp.clip for kp in db.key_poses])
     kp_f = np.array([kp.row for kp in db.key_poses])
     kp_b = np.array([bit[kp.type] for kp in db.key_poses], dtype=np.int64)
     kp_t = np.array([types.index(kp.type) for kp in db.key_poses])
-    possible = structurally_reachable(db, k)
+    possible = structurally_reachable(db, window)
     nc, nf, in_scc = pruned["node_clip"], pruned["node_frame"], pruned["in_scc"]
     new_id = np.cumsum(in_scc) - 1
     n = int(in_scc.sum())
@@ -48,8 +48,8 @@ def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
     e_clip, e_start, e_end = nc[cs], nf[cs], nf[cd]
     for q in range(len(kp_c)):       # key poses are few; every test is vectorised over edges
         on_clip = (e_clip == kp_c[q]) & (e_start <= kp_f[q]) & (kp_f[q] < e_end)
-        on_tr = (((ca == kp_c[q]) & (ti <= kp_f[q]) & (kp_f[q] < ti + k))
-                 | ((cb == kp_c[q]) & (tsr <= kp_f[q]) & (kp_f[q] < tsr + k)))
+        on_tr = (((ca == kp_c[q]) & (ti <= kp_f[q]) & (kp_f[q] < ti + window))
+                 | ((cb == kp_c[q]) & (tsr <= kp_f[q]) & (kp_f[q] < tsr + window)))
         mask[np.r_[on_clip, on_tr]] |= kp_b[q]
     holder = key_poses_on_clip_edges(db, pruned)
     head = np.zeros(len(kp_c), dtype=np.int64)   # types passed from the key pose to its edge's end
@@ -98,8 +98,8 @@ def structurally_reachable(db, window: int) -> np.ndarray:
     arrive at row ``s + k >= k`` and leave at row ``i <= F - k``, so a key
     pose in the first ``k`` or last ``k`` rows of its clip is never on a clip
     edge of a strongly connected graph."""
-    k = int(window)
-    return np.array([k <= kp.row < db.clips[kp.clip].n_frames - k for kp in db.key_poses], dtype=bool)
+    window = int(window)
+    return np.array([window <= kp.row < db.clips[kp.clip].n_frames - window for kp in db.key_poses], dtype=bool)
 
 
 # Window pairs closer than this (m^2 per weighted point, 1 mm RMS) are

@@ -86,7 +86,7 @@ def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
     the bound, so rounding cannot put a kept transition a hair above it."""
 
     p99 = source_stats(db)["source_jump_p99_m"]
-    k = int(window)
+    window = int(window)
     n = len(ca)
     clean = np.ones(n, dtype=bool)
     checked = np.zeros(n, dtype=bool)
@@ -102,13 +102,13 @@ def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
         nonlocal tables, spent
         t0 = time.perf_counter()
         dd, th, x0, z0 = window_alignment(frames_all, frames_all, starts[ca[todo]] + ti[todo],
-                                          starts[cb[todo]] + ts[todo], db.joint_weights, k, up=db.up,
+                                          starts[cb[todo]] + ts[todo], db.joint_weights, window, up=db.up,
                                           frame_weights=frame_weights)
         alignment[todo] = np.stack([dd, th, x0, z0], axis=1)
         if tables is None:
             tables = BlendTables(db)
         steps, _ = transition_blend_steps(db, ca[todo], ti[todo], cb[todo], ts[todo],
-                                          np.stack([th, x0, z0], axis=1), k, tables=tables)
+                                          np.stack([th, x0, z0], axis=1), window, tables=tables)
         clean[todo] = (steps <= p99 - tolerance).all(axis=1)
         checked[todo] = True
         spent += time.perf_counter() - t0
