@@ -3,9 +3,11 @@
 #   make env                      venvs in .venvs/ (+ Debian packages when root)
 #   make build                    extension zips, one per platform, in dist/
 #   make test                     env + build + every tier, one summary line each
-#   make test-core [T=...]        bpy-free core tests (.venvs/core)
+#   make test-core [T=...]        bpy-free core tests (.venvs/core: NumPy 2.2, Python 3.11)
+#   make test-core-new [T=...]    the same on the newest NumPy / SciPy / scikit-learn (Python 3.13)
 #   make test-blender V=4.5 [T=tests/blender/test_x.py] [ARGS="-k name -x"]
-#                                 V = 4.2 | 4.5 | 5.0 (bpy venvs, add-on from the zip)
+#                                 V = 4.2 | 4.5 | 5.0 (Python 3.11) | 5.2 | 5.3 (Python 3.13)
+#                                     (bpy venvs, add-on from the zip)
 #                                     3.4 (Debian's blender, legacy add-on)
 #   make test-gui-panel           panel + picker clicks + generate in a real window (Xvfb)
 #   make test-gui [GUI_EXPECT_TAB=1]    real window under Xvfb, screenshot check;
@@ -21,7 +23,7 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := test
 
 VENVS := .venvs
-BPY_VERSIONS := 4.2 4.5 5.0
+BPY_VERSIONS := 4.2 4.5 5.0 5.2 5.3
 LOGS := out/logs
 SUMMARY := $(LOGS)/summary.txt
 V ?= 4.5
@@ -31,7 +33,7 @@ ARGS ?=
 # requires the "KeyPose" tab (tests/gui/smoke.py --expect-tab).
 GUI_EXPECT_TAB ?= 1
 
-.PHONY: env build test test-core test-blender test-gui test-gui-panel demo bench fuzz docs clean distclean
+.PHONY: env build test test-core test-core-new test-blender test-gui test-gui-panel demo bench fuzz docs clean distclean
 
 env:
 	@tools/setup_env.sh
@@ -60,6 +62,7 @@ endef
 test: env build
 	@mkdir -p $(LOGS); rm -f $(SUMMARY); fail=0; \
 	$(MAKE) --no-print-directory test-core T= ARGS= || fail=1; \
+	$(MAKE) --no-print-directory test-core-new T= ARGS= || fail=1; \
 	for v in $(BPY_VERSIONS) 3.4; do \
 	  $(MAKE) --no-print-directory test-blender V=$$v T= ARGS= NOBUILD=1 || fail=1; \
 	done; \
@@ -73,6 +76,9 @@ test: env build
 
 test-core: env
 	$(call run_tier,core,$(VENVS)/core/bin/python -m pytest $(or $(T),tests/core) $(ARGS))
+
+test-core-new: env
+	$(call run_tier,core-new,$(VENVS)/core-new/bin/python -m pytest $(or $(T),tests/core) $(ARGS))
 
 ifeq ($(V),3.4)
 test-blender:

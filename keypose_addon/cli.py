@@ -107,7 +107,17 @@ def _parser():
 
 
 # ---------------------------------------------------------------------------
+def _check_dependencies():
+    """Before anything imports the core: a broken scipy / scikit-learn is one line, exit 2."""
+    from . import dependencies
+
+    problem = dependencies.problem()
+    if problem:
+        raise CLIError(problem)
+
+
 def _ensure_registered():
+    _check_dependencies()
     if not hasattr(bpy.types.Scene, "keypose"):
         from . import register
         register()
@@ -430,6 +440,7 @@ def run(argv) -> int:
     if not args.command:
         parser.print_help()
         return 2
+    _check_dependencies()
     report: dict = {"command": args.command, "blender": bpy.app.version_string}
     t0 = time.perf_counter()
     failures = []

@@ -3,25 +3,34 @@
 Kept apart from ``__init__`` so that importing the package (for example the
 bpy-free core in plain pytest) never imports bpy."""
 
+from . import dependencies
+
+# the set of modules registered by the last register(), unregistered in reverse
+_REGISTERED = []
+
 
 def _modules():
-    # Order matters: properties first (operators and panels read them).
-    from . import properties
-    mods = [properties]
-    # operators (issue 6): before the UI, whose panels call them
-    from . import operators
-    mods += [operators]
-    # UI (issue 7): after the operators, which the panels call
-    from . import selection, gui, picker
-    mods += [selection, gui, picker]
-    return mods
+    problem = dependencies.problem()
+    if problem:
+        # Registering the real modules would import the broken package and
+        # fail half-way: show the one line instead (console and panel).
+        print(problem)
+        from . import dependency_panel
+        return [dependency_panel]
+    # Order matters: properties first (operators and panels read them),
+    # operators before the UI, whose panels call them.
+    from . import properties, operators, selection, gui, picker
+    return [properties, operators, selection, gui, picker]
 
 
 def register():
-    for mod in _modules():
+    mods = _modules()
+    for mod in mods:
         mod.register()
+    _REGISTERED[:] = mods
 
 
 def unregister():
-    for mod in reversed(_modules()):
+    for mod in reversed(_REGISTERED):
         mod.unregister()
+    _REGISTERED.clear()

@@ -36,7 +36,7 @@ ADDON = ROOT / "keypose_addon"
 STAGE = ROOT / "build" / "stage"
 WHEELS = ROOT / "build" / "wheels"
 DIST = ROOT / "dist"
-BPY_VENVS = ("bpy-4.5", "bpy-5.0", "bpy-4.2")
+BPY_VENVS = ("bpy-4.5", "bpy-5.0", "bpy-4.2", "bpy-5.3", "bpy-5.2")
 
 
 def find_blender_ext(bpy_python: str | None) -> tuple[str, str]:
@@ -61,6 +61,21 @@ def find_blender_ext(bpy_python: str | None) -> tuple[str, str]:
                 return python, found[-1]
     raise SystemExit("build_extension: no bpy venv with blender_ext.py found (tried "
                      + ", ".join(c for c in candidates if c) + "); run `make env` first")
+
+
+def _validator(python: pathlib.Path):
+    if not python.exists():
+        return None
+    try:
+        return find_blender_ext(str(python))
+    except SystemExit:
+        return None
+
+
+def _blender_line(blender_ext: str) -> str:
+    """'.../bpy/5.3/scripts/addons_core/...' -> 'Blender 5.3'."""
+    parts = pathlib.Path(blender_ext).parts
+    return "Blender " + parts[parts.index("scripts") - 1] if "scripts" in parts else blender_ext
 
 
 def wheel_list() -> list[str]:
@@ -118,11 +133,21 @@ def check_zip(path: pathlib.Path, platform: str, manifest: dict) -> None:
         problems.append("no core/ package")
     if any("__pycache__" in n or n.endswith(".pyc") for n in names):
         problems.append("contains __pycache__/.pyc")
-    wheels = sorted(n for n in names if n.startswith("wheels/"))
-    for lib in ("scipy", "scikit_learn", "joblib", "threadpoolctl"):
-        if not any(os.path.basename(w).startswith(lib + "-") for w in wheels):
+    wheels = sorted(os.path.basename(n) for n in names if n.startswith("wheels/"))
+    for lib in ("joblib", "threadpoolctl"):
+        if not any(w.startswith(lib + "-") for w in wheels):
             problems.append(f"no {lib} wheel")
-    if any(os.path.basename(w).startswith("numpy-") for w in wheels):
+    # every Blender line's Python needs its own compiled scipy / scikit-learn
+    for python, pins in fetch_wheels.PINNED.items():
+        abi = "cp" + python.replace(".", "")
+        for pin in pins:
+            stem = pin.split("==")[0].replace("-", "_") + "-" + pin.split("==")[1] + "-" + abi + "-"
+            if not any(w.startswith(stem) for w in wheels):
+                problems.append(f"no {pin} wheel for Python {python}")
+    declared = sorted({w.split("-")[2] for w in wheels if w.split("-")[2].startswith("cp")})
+    if declared != sorted("cp" + p.replace(".", "") for p in fetch_wheels.PINNED):
+        problems.append(f"compiled wheels for {declared}, expected one set per Python in {sorted(fetch_wheels.PINNED)}")
+    if any(w.startswith("numpy-") for w in wheels):
         problems.append("bundles numpy")
     if generated.get("platforms") != [platform]:
         problems.append(f"generated platforms {generated.get('platforms')} != [{platform!r}]")
@@ -152,12 +177,18 @@ def main(argv=None) -> int:
         old.unlink()
     subprocess.run([python, blender_ext, "build", "--split-platforms",
                     "--source-dir", str(STAGE), "--output-dir", str(DIST)], check=True)
-    print("build_extension: validating")
+    # Each Blender line validates with its own rules: check with every
+    # validator the project venvs hold (one per Python line at least).
+    validators = [(python, blender_ext)] + [
+        found for found in (_validator(ROOT / ".venvs" / v / "bin" / "python") for v in BPY_VENVS)
+        if found and found[1] != blender_ext]
+    print("build_extension: validating with " + ", ".join(_blender_line(v[1]) for v in validators))
     for platform in manifest["platforms"]:
         path = DIST / f"{prefix}-{platform.replace('-', '_')}.zip"
         if not path.exists():
             raise SystemExit(f"build_extension: blender_ext.py did not write {path}")
-        subprocess.run([python, blender_ext, "validate", str(path)], check=True)
+        for check_python, check_ext in validators:
+            subprocess.run([check_python, check_ext, "validate", str(path)], check=True, stdout=subprocess.DEVNULL)
         check_zip(path, platform, manifest)
     return 0
 

@@ -4,6 +4,7 @@ import importlib
 import json
 import os
 import pathlib
+import shutil
 import subprocess
 import sys
 
@@ -11,7 +12,24 @@ import bpy
 import numpy as np
 import pytest
 
-PINS = {"scipy": "1.15.3", "scikit_learn": "1.7.2", "joblib": "1.5.2", "threadpoolctl": "3.6.0"}
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+SAMPLE = ROOT / "sample_blends" / "fighter.blend"
+
+# What the zip bundles for each Python that Blender ships (tools/fetch_wheels.py):
+# Blender 4.2 - 5.0 run Python 3.11, Blender 5.1+ Python 3.13.
+PINS = {
+    (3, 11): {"scipy": "1.15.3", "scikit_learn": "1.7.2", "joblib": "1.5.2", "threadpoolctl": "3.6.0"},
+    (3, 13): {"scipy": "1.16.3", "scikit_learn": "1.7.2", "joblib": "1.5.2", "threadpoolctl": "3.6.0"},
+}
+
+
+def blenders_numpy_line():
+    """The NumPy series each Blender line ships (and its bpy wheel pulls)."""
+    if bpy.app.version < (4, 4, 0):
+        return ("1.24.",)
+    if bpy.app.version < (5, 1, 0):
+        return ("1.26.",)
+    return ("2.",)
 
 
 def test_addon_is_enabled_from_installed_copy(addon_module, addon_name, addon_root, addon_mode):
@@ -69,7 +87,8 @@ def test_bundled_wheels_work_with_blenders_numpy(addon_mode):
     if addon_mode != "extension":
         pytest.skip("legacy add-on: Blender 3.4 uses Debian's system scipy/scikit-learn, no wheels")
     site = _extension_site_packages()
-    for dist, version in PINS.items():
+    pins = PINS[sys.version_info[:2]]
+    for dist, version in pins.items():
         assert (site / f"{dist}-{version}.dist-info").is_dir(), f"{dist} {version} not installed in {site}"
     assert not list(site.glob("numpy*")), "numpy must come from Blender, never from the add-on"
     # A fresh interpreter with the extension's site-packages first: the
@@ -86,6 +105,91 @@ def test_bundled_wheels_work_with_blenders_numpy(addon_mode):
     info = json.loads(out.stdout.strip().splitlines()[-1])
     assert pathlib.Path(info["scipy"]).is_relative_to(site)
     assert pathlib.Path(info["sklearn"]).is_relative_to(site)
-    assert info["versions"] == ["1.15.3", "1.7.2"]
+    assert info["versions"] == [pins["scipy"], pins["scikit_learn"]]
     assert info["numpy"] == np.__version__
-    assert np.__version__.startswith("1.24." if bpy.app.version < (4, 4, 0) else "1.26.")
+    assert np.__version__.startswith(blenders_numpy_line())
+    # the wheels of the other Python line were left in the zip, not installed
+    assert len(list(site.glob("scipy-*.dist-info"))) == 1
+
+
+def test_installed_cli_generates_on_the_sample(addon_module, tmp_path):
+    """The installed add-on's own CLI entry: open the sample, stance -> kick."""
+    cli = importlib.import_module(addon_module.__name__ + ".cli")
+    report = tmp_path / "report.json"
+    try:
+        code = cli.main(["generate", "--blend", str(SAMPLE), "--from", "stance", "--to", "kick",
+                         "--report", str(report), "--quiet"])
+    finally:
+        bpy.ops.wm.read_homefile(use_empty=True)
+    assert code == 0
+    motion = json.loads(report.read_text())["motions"][0]
+    assert motion["from"].startswith("stance") and motion["to"].startswith("kick")
+    assert motion["frames"] > 10
+
+
+# Run in a fresh Blender: a shadowing package is put first on sys.path, the
+# add-on is installed and enabled the user's way, and its CLI entry is called.
+_SHADOWED = r"""
+import json, os, sys
+args = sys.argv[sys.argv.index("--") + 1:]
+shadow, mode, source, sample = args[:4]
+import bpy, addon_utils
+sys.path.insert(0, shadow)
+if mode == "extension":
+    bpy.ops.extensions.package_install_files(repo="user_default", filepath=source, enable_on_install=True)
+    name = "bl_ext.user_default.keypose_motion_graph"
+else:
+    name = "keypose_addon"
+    addon_utils.enable(name, default_set=True)
+import importlib
+module = importlib.import_module(name)
+code = importlib.import_module(name + ".cli").main(["build", "--blend", sample])
+print("RESULT " + json.dumps({
+    "enabled": name in bpy.context.preferences.addons,
+    "message_panel": hasattr(bpy.types, "KEYPOSE_PT_dependencies"),
+    "operators": hasattr(bpy.types, "KEYPOSE_OT_build_graph"),
+    "main_panel": hasattr(bpy.types, "KEYPOSE_PT_main"),
+    "cli_code": code,
+}))
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+@pytest.mark.parametrize("package, body, expected", [
+    ("scipy", "__version__ = '1.8.0'\n", "scipy 1.8.0 from {shadow} is not supported"),
+    ("sklearn", "raise ImportError('DLL load failed while importing _openmp_helpers')\n",
+     "scikit-learn cannot be imported from {shadow}"),
+])
+def test_a_wrong_package_in_front_gives_one_clear_line(package, body, expected, tmp_path, addon_mode,
+                                                        _keypose_addon_installed):
+    shadow = tmp_path / "other_addon_site"
+    (shadow / package).mkdir(parents=True)
+    (shadow / package / "__init__.py").write_text(body)
+    script = tmp_path / "shadowed.py"
+    script.write_text(_SHADOWED)
+    env = {**os.environ, "PYTHONNOUSERSITE": "1"}
+    if addon_mode == "extension":
+        env["BLENDER_USER_RESOURCES"] = str(tmp_path / "resources")
+        source = _keypose_addon_installed["source"]
+        cmd = [sys.executable, str(script)]
+    else:
+        scripts = tmp_path / "scripts"
+        shutil.copytree(ROOT / "keypose_addon", scripts / "addons" / "keypose_addon",
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        env.update(BLENDER_USER_SCRIPTS=str(scripts), BLENDER_USER_CONFIG=str(tmp_path / "config"))
+        source = scripts
+        cmd = [bpy.app.binary_path, "-b", "--factory-startup", "--python", str(script)]
+    cmd += ["--", str(shadow), addon_mode, str(source), str(SAMPLE)]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    text = out.stdout + out.stderr
+    assert "Traceback" not in text, text[-3000:]
+    result = json.loads(next(line for line in out.stdout.splitlines() if line.startswith("RESULT "))[7:])
+    # enabled with only the message panel: nothing half-registered
+    assert result == {"enabled": True, "message_panel": True, "operators": False, "main_panel": False,
+                      "cli_code": 2}, text[-3000:]
+    want = expected.format(shadow=shadow)
+    console = [line for line in out.stdout.splitlines() if line.startswith("KeyPose Motion Graph cannot start")]
+    assert console and want in console[0], text[-3000:]
+    cli_error = [line for line in out.stderr.splitlines() if line.startswith("keypose: error:")]
+    assert len(cli_error) == 1 and want in cli_error[0] and "restart Blender" in cli_error[0], text[-3000:]

@@ -142,8 +142,8 @@ def test_joints_outside_the_root_subtree():
     for n, (count, phase) in enumerate([(60, 0.0), (50, 1.3)]):
         c = walking_clip(f"walk_{n}", count, phase, 0.5 * n, 0.01)
         rot = np.concatenate([c.rotations, np.tile([0.0, 0.0, 0.0, 1.0], (count, 3, 1))], axis=1)
-        rot[:, len(NAMES)] = Rotation.from_euler("y", 20 * np.sin(0.2 * np.arange(count) + n)).as_quat()
-        rot[:, len(NAMES) + 1] = Rotation.from_euler("x", 0.5 * np.arange(count) / count).as_quat()
+        rot[:, len(NAMES)] = Rotation.from_euler("y", 20 * np.sin(0.2 * np.arange(count) + n)[:, None]).as_quat()
+        rot[:, len(NAMES) + 1] = Rotation.from_euler("x", (0.5 * np.arange(count) / count)[:, None]).as_quat()
         trans = np.concatenate([c.translations, np.zeros((count, 3, 3))], axis=1)
         clips.append(Clip(c.name, rot, trans, fps=c.fps))
     db = MotionDatabase(sk, clips, (), root=1)

@@ -47,7 +47,7 @@ def test_random_smooth_motion_keeps_its_rotations_and_never_steps_more(order):
 
 def test_long_spin_unwraps_whole_turns():
     angle = np.linspace(0.0, 6 * np.pi, 200)                    # three turns about Z
-    rot = Rotation.from_euler("z", angle)
+    rot = Rotation.from_euler("z", angle[:, None])
     xyz = continuous_euler(rot.as_quat(), "XYZ")
     assert np.allclose(xyz[:, 2], angle, atol=1e-9)
     assert np.allclose(xyz[:, :2], 0.0, atol=1e-9)
