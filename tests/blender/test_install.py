@@ -64,13 +64,14 @@ def test_core_runs_inside_blender(addon_module):
 
     import scipy.sparse.csgraph as csgraph
     import scipy.sparse as sparse
-    from sklearn.manifold import MDS
     graph = sparse.csr_matrix(np.array([[0, 1, 0], [0, 0, 1], [1, 0, 0]]))
     n, labels = csgraph.connected_components(graph, directed=True, connection="strong")
     assert n == 1
-    points = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    # the map's own MDS call (sklearn.manifold.MDS, whose arguments differ across versions)
+    latent = importlib.import_module(addon_module.__name__ + ".core.latent")
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [0.5, 2.0]])
     dist = np.linalg.norm(points[:, None] - points[None], axis=-1)
-    coords = MDS(n_components=2, dissimilarity="precomputed", random_state=0, n_init=4).fit_transform(dist)
+    coords, _stress, _iters = latent.smacof_map(dist, seed=0)
     embedded = np.linalg.norm(coords[:, None] - coords[None], axis=-1)
     np.testing.assert_allclose(embedded, dist, atol=0.05)
 
@@ -193,3 +194,21 @@ def test_a_wrong_package_in_front_gives_one_clear_line(package, body, expected, 
     assert console and want in console[0], text[-3000:]
     cli_error = [line for line in out.stderr.splitlines() if line.startswith("keypose: error:")]
     assert len(cli_error) == 1 and want in cli_error[0] and "restart Blender" in cli_error[0], text[-3000:]
+
+
+def test_cli_runs_as_a_script_outside_the_checkout(tmp_path):
+    """`blender -b --python keypose_addon/cli.py -- ...` runs cli.py as a plain
+    script (no package context); with bpy as a module, `python cli.py --` is
+    the same path.  Run from another folder so nothing relies on the cwd."""
+    binary = getattr(bpy.app, "binary_path", "") or ""
+    if binary and os.path.basename(binary).startswith("blender") and os.path.isfile(binary):
+        cmd = [binary, "-b", "--factory-startup", "--python", str(ROOT / "keypose_addon" / "cli.py")]
+    else:
+        cmd = [sys.executable, str(ROOT / "keypose_addon" / "cli.py")]
+    report = tmp_path / "r.json"
+    out = subprocess.run(cmd + ["--", "generate", "--blend", str(SAMPLE), "--from", "stance", "--to", "kick",
+                                "--report", str(report), "--quiet"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    motion = json.loads(report.read_text())["motions"][0]
+    assert motion["to"].startswith("kick") and motion["frames"] > 10
