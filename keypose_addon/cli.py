@@ -36,9 +36,14 @@ if __package__ in (None, ""):
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import bvh_import, compat, pipeline, scene_read  # noqa: E402
+from . import dependencies  # noqa: E402
 from . import register as register_addon  # noqa: E402
-from .core import pictures  # noqa: E402
+
+# The rest of the add-on imports scipy / scikit-learn: only once they pass the
+# check, so that run() can report a broken stack as one line.
+if dependencies.problem() is None:
+    from . import bvh_import, compat, pipeline, scene_read  # noqa: E402
+    from .core import pictures  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEMO_SEQUENCE = ("stance", "punch", "kick", "guard")
@@ -111,7 +116,15 @@ def _parser():
 
 
 # ---------------------------------------------------------------------------
+def _check_dependencies():
+    """Before anything uses the core: a broken scipy / scikit-learn is one line, exit 2."""
+    problem = dependencies.problem()
+    if problem:
+        raise CLIError(problem)
+
+
 def _ensure_registered():
+    _check_dependencies()
     if not hasattr(bpy.types.Scene, "keypose"):
         register_addon()
 
@@ -375,6 +388,7 @@ def run(argv) -> int:
     if not args.command:
         parser.print_help()
         return 2
+    _check_dependencies()
     report: dict = {"command": args.command, "blender": bpy.app.version_string}
     t0 = time.perf_counter()
     failures = []

@@ -2,18 +2,36 @@
 
 Kept apart from ``__init__`` so that importing the package (for example the
 bpy-free core in plain pytest) never imports bpy."""
-from . import ghosts, gui, operators, picker, properties, selection
 
-# Order matters: properties first (operators and panels read them), then the
-# operators the panels call, then the UI.
-MODULES = (properties, operators, selection, gui, picker, ghosts)
+from . import dependencies
+
+# the set of modules registered by the last register(), unregistered in reverse
+_REGISTERED = []
+
+
+def _modules():
+    problem = dependencies.problem()
+    if problem:
+        # Registering the real modules would import the broken package and
+        # fail half-way: show the one line instead (console and panel).
+        print(problem)
+        from . import dependency_panel   # here: only needed when the stack is broken
+        return [dependency_panel]
+    # here, not at the top: these modules import scipy / scikit-learn, which must pass the check first
+    from . import ghosts, gui, operators, picker, properties, selection
+    # Order matters: properties first (operators and panels read them),
+    # operators before the UI, whose panels call them.
+    return [properties, operators, selection, gui, picker, ghosts]
 
 
 def register():
-    for mod in MODULES:
+    mods = _modules()
+    for mod in mods:
         mod.register()
+    _REGISTERED[:] = mods
 
 
 def unregister():
-    for mod in reversed(MODULES):
+    for mod in reversed(_REGISTERED):
         mod.unregister()
+    _REGISTERED.clear()

@@ -12,11 +12,12 @@ BLENDER_MODULES = {"bpy", "bpy_extras", "bmesh", "mathutils", "gpu", "gpu_extras
 # Floors, lowest first: a module may import its own floor or lower ones.
 LAYERS = (
     ("core", ("core",)),
-    ("compat", ("compat",)),
+    ("compat, dependency check", ("compat", "dependencies")),
     ("scene read/write", ("nla", "scene_read", "scene_write", "bvh_import")),
     ("pipeline", ("cache", "pipeline")),
     ("view/state", ("state", "posing", "sequence", "drawing")),
-    ("panels/picker/operators", ("properties", "operators", "selection", "ui_lists", "gui", "picker", "ghosts")),
+    ("panels/picker/operators", ("properties", "operators", "selection", "ui_lists", "gui", "picker", "ghosts",
+                                 "dependency_panel")),
     ("cli/registration", ("registration", "cli", "__init__")),
 )
 
