@@ -210,7 +210,7 @@ def bvh_importer_fixed():
     module = None
     if VERSION < (3, 6, 0):
         try:
-            from io_anim_bvh import import_bvh as module
+            from io_anim_bvh import import_bvh as module   # here: Blender's bundled add-on, maybe absent
         except ImportError:
             module = None
     if module is None:

@@ -42,6 +42,8 @@ import numpy as np
 from scipy.linalg import eigh
 from scipy.sparse.linalg import eigsh
 from scipy.spatial import cKDTree
+import sklearn
+from sklearn.manifold import MDS
 
 from .alignment import pairwise_posture_distance
 
@@ -135,8 +137,6 @@ def _principal_axes(x):
 
 
 def _sklearn_version():
-    import sklearn
-
     nums = re.findall(r"\d+", sklearn.__version__)[:2]
     return tuple(int(n) for n in nums) + (0,) * (2 - len(nums))
 
@@ -145,8 +145,6 @@ def _mds_estimator(n: int, seed: int, max_iter: int):
     """``sklearn.manifold.MDS`` configured for precomputed dissimilarities,
     metric SMACOF, one deterministic run, across the scikit-learn versions we
     meet: 1.2 (Debian's Blender 3.4) to 1.7+ (wheels for Blender 4.x/5.x)."""
-    from sklearn.manifold import MDS
-
     params = inspect.signature(MDS).parameters
     kwargs = dict(n_components=2, n_init=1, max_iter=int(max_iter), random_state=int(seed))
     if "metric_mds" in params:           # newer API: metric= names the dissimilarity

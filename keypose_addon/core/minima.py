@@ -11,9 +11,19 @@ parallel too; results come back in block order (deterministic).
 """
 from __future__ import annotations
 
+import contextlib
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from .windowed import INVALID, Workspace
+
+try:                                  # optional: BLAS stays as it is without it
+    from threadpoolctl import threadpool_limits
+except ImportError:
+    threadpool_limits = None
 
 
 def minima_in_block(engine, r0, r1, *, radius, gap, ceiling, col_tile, work=None):
@@ -137,10 +147,7 @@ def _slide_min(x, size, axis, work, name):
 def blas_single_thread():
     """Context manager limiting BLAS to one thread (the scan runs one block
     per core instead, so the elementwise numpy work is parallel too)."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:           # plain numpy without threadpoolctl: leave BLAS alone
-        import contextlib
+    if threadpool_limits is None:  # plain numpy without threadpoolctl: leave BLAS alone
         return contextlib.nullcontext()
     return threadpool_limits(limits=1, user_api="blas")
 
@@ -160,10 +167,6 @@ def scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, work
     scheduling.  Memory bound: when more than ``max_minima`` minima (upper
     triangle) pile up, only the ``max_minima`` smallest are kept (ties
     included); ``stats['minima_dropped']`` says how many went."""
-    import os
-    import threading
-    from concurrent.futures import ThreadPoolExecutor
-
     n = engine.n_windows
     starts = list(range(0, n, block))
     workers = max(1, min(os.cpu_count() or 1, 4) if workers is None else int(workers))
@@ -219,5 +222,4 @@ def _keep_smallest(found, count):
 
 
 def nullcontext():
-    import contextlib
     return contextlib.nullcontext()
