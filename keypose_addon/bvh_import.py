@@ -1,11 +1,18 @@
 """Several BVH files (or a folder) onto ONE armature, clips as NLA strips.
 
-Blender's importer (``bpy.ops.import_anim.bvh``) makes one armature per
-file.  The first becomes the target; every further file's action is moved
-onto it when the bone names match (the actions address bones by name), and
-its armature object and data are removed.  A file whose bones differ stops
-the import with the differing names, and everything this import made is
-removed again.  Clips are laid out one after another on one NLA track,
+Two importers give the same armature and the same channels:
+
+* 'KEYPOSE' (default, bvh_armature.py): the core's strict reader, one
+  armature built the way Blender's importer builds it, every clip keyed in
+  bulk.  Many times faster, and its cost does not grow with the scene.
+* 'BLENDER': Blender's importer (``bpy.ops.import_anim.bvh``), one armature
+  per file.  The first becomes the target; every further file's action is
+  moved onto it when the bone names match (the actions address bones by
+  name), and its armature object and data are removed.  For files the
+  strict reader refuses.
+
+A file whose bones differ stops the import with the differing names, and
+everything this import made is removed again.  Clips are laid out one after another on one NLA track,
 actions named after the files; optionally a key-pose JSON
 (``{file name: [{"frame": 0-based BVH frame, "type": name}, ...]}``) becomes
 timeline markers at strip start + BVH frame, named ``type``, ``type.001``...
@@ -33,6 +40,7 @@ class ImportResult:
     markers: list = field(default_factory=list)       # marker names made
     scale: float = 1.0
     warnings: list = field(default_factory=list)
+    importer: str = 'KEYPOSE'                          # which importer read the files
 
 
 def bvh_paths(sources) -> list:
@@ -61,10 +69,10 @@ def bvh_paths(sources) -> list:
 def detect_scale(path) -> float:
     """0.01 for centimetre data, else 1.  The rest skeleton's extent decides:
     a human is 1-2 units tall in metres and 100-200 in centimetres."""
-    from .core.bvh import read_bvh
     from .core.database import forward_kinematics
 
-    skel, clip, _ = read_bvh(path, scale=1.0, y_up=False)
+    found = _read_strict(path, 1.0)
+    skel, clip = found.skeleton, found.clip
     rest = forward_kinematics(skel, np.tile([0.0, 0.0, 0.0, 1.0], (1, skel.n_joints, 1)))[0]
     first = forward_kinematics(skel, clip.rotations[:1], clip.translations[:1])[0]
     extent = max(np.ptp(rest, axis=0).max(), np.ptp(first, axis=0).max())
@@ -182,14 +190,17 @@ def retarget_bvh_action(target, first_path, path, scale, name):
     return action, slot
 
 
-def _unique_marker_name(scene, kind, used):
+def _unique_marker_name(existing: set, kind, used):
+    """``kind``, ``kind.001``, ... : the next name not in ``existing`` (the
+    scene's marker names, kept up to date by the caller: one scan of the
+    markers per import, not one per marker)."""
     n = used.get(kind, -1)
-    existing = {m.name for m in scene.timeline_markers}
     while True:
         n += 1
         name = kind if n == 0 else f"{kind}.{n:03d}"
         if name not in existing:
             used[kind] = n
+            existing.add(name)
             return name
 
 
@@ -208,24 +219,122 @@ def read_keyposes(path) -> dict:
     return table
 
 
-def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progress=None) -> ImportResult:
+def _import_files_blender(scene, paths, scale, made_objects, made_actions, progress):
+    """Blender's importer, one armature per file; later files' actions move
+    onto the first armature (re-keyed when their rest offsets differ)."""
+    target = None
+    layout = []  # (action, slot, path)
+    for i, path in enumerate(paths):
+        obj = _import_one(path, scale, update_fps=(i == 0))
+        made_objects.append(obj)
+        action = obj.animation_data.action if obj.animation_data else None
+        if action is None:
+            raise ValueError(f"{os.path.basename(path)} has no motion")
+        made_actions.append(action)
+        stem = os.path.splitext(os.path.basename(path))[0]
+        action.name = stem
+        slot = compat.object_slot(obj, action)
+        if target is None:
+            target = obj
+        else:
+            problem = _bone_mismatch(target, obj)
+            if problem:
+                raise ValueError(f"{os.path.basename(path)}: bones differ from "
+                                 f"{os.path.basename(paths[0])} ({problem}); import refused")
+            differs, _worst = _rest_differs(target, obj)
+            if differs:
+                # offsets differ: re-key the motion for the target's rest pose
+                ad_b = obj.animation_data
+                ad_b.action = None
+                made_actions.remove(action)
+                bpy.data.actions.remove(action)
+                action, slot = retarget_bvh_action(target, paths[0], path, scale, stem)
+                made_actions.append(action)
+                action.name = stem
+        layout.append((action, slot, path))
+        if progress:
+            progress((i + 1) / len(paths))
+    return target, layout
+
+
+def _import_files_keypose(scene, paths, scale, made_objects, made_actions, progress):
+    """The add-on's own import (bvh_armature.py): one armature from the first
+    file, every file's clip keyed on it in bulk, with the importer's channels.
+    A file whose offsets differ plays on the first file's rest pose, as the
+    Blender path's re-keying does."""
+    from . import bvh_armature
+    from .core.bvh import check_same_skeleton
+    from .core.bvh_layout import bone_layout
+
+    first = _read_strict(paths[0], scale)
+    layout = bone_layout(first)
+    # the importer names the object after the file's display name and sets the
+    # scene rate from the first file
+    target = bvh_armature.build_armature(bpy.context, bpy.path.display_name_from_filepath(paths[0]), layout)
+    made_objects.append(target)
+    _set_scene_fps(scene, first.frame_time)
+    rest = bvh_armature.rest_in_file_axes(target, layout.names)
+    placed = []
+    for i, path in enumerate(paths):
+        bvh = first if i == 0 else _read_strict(path, scale)
+        if i:
+            try:
+                check_same_skeleton(first.skeleton, bvh.skeleton, os.path.basename(path))
+            except ValueError as exc:
+                detail = str(exc).split("(", 1)[-1].rstrip(")")
+                raise ValueError(f"{os.path.basename(path)}: bones differ from "
+                                 f"{os.path.basename(paths[0])} ({detail}); import refused") from None
+        stem = os.path.splitext(os.path.basename(path))[0]
+        action, slot = bvh_armature.key_clip(target, bvh, layout, rest, stem)
+        made_actions.append(action)
+        action.name = stem
+        placed.append((action, slot, path))
+        if progress:
+            progress((i + 1) / len(paths))
+    return target, placed
+
+
+def _read_strict(path, scale):
+    """The core's strict reader; a file it refuses names the line and the way out."""
+    from .core.bvh import BVHError, read_bvh_file
+
+    try:
+        return read_bvh_file(path, scale=scale, y_up=False)
+    except BVHError as exc:
+        raise BVHError(f"{exc} (Blender's importer may still read it: Importer: Blender, "
+                       "or --importer blender)") from None
+
+
+def _set_scene_fps(scene, frame_time):
+    """The scene rate of a file, as the importer's update_scene_fps sets it."""
+    fps = 1.0 / frame_time
+    scene.render.fps = int(round(fps))
+    scene.render.fps_base = scene.render.fps / fps
+
+
+IMPORTERS = ('KEYPOSE', 'BLENDER')
+
+
+def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progress=None,
+               importer='KEYPOSE') -> ImportResult:
     """Import BVH files onto one armature (see the module docstring).
 
     ``scale``: 'AUTO' (centimetre data -> 0.01) or a number.  ``keyposes``:
     path of a key-pose JSON or None.  ``progress(fraction)`` optional.
+    ``importer``: 'KEYPOSE' (the add-on's own, bvh_armature.py) or 'BLENDER'
+    (Blender's BVH importer, one file at a time).
     Raises ValueError with a user-facing message; on error nothing stays."""
+    importer = str(importer).upper()
+    if importer not in IMPORTERS:
+        raise ValueError(f"importer must be one of {', '.join(IMPORTERS)}, not {importer!r}")
     if name is None and isinstance(sources, (str, os.PathLike, list, tuple)):
         single = [sources] if isinstance(sources, (str, os.PathLike)) else list(sources)
         if len(single) == 1 and os.path.isdir(single[0]):
             name = os.path.basename(os.path.normpath(os.fspath(single[0])))
     paths = bvh_paths(sources)
     table = read_keyposes(keyposes) if keyposes else None
-    # the strict reader first: a broken file is refused with its line before
-    # Blender's importer (which fails with a traceback) sees it
-    from .core.bvh import read_bvh
-    for path in paths:
-        read_bvh(path, scale=1.0, y_up=False)
-    compat.ensure_bvh_io()
+    if importer == 'BLENDER':
+        compat.ensure_bvh_io()
     if isinstance(scale, str):
         if scale.upper() != "AUTO":
             raise ValueError(f"scale must be 'AUTO' or a number, not {scale!r}")
@@ -240,43 +349,13 @@ def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progre
         bpy.ops.object.mode_set(mode='OBJECT')
 
     made_objects, made_actions = [], []
-    result = ImportResult(armature=None, scale=scale)
+    result = ImportResult(armature=None, scale=scale, importer=importer)
     try:
-        target = None
-        layout = []  # (action, slot, path)
-        for i, path in enumerate(paths):
-            obj = _import_one(path, scale, update_fps=(i == 0))
-            made_objects.append(obj)
-            action = obj.animation_data.action if obj.animation_data else None
-            if action is None:
-                raise ValueError(f"{os.path.basename(path)} has no motion")
-            made_actions.append(action)
-            stem = os.path.splitext(os.path.basename(path))[0]
-            action.name = stem
-            slot = compat.object_slot(obj, action)
-            if target is None:
-                target = obj
-            else:
-                problem = _bone_mismatch(target, obj)
-                if problem:
-                    raise ValueError(f"{os.path.basename(path)}: bones differ from "
-                                     f"{os.path.basename(paths[0])} ({problem}); import refused")
-                differs, _worst = _rest_differs(target, obj)
-                if differs:
-                    # offsets differ: re-key the motion for the target's rest pose
-                    ad_b = obj.animation_data
-                    ad_b.action = None
-                    made_actions.remove(action)
-                    bpy.data.actions.remove(action)
-                    action, slot = retarget_bvh_action(target, paths[0], path, scale, stem)
-                    made_actions.append(action)
-                    action.name = stem
-            layout.append((action, slot, path))
-            if progress:
-                progress((i + 1) / len(paths))
+        run = _import_files_keypose if importer == 'KEYPOSE' else _import_files_blender
+        target, layout = run(scene, paths, scale, made_objects, made_actions, progress)
 
         # lay the clips out on one track of the target
-        ad = target.animation_data
+        ad = target.animation_data or target.animation_data_create()
         ad.action = None
         track = ad.nla_tracks.new()
         track.name = TRACK_NAME
@@ -305,10 +384,11 @@ def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progre
             if unknown:
                 result.warnings.append(f"Key poses for files that were not imported: {', '.join(unknown)}")
             used: dict = {}
+            existing = {m.name for m in scene.timeline_markers}
             for fname in [os.path.basename(p) for _a, _s, p in layout]:
                 for entry in table.get(fname, []):
                     kind = str(entry["type"]).strip()
-                    mname = _unique_marker_name(scene, kind, used)
+                    mname = _unique_marker_name(existing, kind, used)
                     scene.timeline_markers.new(mname, frame=starts[fname] + int(entry["frame"]))
                     result.markers.append(mname)
         for o in scene.objects:

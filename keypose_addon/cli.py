@@ -60,6 +60,8 @@ def _parser():
         g.add_argument("--bvh-dir", help="import this folder of BVH files onto one armature")
         g.add_argument("--keyposes", help="key-pose JSON for --bvh-dir ({file: [{frame, type}]})")
         g.add_argument("--scale", default="auto", help="BVH scale: auto (centimetres -> 0.01) or a number")
+        g.add_argument("--importer", default="keypose", type=str.lower, choices=("keypose", "blender"),
+                       help="BVH importer: keypose (fast, strict; default) or blender (Blender's own)")
         g.add_argument("--armature", help="armature object (default: the panel's, else the only one)")
         o = sp.add_argument_group("output")
         o.add_argument("--out", help="save the .blend here")
@@ -157,11 +159,12 @@ def _load_inputs(args, report):
             scene = bpy.context.scene
             settings = scene.keypose
         result = bvh_import.import_bvh(scene, [args.bvh_dir] if args.bvh_dir else files,
-                                       scale=_scale(args.scale), keyposes=args.keyposes)
+                                       scale=_scale(args.scale), keyposes=args.keyposes,
+                                       importer=args.importer.upper())
         settings.armature = result.armature
         settings.actions.clear()
         scene_read.sync_actions(settings, result.armature)
-        report["import"] = {"armature": result.armature.name, "actions": len(result.actions),
+        report["import"] = {"armature": result.armature.name, "importer": result.importer, "actions": len(result.actions),
                             "markers": len(result.markers), "scale": result.scale, "warnings": result.warnings}
         report["_bvh_scale"] = result.scale
     elif args.keyposes:

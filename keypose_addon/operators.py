@@ -312,6 +312,10 @@ class KEYPOSE_OT_import_bvh(bpy.types.Operator):
     scale: FloatProperty(name="Custom Scale", default=1.0, min=1e-6, soft_max=100.0)
     keyposes: StringProperty(name="Key Poses JSON", subtype='FILE_PATH', default="",
                              description="Optional key-pose JSON ({file: [{frame, type}]}): markers for the clips")
+    importer: EnumProperty(name="Importer", default='KEYPOSE', items=(
+        ('KEYPOSE', "KeyPose", "The add-on's own BVH reader: the same armature and keys as Blender's importer, "
+                               "many times faster; strict about malformed files"),
+        ('BLENDER', "Blender", "Blender's BVH importer, one file at a time: for files the KeyPose reader refuses")))
 
     @classmethod
     def poll(cls, context):
@@ -339,7 +343,7 @@ class KEYPOSE_OT_import_bvh(bpy.types.Operator):
         try:
             with _Progress(context) as progress:
                 result = bvh_import.import_bvh(context.scene, sources, scale=scale, keyposes=keyposes or None,
-                                               progress=progress)
+                                               progress=progress, importer=self.importer)
             settings = context.scene.keypose
             settings.armature = result.armature
             settings.actions.clear()

@@ -74,10 +74,12 @@ def _key_curve(writer, data_path, index, group, frames, values, interp):
 
 
 def write_action(obj, rotations, translations, names, *, name="KeyPose Result", start_frame=1,
-                 interpolation='LINEAR'):
+                 interpolation='LINEAR', location_joints=None, rotation_joints=None):
     """A new action for ``obj`` keying ``rotations`` (F, J, 4, xyzw) and
     ``translations`` (F, J, 3) of the joints ``names`` (bone names) from
-    ``start_frame``.  Returns ``(action, slot)``; nothing is assigned."""
+    ``start_frame``.  ``location_joints`` / ``rotation_joints``: (J,) bool,
+    which joints get location / rotation curves (default: all).
+    Returns ``(action, slot)``; nothing is assigned."""
     rotations = np.asarray(rotations, dtype=np.float64)
     translations = np.asarray(translations, dtype=np.float64)
     n = rotations.shape[0]
@@ -85,14 +87,26 @@ def write_action(obj, rotations, translations, names, *, name="KeyPose Result", 
     interp = _interpolation_value(interpolation)
     action, writer = compat.new_action_for(obj, name)
     pose = obj.pose.bones
+    # Euler curves of all bones in one rotation mode in one pass
+    modes = [pose[b].rotation_mode if b in pose else None for b in names]
+    eulers = {}
+    for mode in set(modes) - {None, 'QUATERNION', 'AXIS_ANGLE'}:
+        cols = [j for j, m in enumerate(modes) if m == mode]
+        eulers.update(zip(cols, np.moveaxis(continuous_euler(rotations[:, cols], mode), 1, 0)))
     for j, bone in enumerate(names):
         pb = pose.get(bone)
         if pb is None:
             continue
         base = f'pose.bones["{bpy.utils.escape_identifier(bone)}"].'
-        for i in range(3):
-            _key_curve(writer, base + "location", i, bone, frames, translations[:, j, i], interp)
-        suffix, values = bone_channels(pb.rotation_mode, rotations[:, j])
+        if location_joints is None or location_joints[j]:
+            for i in range(3):
+                _key_curve(writer, base + "location", i, bone, frames, translations[:, j, i], interp)
+        if rotation_joints is not None and not rotation_joints[j]:
+            continue
+        if j in eulers:
+            suffix, values = "rotation_euler", eulers[j]
+        else:
+            suffix, values = bone_channels(pb.rotation_mode, rotations[:, j])
         for i in range(values.shape[1]):
             _key_curve(writer, base + suffix, i, bone, frames, values[:, i], interp)
     for fc in compat.action_fcurves(action, obj):

@@ -18,6 +18,8 @@ Sections (``--only a,b``; ``--quick`` for a fast smoke run):
   write      60 s, 22 bones: bulk writer vs keyframe_insert (tools/bench_blender.py)
   map        MDS 114 / 2,000 key poses, picking, 512 px raster (tools/bench_map.py)
   read       fight set: BVH folder import once, then scene_read.read_scene
+  import     12 min of bandai_locomotion through the add-on's BVH import and
+             through Blender's importer in the same run; the hour set through ours
 
 Real data comes from ../shared/mocap (or $KEYPOSE_MOCAP); sections that need
 it are skipped with a message when it is absent.  BLAS environment variables
@@ -47,7 +49,7 @@ import numpy as np  # noqa: E402
 MOCAP = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "mocap"))
 FIGHT = MOCAP / "bandai_fight"
 LOCOMOTION = MOCAP / "bandai_locomotion"
-SECTIONS = ("graph", "reference", "query", "write", "map", "read")
+SECTIONS = ("graph", "reference", "query", "write", "map", "read", "import")
 SIZES_MIN = (1, 2, 4, 8, 12)
 FPS = 30
 
@@ -64,6 +66,7 @@ TARGETS = [
      ("query", "core", "unrequested", "avoid_unspecified", "mean_unspecified_types"), "<=", 0.1),
     ("unrequested_zero", "motions without unrequested types (avoid)",
      ("query", "core", "unrequested", "avoid_unspecified", "fraction_without_unspecified"), ">=", 0.9),
+    ("import_speedup", "12 min BVH import, KeyPose vs Blender's importer (x)", ("import", "speedup"), ">=", 10.0),
     ("write_bulk", "action write 60 s, 22 bones (s)", ("write", "bulk_s"), "<", 0.3),
     ("write_speedup", "bulk vs keyframe_insert (x)", ("write", "speedup"), ">=", 50.0),
     ("pick", "nearest-point pick (ms)", ("map", "nearest_ms"), "<", 1.0),
@@ -623,6 +626,14 @@ def section_write(report, insert_frames):
     report["write"] = r["write"]
 
 
+def section_import(report):
+    import bench_blender
+
+    r = {}
+    bench_blender.bench_import(r)
+    report["import"] = r["import"]
+
+
 def section_map(report):
     import bench_map
 
@@ -675,6 +686,16 @@ def _f(x, nd=3):
 def print_tables(report):
     g = report.get("graph", {})
     print()
+    imp = report.get("import", {})
+    if imp.get("keypose_s") is not None:
+        print(f"BVH import, {imp['set']} ({imp['clips']} clips, {imp['frames']} frames): KeyPose "
+              f"{imp['keypose_s']:.2f} s, Blender's importer {imp['blender_importer_s']:.2f} s, "
+              f"{imp['speedup']:.1f}x")
+        if imp.get("hour"):
+            h = imp["hour"]
+            print(f"BVH import, bandai_hour ({h['clips']} clips, {h['frames']} frames, {h['markers']} markers): "
+                  f"KeyPose {h['keypose_s']:.1f} s")
+        print()
     if g.get("sizes"):
         print("Motion-graph build, bandai_locomotion (medians; peak = subprocess ru_maxrss)")
         print(f"{'min':>4} {'frames':>7} {'dist s':>8} {'graph s':>8} {'total s':>8} {'CPU s':>7} {'GEMM s':>8} "
@@ -824,6 +845,8 @@ def main(argv=None):
     blender_log = ROOT / "out" / "bench_blender.log"
     if "write" in only:
         step("write", lambda: _quiet(blender_log, lambda: section_write(report, args.insert_frames)))
+    if "import" in only:
+        step("import", lambda: _quiet(blender_log, lambda: section_import(report)))
     if "query" in only or "read" in only:
         step("blender (import/read/generate)",
              lambda: _quiet(blender_log, lambda: section_blender(report, reps, "query" in only, "read" in only)))

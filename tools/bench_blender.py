@@ -9,6 +9,10 @@ Goal: bulk under 0.3 s.
 
 ``bench_all_pairs(report)``: the CLI's ``generate --all-pairs`` on the real
 fight set (../shared/mocap/bandai_fight), in-process.  Goal: under 60 s.
+
+``bench_import(report)``: the 12-minute locomotion set through the add-on's
+BVH import and through Blender's importer in the same run (goal: 10x), and
+the hour set through the add-on's.
 """
 from __future__ import annotations
 
@@ -103,6 +107,42 @@ def bench_write(report: dict, *, frames: int = 1800, insert_frames: int | None =
     return report
 
 
+def _import_once(folder, importer, keyposes=None):
+    from keypose_addon import bvh_import
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    t = time.perf_counter()
+    result = bvh_import.import_bvh(bpy.context.scene, folder, keyposes=keyposes, importer=importer)
+    seconds = time.perf_counter() - t
+    frames = int(bpy.context.scene.frame_end - bpy.context.scene.frame_start + 1)
+    return seconds, len(result.actions), frames, len(result.markers)
+
+
+def bench_import(report: dict, *, reps: int = 3, hour: bool = True) -> dict:
+    """``report["import"]``: the 12-minute locomotion set through the add-on's
+    own BVH import (median of ``reps``) and through Blender's importer (once:
+    about half a minute) in the same run; the hour set through ours."""
+    mocap = ROOT.parent / "shared" / "mocap"
+    loco = mocap / "bandai_locomotion"
+    if not loco.is_dir():
+        report["import"] = {"skipped": f"real mocap not found at {loco}"}
+        return report
+    ours = [_import_once(loco, 'KEYPOSE') for _ in range(reps)]
+    blender = _import_once(loco, 'BLENDER')
+    fast = statistics.median(r[0] for r in ours)
+    out = {"set": "bandai_locomotion", "clips": ours[0][1], "frames": ours[0][2],
+           "keypose_s": round(fast, 3), "blender_importer_s": round(blender[0], 3),
+           "speedup": round(blender[0] / fast, 1), "goal_speedup": 10.0,
+           "meets_goal": blender[0] / fast >= 10.0, "blender": bpy.app.version_string}
+    hour_dir = mocap / "bandai_hour"
+    if hour and hour_dir.is_dir():
+        seconds, clips, frames, markers = _import_once(hour_dir, 'KEYPOSE', hour_dir / "keyposes.json")
+        out["hour"] = {"clips": clips, "frames": frames, "markers": markers, "keypose_s": round(seconds, 2)}
+    bpy.ops.wm.read_homefile(use_empty=True)
+    report["import"] = out
+    return report
+
+
 def bench_all_pairs(report: dict) -> dict:
     """``generate --all-pairs`` on the real fight set, timed in-process."""
     fight = ROOT.parent / "shared" / "mocap" / "bandai_fight"
@@ -127,13 +167,15 @@ def main(argv=None):
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--insert-frames", type=int, default=None,
                     help="frames measured for keyframe_insert (scaled to 1800; default all)")
-    ap.add_argument("--only", choices=("write", "all_pairs"), default=None)
+    ap.add_argument("--only", choices=("write", "all_pairs", "import"), default=None)
     args = ap.parse_args(argv)
     report: dict = {}
     if args.only in (None, "write"):
         bench_write(report, insert_frames=args.insert_frames)
     if args.only in (None, "all_pairs"):
         bench_all_pairs(report)
+    if args.only in (None, "import"):
+        bench_import(report)
     text = json.dumps(report, indent=1)
     print(text)
     if args.json:

@@ -11,6 +11,8 @@ joints.
 from __future__ import annotations
 
 import os
+import warnings
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -30,16 +32,93 @@ def _show(tok: str) -> str:
     return repr(tok) if len(tok) <= 32 else repr(tok[:32]) + "..."
 
 
-def _tokens(text: str):
-    for line_no, line in enumerate(text.splitlines(), 1):
-        for tok in line.split():
-            yield line_no, tok
+def _header_tokens(lines):
+    """(line number, token) of the hierarchy and the MOTION header, and the
+    index of the first line of motion data (after ``Frame Time:``)."""
+    toks = []
+    for i, line in enumerate(lines):
+        words = line.split()
+        toks.extend((i + 1, tok) for tok in words)
+        if len(words) >= 2 and words[0].lower() == "frame" and words[1].lower() == "time:":
+            return toks, i + 1
+    return toks, len(lines)
+
+
+def _motion_values(lines, first_line, count):
+    """The first ``count`` numbers of the motion lines as float64.  The
+    motion data is nearly all of a file's bytes: numpy's text parser reads it
+    in one pass; only a file it stops early in is split into words, to say
+    whether a value is bad or the data is short."""
+    body = "\n".join(lines[first_line:])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")     # "could not be read to its end": checked below
+        try:
+            data = np.fromstring(body, dtype=np.float64, sep=" ")
+        except ValueError:
+            data = np.empty(0)
+    if len(data) >= count:
+        return data[:count], count
+    words = body.split()
+    bad = next((w for w in words[:count] if not _is_number(w)), None)
+    if bad is not None:
+        raise BVHError(f"motion data contains a value that is not a number ({_show(bad)})")
+    return None, len(words)
+
+
+# Hamilton product of (..., 4) xyzw quaternions, written out (vectorised over frames and joints)
+def _quat_multiply(a, b):
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+
+
+def _intrinsic_euler_quats(axes: str, degrees):
+    """Quaternions of intrinsic rotations about ``axes`` (e.g. 'ZXY') by
+    ``degrees`` (..., len(axes)): R = R_axes[0] @ R_axes[1] @ ..., as scipy's
+    ``Rotation.from_euler('ZXY', ...)``, for many joints in one pass."""
+    half = np.radians(np.asarray(degrees, dtype=np.float64)) * 0.5
+    quat = None
+    for i, axis in enumerate(axes):
+        q = np.zeros(half.shape[:-1] + (4,))
+        q[..., "XYZ".index(axis)] = np.sin(half[..., i])
+        q[..., 3] = np.cos(half[..., i])
+        quat = q if quat is None else _quat_multiply(quat, q)
+    return quat
+
+
+def _is_number(word):
+    try:
+        float(word)
+    except ValueError:
+        return False
+    return True
+
+
+@dataclass
+class BVHFile:
+    """Everything a BVH file says: the core's skeleton and clip plus what an
+    armature needs (channel names per joint, end-site offsets, frame time)."""
+    skeleton: Skeleton
+    clip: Clip
+    channels: list                                  # per joint, channel names in file order
+    end_sites: dict = field(default_factory=dict)   # joint index -> end-site offsets (n, 3), scaled
+    frame_time: float = 1.0 / 30.0
+    scale: float = 1.0
 
 
 def read_bvh(path, *, scale: float = 1.0, y_up: bool = True):
     """Read a BVH file.  Returns ``(skeleton, clip, channels)``: the skeleton
     (rest offsets in file units times ``scale``, with the axis conversion in
     ``skeleton.world_matrix``), one clip, and the per-joint channel names."""
+    found = read_bvh_file(path, scale=scale, y_up=y_up)
+    return found.skeleton, found.clip, found.channels
+
+
+def read_bvh_file(path, *, scale: float = 1.0, y_up: bool = True) -> BVHFile:
+    """Read a BVH file with its end sites and frame time (see read_bvh)."""
     path = os.fspath(path)
     try:
         with open(path, encoding="utf-8", errors="replace") as fh:
@@ -54,7 +133,8 @@ def read_bvh(path, *, scale: float = 1.0, y_up: bool = True):
 
 
 def _parse(text, name, scale, y_up):
-    toks = list(_tokens(text))
+    lines = text.splitlines()
+    toks, motion_line = _header_tokens(lines)
     pos = 0
 
     def take(expected=None):
@@ -78,6 +158,7 @@ def _parse(text, name, scale, y_up):
         return value
 
     names, parents, offsets, channels = [], [], [], []
+    end_sites: dict = {}
     take("HIERARCHY")
 
     def joint(parent):
@@ -109,7 +190,7 @@ def _parse(text, name, scale, y_up):
                 take("Site")
                 take("{")
                 take("OFFSET")
-                number(), number(), number()
+                end_sites.setdefault(index, []).append([number(), number(), number()])
                 take("}")
             elif key == "}":
                 return
@@ -132,15 +213,10 @@ def _parse(text, name, scale, y_up):
     if frame_time <= 0:
         raise BVHError("frame time must be positive")
     n_channels = sum(len(c) for c in channels)
-    values = toks[pos:]
-    if len(values) < n_frames * n_channels:
-        have = len(values) // max(n_channels, 1)
+    data, have = _motion_values(lines, motion_line, n_frames * n_channels)
+    if data is None:
         raise BVHError(f"motion data is truncated: header says {n_frames} frames, "
-                       f"found {have} complete frames")
-    try:
-        data = np.array([float(t) for _, t in values[: n_frames * n_channels]], dtype=np.float64)
-    except ValueError:
-        raise BVHError("motion data contains a value that is not a number") from None
+                       f"found {have // max(n_channels, 1)} complete frames")
     if not np.all(np.isfinite(data)):
         raise BVHError("motion data contains NaN or infinite values")
     data = data.reshape(n_frames, n_channels)
@@ -150,6 +226,7 @@ def _parse(text, name, scale, y_up):
     rotations = np.tile([0.0, 0.0, 0.0, 1.0], (n_frames, n_joints, 1))
     translations = np.zeros((n_frames, n_joints, 3))
     column = 0
+    by_order: dict = {}      # rotation axes -> (joints, their columns): one conversion per order
     for j, chans in enumerate(channels):
         rot_axes = ""
         rot_cols = []
@@ -164,14 +241,19 @@ def _parse(text, name, scale, y_up):
         if rot_axes:
             if len(set(rot_axes)) != len(rot_axes):
                 raise BVHError(f"joint {names[j]!r} repeats a rotation axis")
-            rotations[:, j] = Rotation.from_euler(rot_axes, data[:, rot_cols], degrees=True).as_quat()
+            joints, cols = by_order.setdefault(rot_axes, ([], []))
+            joints.append(j)
+            cols.append(rot_cols)
+    for rot_axes, (joints, cols) in by_order.items():
+        rotations[:, joints] = _intrinsic_euler_quats(rot_axes, data[:, np.asarray(cols)])
 
     world = np.eye(4)
     if y_up:
         world[:3, :3] = Y_UP_TO_Z_UP
     skeleton = Skeleton(names=names, parents=parents, offsets=offsets, world_matrix=world)
     clip = Clip(name=name, rotations=rotations, translations=translations, fps=1.0 / frame_time)
-    return skeleton, clip, channels
+    ends = {j: np.asarray(v, dtype=np.float64) * scale for j, v in end_sites.items()}
+    return BVHFile(skeleton, clip, channels, ends, frame_time, scale)
 
 
 def load_bvh_folder(paths, *, scale: float = 1.0, y_up: bool = True):

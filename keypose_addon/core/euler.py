@@ -29,7 +29,8 @@ def _wrapped_l1(d):
 def continuous_euler(quats, order: str) -> np.ndarray:
     """Euler angles (F, 3) in Blender's (X, Y, Z) slots for rotation mode
     ``order`` (``'XYZ'`` ... ``'ZYX'``: X applied first for ``'XYZ'``) of
-    xyzw quaternions (F, 4), continuous from frame to frame.
+    xyzw quaternions (F, 4), continuous from frame to frame.  Quaternions
+    (F, J, 4) of several joints give (F, J, 3), each joint continuous on its own.
 
     The choice between the two decompositions is symmetric (switching from
     either one costs the same), so it reduces to one comparison per step of
@@ -38,21 +39,26 @@ def continuous_euler(quats, order: str) -> np.ndarray:
     order = order.upper()
     if order not in _ORDERS:
         raise ValueError(f"not a Blender Euler rotation mode: {order!r}")
-    quats = np.asarray(quats, dtype=np.float64).reshape(-1, 4)
+    quats = np.asarray(quats, dtype=np.float64)
+    joints = quats.shape[1:-1] if quats.ndim == 3 else None
+    quats = quats.reshape(-1, 4)
     # scipy's lower-case sequence is extrinsic: 'xyz' applies x first, as
     # Blender's XYZ does.  Exactly at the lock scipy warns and puts the whole
     # turn into the first angle: any split of it is the same rotation.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         angles = Rotation.from_quat(quats).as_euler(order.lower())
-    other = np.column_stack([angles[:, 0] + np.pi, np.pi - angles[:, 1], angles[:, 2] + np.pi])
+    # frames on axis 0, joints (if any) on axis 1
+    angles = angles.reshape((-1,) + (joints or ()) + (3,))
+    other = np.stack([angles[..., 0] + np.pi, np.pi - angles[..., 1], angles[..., 2] + np.pi], axis=-1)
     if len(angles) > 1:
         stay = _wrapped_l1(angles[1:] - angles[:-1])
         switch = _wrapped_l1(other[1:] - angles[:-1])
-        parity = np.concatenate([[0], np.cumsum(switch < stay)]) % 2
-        angles = np.where(parity[:, None] == 1, other, angles)
+        first = np.zeros((1,) + stay.shape[1:], dtype=np.int64)
+        parity = np.concatenate([first, np.cumsum(switch < stay, axis=0)]) % 2
+        angles = np.where(parity[..., None] == 1, other, angles)
         angles = np.unwrap(angles, axis=0)
     xyz = np.empty_like(angles)
     for k, axis in enumerate(order):
-        xyz[:, "XYZ".index(axis)] = angles[:, k]
+        xyz[..., "XYZ".index(axis)] = angles[..., k]
     return xyz

@@ -102,8 +102,8 @@ def test_all_pairs_on_the_fight_set(fight_dir, tmp_path):
         assert m["frames"] >= 2 and m["segments"]
         assert set(m) >= {"from", "to", "via", "frames", "segments", "key_poses_passed", "unspecified_types",
                           "transitions", "max_joint_jump_m", "foot_skate_m_s"}
-    assert data["import"] == {"armature": "bandai_fight", "actions": 11, "markers": 114, "scale": 0.01,
-                              "warnings": []}
+    assert data["import"] == {"armature": "bandai_fight", "importer": "KEYPOSE", "actions": 11, "markers": 114,
+                              "scale": 0.01, "warnings": []}
     # speed goal (< 60 s) is checked in tools/bench_blender.py; shown here for the log
     print(f"all-pairs wall time {proc.seconds:.1f} s, timings {data['timings_s']}")
 

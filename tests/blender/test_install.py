@@ -173,16 +173,19 @@ def test_a_wrong_package_in_front_gives_one_clear_line(package, body, expected, 
     if addon_mode == "extension":
         env["BLENDER_USER_RESOURCES"] = str(tmp_path / "resources")
         source = _keypose_addon_installed["source"]
-        cmd = [sys.executable, str(script)]
     else:
         scripts = tmp_path / "scripts"
         shutil.copytree(ROOT / "keypose_addon", scripts / "addons" / "keypose_addon",
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         env.update(BLENDER_USER_SCRIPTS=str(scripts), BLENDER_USER_CONFIG=str(tmp_path / "config"))
         source = scripts
-        cmd = [bpy.app.binary_path, "-b", "--factory-startup", "--python", str(script)]
+    binary = getattr(bpy.app, "binary_path", "") or ""
+    if binary and os.path.basename(binary).startswith("blender") and os.path.isfile(binary):
+        cmd = [binary, "-b", "--factory-startup", "--python", str(script)]
+    else:                              # bpy as a module
+        cmd = [sys.executable, str(script)]
     cmd += ["--", str(shadow), addon_mode, str(source), str(SAMPLE)]
-    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     text = out.stdout + out.stderr
     assert "Traceback" not in text, text[-3000:]
     result = json.loads(next(line for line in out.stdout.splitlines() if line.startswith("RESULT "))[7:])
