@@ -60,16 +60,16 @@ def bone_channels(mode: str, quats: np.ndarray):
     return "rotation_euler", continuous_euler(quats, mode)
 
 
-def _key_curve(writer, data_path, index, group, frames, values, interp):
+def _key_curve(writer, data_path, index, group, co, values, interp):
+    """One F-curve keyed in bulk.  ``co`` (n, 2) float32 holds the frames in
+    column 0 and is reused for every curve of an action (column 1 is
+    overwritten), ``interp`` is an (n,) int32 array: no per-curve allocations."""
     fc = writer.new(data_path, index, group)
-    n = len(frames)
     kp = fc.keyframe_points
-    kp.add(n)
-    co = np.empty((n, 2), dtype=np.float32)
-    co[:, 0] = frames
+    kp.add(len(co))
     co[:, 1] = values
     kp.foreach_set("co", co.ravel())
-    kp.foreach_set("interpolation", np.full(n, interp, dtype=np.int32))
+    kp.foreach_set("interpolation", interp)
     return fc
 
 
@@ -83,8 +83,9 @@ def write_action(obj, rotations, translations, names, *, name="KeyPose Result", 
     rotations = np.asarray(rotations, dtype=np.float64)
     translations = np.asarray(translations, dtype=np.float64)
     n = rotations.shape[0]
-    frames = start_frame + np.arange(n, dtype=np.float64)
-    interp = _interpolation_value(interpolation)
+    co = np.empty((n, 2), dtype=np.float32)
+    co[:, 0] = start_frame + np.arange(n, dtype=np.float64)
+    interp = np.full(n, _interpolation_value(interpolation), dtype=np.int32)
     action, writer = compat.new_action_for(obj, name)
     pose = obj.pose.bones
     # Euler curves of all bones in one rotation mode in one pass
@@ -100,7 +101,7 @@ def write_action(obj, rotations, translations, names, *, name="KeyPose Result", 
         base = f'pose.bones["{bpy.utils.escape_identifier(bone)}"].'
         if location_joints is None or location_joints[j]:
             for i in range(3):
-                _key_curve(writer, base + "location", i, bone, frames, translations[:, j, i], interp)
+                _key_curve(writer, base + "location", i, bone, co, translations[:, j, i], interp)
         if rotation_joints is not None and not rotation_joints[j]:
             continue
         if j in eulers:
@@ -108,7 +109,7 @@ def write_action(obj, rotations, translations, names, *, name="KeyPose Result", 
         else:
             suffix, values = bone_channels(pb.rotation_mode, rotations[:, j])
         for i in range(values.shape[1]):
-            _key_curve(writer, base + suffix, i, bone, frames, values[:, i], interp)
+            _key_curve(writer, base + suffix, i, bone, co, values[:, i], interp)
     for fc in compat.action_fcurves(action, obj):
         fc.update()
     return action, writer.slot
