@@ -1,0 +1,211 @@
+"""Suggested key poses (core/suggest.py): synthetic motions with known
+extremes, and the acceptance on the real fight set (skipped when absent)."""
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from keypose_addon.core import suggest
+from keypose_addon.core.database import Clip, KeyPose, MotionDatabase, Skeleton
+
+# A small body with unremarkable joint names: the suggester must find the
+# limbs from the hierarchy.  Z up, the character faces -Y.
+#   0 a (pelvis) -> 1 b (spine) -> 2 c (chest) -> 3 d (head)
+#   c -> 4 e -> 5 f (left arm, hand)      c -> 6 g -> 7 h (right arm, hand)
+#   a -> 8 i -> 9 k (left leg, foot)      a -> 10 m -> 11 n (right leg, foot)
+NAMES = ("a", "b", "c", "d", "e", "f", "g", "h", "i", "k", "m", "n")
+PARENTS = (-1, 0, 1, 2, 2, 4, 2, 6, 0, 8, 0, 10)
+OFFSETS = ((0, 0, 1.0), (0, 0, 0.2), (0, 0, 0.3), (0, 0, 0.25),
+           (0.2, 0, 0.0), (0.3, 0, -0.45), (-0.2, 0, 0.0), (-0.3, 0, -0.45),
+           (0.1, 0, 0.0), (0, 0, -0.95), (-0.1, 0, 0.0), (0, 0, -0.95))
+LEFT_HAND, RIGHT_HAND, RIGHT_FOOT = 5, 7, 11
+
+
+def _skeleton():
+    return Skeleton(NAMES, PARENTS, np.array(OFFSETS, dtype=float))
+
+
+def _pulses(t, times, width=0.12):
+    t = np.asarray(t)[:, None]
+    return np.exp(-0.5 * ((t - np.asarray(times)[None, :]) / width) ** 2).sum(axis=1) if len(times) else 0 * t[:, 0]
+
+
+def _clip(name, seconds, fps, punches=(), kicks=(), left=False):
+    """A take: the right (or left) arm swings forward to full reach at
+    ``punches`` (seconds), the right leg kicks up at ``kicks``; a slow sway
+    of the spine in between so nothing is perfectly still."""
+    t = np.arange(int(round(seconds * fps))) / fps
+    n = len(t)
+    rot = np.tile([0.0, 0.0, 0.0, 1.0], (n, len(NAMES), 1))
+    arm = 6 if not left else 4
+    # the shoulder turns the arm from hanging to pointing forward (-Y)
+    rot[:, arm] = Rotation.from_rotvec(np.outer(_pulses(t, punches) * 1.5, [-1.0, 0, 0])).as_quat()
+    rot[:, 10] = Rotation.from_rotvec(np.outer(_pulses(t, kicks, 0.15) * 1.6, [-1.0, 0, 0])).as_quat()
+    rot[:, 1] = Rotation.from_rotvec(np.outer(0.03 * np.sin(2 * np.pi * 0.3 * t), [0, 1.0, 0])).as_quat()
+    return Clip(name, rot, fps=fps)
+
+
+def _db(clips, key_poses=()):
+    return MotionDatabase(_skeleton(), clips, key_poses, up_axis="Z", root=0)
+
+
+def _labelled_db(fps=30.0):
+    """Clip 0 labelled (punches and the stance between them), clip 1 to suggest for."""
+    train = _clip("train", 6.0, fps, punches=(1.0, 3.0, 5.0))
+    test = _clip("test", 6.0, fps, punches=(1.5, 4.2))
+    kps = [KeyPose(0, int(round(s * fps)), "punch") for s in (1.0, 3.0, 5.0)]
+    kps += [KeyPose(0, int(round(s * fps)), "stance") for s in (2.0, 4.0)]
+    return _db([train, test], kps)
+
+
+def test_limbs_and_mirror_from_the_hierarchy():
+    sk = _skeleton()
+    db = _db([_clip("x", 1.0, 30.0)])
+    limbs = suggest.find_limbs(sk, db.positions(0), up=2)
+    assert set(limbs.effectors) == {5, 7, 9, 11}          # the head has no twin: not a limb end
+    assert set(limbs.feet) == {9, 11}
+    assert dict(zip(limbs.effectors, limbs.anchors)) == {5: 2, 7: 2, 9: 0, 11: 0}
+    perm = suggest.mirror_permutation(sk)
+    assert [int(perm[j]) for j in (4, 5, 8, 9, 1, 3)] == [6, 7, 10, 11, 1, 3]
+
+
+def test_punches_found_and_typed():
+    db = _labelled_db()
+    result = suggest.suggest_key_poses(db, clips=[1])
+    punches = sorted(s.frame for s in result.suggestions if s.type == "punch")
+    assert len(punches) == 2
+    assert np.allclose(punches, [45, 126], atol=2)
+    for s in result.suggestions:
+        assert s.clip == 1 and 0.0 <= s.confidence <= 1.0
+
+
+def test_mirror_image_types_the_other_hand():
+    db = _labelled_db()
+    left = _clip("left", 4.0, 30.0, punches=(2.0,), left=True)
+    db = _db(db.clips + [left], db.key_poses)
+    got = [s for s in suggest.suggest_key_poses(db, clips=[2]).suggestions if abs(s.frame - 60) <= 2]
+    assert [s.type for s in got] == ["punch"]
+    got = [s for s in suggest.suggest_key_poses(db, clips=[2], mirror=False).suggestions if abs(s.frame - 60) <= 2]
+    assert [s.type for s in got] != ["punch"]
+
+
+@pytest.mark.parametrize("spacing", [0.1, 0.25, 0.6])
+def test_minimum_spacing_in_seconds(spacing):
+    fps = 30.0
+    busy = _clip("busy", 6.0, fps, punches=np.arange(0.5, 5.6, 0.3), kicks=np.arange(0.65, 5.6, 0.45))
+    db = _db([_labelled_db().clips[0], busy], _labelled_db().key_poses)
+    frames = np.array([s.frame for s in suggest.suggest_key_poses(db, clips=[1], min_spacing=spacing).suggestions])
+    assert len(frames) >= 3
+    assert np.diff(np.sort(frames)).min() >= round(spacing * fps)
+
+
+def test_marked_frames_are_not_suggested_again():
+    db = _labelled_db()
+    got = suggest.suggest_key_poses(db, clips=[0]).suggestions
+    marked = [kp.frame for kp in db.key_poses]
+    assert all(min(abs(s.frame - m) for m in marked) >= round(suggest.MIN_SPACING_S * 30) for s in got)
+
+
+def test_unknown_when_far_and_grouped_as_a_new_type():
+    db = _labelled_db()
+    kicks = _clip("kicks", 6.0, 30.0, kicks=(1.0, 2.5, 4.0, 5.2))
+    db = _db(db.clips + [kicks], db.key_poses)
+    result = suggest.suggest_key_poses(db, clips=[2])
+    at_kicks = [s for s in result.suggestions if min(abs(s.frame - 30 * k) for k in (1.0, 2.5, 4.0, 5.2)) <= 2]
+    assert len(at_kicks) == 4
+    assert {s.type for s in at_kicks} == {suggest.UNKNOWN}
+    assert all(s.confidence == 0.0 for s in at_kicks)
+    groups = {s.group for s in at_kicks}
+    assert len(groups) == 1 and -1 not in groups               # one possible new type holds all four
+    assert any(set(g.members) >= {result.suggestions.index(s) for s in at_kicks} for g in result.new_types)
+
+
+def test_frame_rate_independent():
+    """The same motion captured at 30 and at 60 fps: the same suggestions, in seconds."""
+    res = {}
+    for fps in (30.0, 60.0):
+        db = _labelled_db(fps)
+        db = _db(db.clips + [_clip("both", 6.0, fps, punches=(1.2, 3.9), kicks=(2.6,))], db.key_poses)
+        res[fps] = [(s.frame / fps, s.type) for s in suggest.suggest_key_poses(db, clips=[1, 2]).suggestions]
+    assert [t for _, t in res[30.0]] == [t for _, t in res[60.0]]
+    assert np.allclose([s for s, _ in res[30.0]], [s for s, _ in res[60.0]], atol=1.5 / 30)
+
+
+def test_nothing_labelled_gives_unknown_candidates():
+    db = _db([_clip("x", 4.0, 30.0, punches=(1.0, 3.0))])
+    result = suggest.suggest_key_poses(db)
+    assert result.suggestions and {s.type for s in result.suggestions} == {suggest.UNKNOWN}
+    assert any(abs(s.frame - 30) <= 2 for s in result.suggestions)
+
+
+def test_score_counts_unknown_for_unlabelled_types():
+    got = [suggest.Suggestion(0, 10, "punch", 0.9), suggest.Suggestion(0, 40, suggest.UNKNOWN, 0.0),
+           suggest.Suggestion(0, 80, "stance", 0.5)]
+    truth = [(0, 12, "punch"), (0, 38, "kick"), (0, 60, "stance")]
+    s = suggest.score_suggestions(got, truth, known_types={"punch", "stance"})
+    assert (s["found"], s["correct"]) == (2, 2)
+    assert s["recall"] == pytest.approx(2 / 3) and s["precision"] == pytest.approx(2 / 3)
+    assert s["type_accuracy"] == 1.0 and s["type_accuracy_strict"] == 0.5
+
+
+# ---------------------------------------------------------------------------
+# real data: the fight set
+# ---------------------------------------------------------------------------
+def _bench():
+    """tools/bench_suggest.py: the same evaluation the benchmark prints."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[2] / "tools" / "bench_suggest.py"
+    spec = importlib.util.spec_from_file_location("bench_suggest", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def loo(fight_db):
+    return _bench().leave_one_clip_out(fight_db)
+
+
+def test_leave_one_clip_out_recall(loo):
+    rows, overall = loo
+    assert len(rows) == 11
+    low = [(r["clip"], round(r["recall"], 2)) for r in rows if r["recall"] < 0.8]
+    assert not low, f"recall under 80% of the hidden key poses within 5 frames: {low}"
+
+
+def test_leave_one_clip_out_walks_exact(loo):
+    """Walking takes: every step found, nothing else suggested."""
+    rows, _ = loo
+    walks = [r for r in rows if "walk" in r["clip"]]
+    assert len(walks) == 6
+    assert all(r["recall"] == 1.0 and r["precision"] == 1.0 for r in walks), walks
+
+
+def test_leave_one_clip_out_types_learnt_elsewhere(loo):
+    """Clips whose every type is labelled in another clip: most recalled key poses get their type."""
+    rows, _ = loo
+    full = [r for r in rows if not r["unlabelled_types"]]
+    right = sum(r["type_accuracy_strict"] * r["found"] for r in full)
+    assert right / sum(r["found"] for r in full) >= 0.8
+
+
+@pytest.mark.xfail(strict=True, reason="not met yet: fight takes get 32-60% precision (extra suggestions "
+                                       "at wind-ups and recoveries), see tools/bench_suggest.py")
+def test_leave_one_clip_out_precision(loo):
+    rows, _ = loo
+    assert min(r["precision"] for r in rows) >= 0.6
+
+
+@pytest.mark.xfail(strict=True, reason="not met yet: a walking direction that no other clip has is typed as "
+                                       "a labelled walking direction instead of unknown")
+def test_leave_one_clip_out_type_accuracy(loo):
+    rows, _ = loo
+    assert min(r["type_accuracy"] for r in rows) >= 0.8
+
+
+def test_three_labelled_per_type(fight_db):
+    s = _bench().few_labels(fight_db, per_type=3)
+    assert s["labelled"] == 24
+    assert s["recall"] >= 0.7, s
+    assert s["type_accuracy"] >= 0.75, s
