@@ -9,6 +9,8 @@ Commands:
   generate    --from KEY --to KEY [--via KEY ...] [--frames N] [--shortest]; or --all-pairs
               (one motion per ordered pair of key-pose types).  KEY: a marker name, or a type
               (its first marker; with --all-pairs its first key pose the graph kept)
+  suggest     --out FILE.json [--min-confidence X]: key poses proposed at the extremes of the motion,
+              typed from the marked ones, as a key-pose JSON (+ confidence) to review and feed back
   demo        sample_blends/fighter.blend -> out/demo.blend, latent_map.png, motion_graph.png,
               demo_contact_sheet.png, demo.bvh, report.json (stance > punch > kick > guard)
 
@@ -97,6 +99,20 @@ def _parser():
     sp.add_argument("--all-pairs", action="store_true", help="one motion per ordered pair of types")
     gen_opts(sp)
     common(sp)
+
+    sp = sub.add_parser("suggest", help="suggest key poses; write them as a key-pose JSON")
+    g = sp.add_argument_group("input")
+    g.add_argument("--blend", help="open this .blend first")
+    g.add_argument("--bvh-dir", help="import this folder of BVH files onto one armature")
+    g.add_argument("--keyposes", help="key-pose JSON for --bvh-dir: the key poses already marked")
+    g.add_argument("--scale", default="auto", help="BVH scale: auto (centimetre data -> 0.01) or a number")
+    g.add_argument("--armature", help="armature object (default: the panel's, else the only one)")
+    sp.add_argument("--out", dest="suggest_out", required=True,
+                    help="write the suggestions here (key-pose JSON, each entry with a confidence)")
+    sp.add_argument("--min-confidence", type=float, default=0.0, help="leave out less confident suggestions")
+    sp.add_argument("--min-spacing", type=float, default=None, help="least seconds between two suggestions")
+    sp.add_argument("--report", help="write the JSON report here")
+    sp.add_argument("--quiet", action="store_true", help="no summary on stdout")
 
     sp = sub.add_parser("demo", help="the sample fighter demo into out/")
     sp.add_argument("--out-dir", default=os.path.join(ROOT, "out"), help="folder for the demo files")
@@ -405,6 +421,10 @@ def _summary(report, command):
     m = report.get("map")
     if m:
         lines.append(f"map: {m['points']} points, stress {m['stress']:.3f}")
+    sg = report.get("suggest")
+    if sg:
+        lines.append(f"suggest: {sg['suggestions']} suggestions from {sg['marked']} marked key poses "
+                     f"({sg['unknown']} unknown, {sg['new_types']} possible new types), {sg['written']} written")
     for mo in report.get("motions", [])[:10]:
         if "error" in mo:
             lines.append(f"  {mo['from']} > {mo['to']}: FAILED {mo['error']}")
@@ -439,6 +459,9 @@ def run(argv) -> int:
         if args.command == "import-bvh" and not (args.bvh_dir or args.files):
             raise CLIError("import-bvh needs BVH files or --bvh-dir")
         obj = _load_inputs(args, report)
+        if args.command == "suggest":
+            from . import suggest_ops
+            suggest_ops.cli_suggest(args, obj, report)
         if args.command in ("build", "generate"):
             entry = _build(obj, report)
             if args.command == "generate":

@@ -207,6 +207,8 @@ def refresh_map(scene):
     highlights = _detail_highlights(scene, view)
     if highlights:
         kwargs["highlights"] = highlights
+    from . import suggest_ops
+    kwargs["suggestions"] = suggest_ops.map_suggestions(scene, view, lmap)
     try:
         rgba = raster.render_map(lmap, view.db, **kwargs)
     except TypeError:

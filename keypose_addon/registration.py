@@ -14,6 +14,9 @@ def _modules():
     # UI (issue 7): after the operators, which the panels call
     from . import selection, gui, picker
     mods += [selection, gui, picker]
+    # suggested key poses: its panel is a sub-panel of the main one
+    from . import suggest_ops
+    mods += [suggest_ops]
     return mods
 
 

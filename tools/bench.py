@@ -18,6 +18,8 @@ Sections (``--only a,b``; ``--quick`` for a fast smoke run):
   write      60 s, 22 bones: bulk writer vs keyframe_insert (tools/bench_blender.py)
   map        MDS 114 / 2,000 key poses, picking, 512 px raster (tools/bench_map.py)
   read       fight set: BVH folder import once, then scene_read.read_scene
+  suggest    suggested key poses: leave one clip out and 3 labelled per type on the
+             fight set, suggesting for 12 min of locomotion (tools/bench_suggest.py)
 
 Real data comes from ../shared/mocap (or $KEYPOSE_MOCAP); sections that need
 it are skipped with a message when it is absent.  BLAS environment variables
@@ -47,7 +49,7 @@ import numpy as np  # noqa: E402
 MOCAP = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "mocap"))
 FIGHT = MOCAP / "bandai_fight"
 LOCOMOTION = MOCAP / "bandai_locomotion"
-SECTIONS = ("graph", "reference", "query", "write", "map", "read")
+SECTIONS = ("graph", "reference", "query", "write", "map", "read", "suggest")
 SIZES_MIN = (1, 2, 4, 8, 12)
 FPS = 30
 
@@ -70,6 +72,16 @@ TARGETS = [
     ("raster", "512 px map raster (ms)", ("map", "render_512_ms"), "<", 20.0),
     ("mds_114", "MDS 114 key poses (s)", ("map", "build_114_s"), "<", 0.5),
     ("mds_2000", "MDS 2,000 key poses (s)", ("map", "build_2000_s"), "<", 5.0),
+    ("suggest_recall", "suggest, leave one out: worst clip recall", ("suggest", "leave_one_out", "overall",
+                                                                     "min_recall"), ">=", 0.8),
+    ("suggest_precision", "suggest, leave one out: worst precision", ("suggest", "leave_one_out", "overall",
+                                                                      "min_precision"), ">=", 0.6),
+    ("suggest_type", "suggest, leave one out: worst type accuracy", ("suggest", "leave_one_out", "overall",
+                                                                     "min_type_accuracy"), ">=", 0.8),
+    ("suggest_few_recall", "suggest, 3 labelled per type: recall", ("suggest", "few_labels", "recall"), ">=", 0.7),
+    ("suggest_few_type", "suggest, 3 labelled per type: type accuracy", ("suggest", "few_labels",
+                                                                         "type_accuracy"), ">=", 0.75),
+    ("suggest_12min", "suggest for 12 min of locomotion (s)", ("suggest", "locomotion", "seconds"), "<", 10.0),
 ]
 
 
@@ -623,6 +635,12 @@ def section_write(report, insert_frames):
     report["write"] = r["write"]
 
 
+def section_suggest(report):
+    import bench_suggest
+
+    bench_suggest.run(report)
+
+
 def section_map(report):
     import bench_map
 
@@ -733,6 +751,9 @@ def print_tables(report):
         print(f"\nOne keypose.generate call ({pg['pair']}, {1000 * pg['wall_s']:.0f} ms), cumulative:")
         for row in pg["top_cumulative"][:8]:
             print(f"  {1000 * row['cumulative_s']:7.1f} ms  {row['function']}")
+    if report.get("suggest"):
+        import bench_suggest
+        bench_suggest.print_report(report)
     print("\nTargets")
     for t in report.get("targets", []):
         v = t["value"]
@@ -821,6 +842,8 @@ def main(argv=None):
         step("query (core)", lambda: section_query_core(report, reps))
     if "map" in only:
         step("map", lambda: section_map(report))
+    if "suggest" in only:
+        step("suggest", lambda: section_suggest(report))
     blender_log = ROOT / "out" / "bench_blender.log"
     if "write" in only:
         step("write", lambda: _quiet(blender_log, lambda: section_write(report, args.insert_frames)))

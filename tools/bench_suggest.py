@@ -99,8 +99,15 @@ def locomotion_time(reps=3, per_type=3):
         if motions.get(motion, 0) < per_type:
             motions[motion] = motions.get(motion, 0) + 1
             labels.append(KeyPose(c, clip.n_frames // 2, motion))
-    db = MotionDatabase(db.skeleton, db.clips, labels, up_axis=db.up_axis, root=db.root,
-                        joint_weights=db.joint_weights)
+    def fresh():
+        return MotionDatabase(db.skeleton, db.clips, labels, up_axis=db.up_axis, root=db.root,
+                              joint_weights=db.joint_weights)
+
+    cold = fresh()
+    t = time.perf_counter()
+    suggest.suggest_key_poses(cold)           # forward kinematics of every clip included
+    with_fk = time.perf_counter() - t
+    db = fresh()
     db.all_positions()
     times = []
     result = None
@@ -110,7 +117,8 @@ def locomotion_time(reps=3, per_type=3):
         times.append(time.perf_counter() - t)
     return {"frames": db.n_frames, "clips": len(db.clips), "labelled": len(labels),
             "suggestions": len(result.suggestions), "unknown": result.stats["unknown"],
-            "new_types": len(result.new_types), "seconds": statistics.median(times), "times": times}
+            "new_types": len(result.new_types), "seconds": statistics.median(times), "times": times,
+            "seconds_with_fk": with_fk}
 
 
 def run(report: dict, *, locomotion=True) -> dict:
@@ -156,7 +164,8 @@ def print_report(report: dict) -> None:
     m = s.get("locomotion")
     if m:
         print(f"12 min locomotion ({m['frames']} frames, {m['clips']} clips, {m['labelled']} labelled): "
-              f"{m['suggestions']} suggestions in {m['seconds']:.2f} s (median of {len(m['times'])})")
+              f"{m['suggestions']} suggestions in {m['seconds']:.2f} s (median of {len(m['times'])}; "
+              f"{m['seconds_with_fk']:.2f} s with the forward kinematics of every clip)")
 
 
 if __name__ == "__main__":

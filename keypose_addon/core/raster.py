@@ -342,7 +342,8 @@ def _reachable_mask(reachable, n_key_poses):
 
 
 def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequence=(), hover=None,
-               reachable=None, highlights=None, title=None, legend: bool = True, view=None) -> np.ndarray:
+               reachable=None, highlights=None, title=None, legend: bool = True, view=None,
+               suggestions=None) -> np.ndarray:
     """The latent map as an ``(size, size, 4)`` uint8 RGBA image (rows top to
     bottom; ``latent_map.coords`` * size are the pixel positions).
 
@@ -355,7 +356,9 @@ def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequenc
     latent.nearby_postures / postures_for_target (rings in their colours,
     numbered by rank).  ``size`` is clamped to 256..1024.  ``view``: a
     ``latent.MapView``, the part of the map to show (zoomed in, points keep
-    their size and spread apart); None = the whole map."""
+    their size and spread apart); None = the whole map.  ``suggestions``:
+    ``[(u, v, type), ...]`` in map coordinates, drawn as hollow rings in the
+    type's colour (grey for a type not on the map), under the key poses."""
     size = int(np.clip(int(size), 256, 1024))
     fs = _font_scale(size)
     def paint_grid(c):
@@ -392,6 +395,14 @@ def render_map(latent_map, db, *, size: int = 512, start=None, end=None, sequenc
     legend_box = _legend_layout(cv, latent_map, types_all, coords, fs) if legend else None
     if legend_box is not None:
         _legend_panel(cv, legend_box)
+
+    if suggestions:
+        sug = np.array([(u, v) for u, v, _t in suggestions], dtype=np.float64).reshape(-1, 2)
+        if view is not None and view.size < 1.0:
+            sug = np.column_stack(view.to_image(sug[:, 0], sug[:, 1]))
+        for (x, y), (_u, _v, kind) in zip(sug * size, suggestions):
+            colour = type_colour(types_all, kind) if kind in types_all else UNREACHABLE
+            cv.ring(x, y, r, max(1.0, r / 3.0), colour)
 
     # reachable first, then the lost ones on top: MDS puts near-identical
     # postures a few pixels apart, so a lost pose drawn underneath vanished

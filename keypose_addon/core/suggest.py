@@ -754,3 +754,57 @@ def score_suggestions(suggestions, truth, *, tolerance: int = 5, known_types=Non
             "precision": correct / len(suggestions) if suggestions else float("nan"),
             "type_accuracy": right / found if found else float("nan"),
             "type_accuracy_strict": right_strict / found if found else float("nan")}
+
+
+# ---------------------------------------------------------------------------
+# output: key-pose JSON, map positions
+# ---------------------------------------------------------------------------
+def _file_key(name: str) -> str:
+    return name if name.lower().endswith(".bvh") else f"{name}.bvh"
+
+
+def keypose_json(db, result: SuggestionResult, *, min_confidence: float = 0.0, include_marked: bool = True) -> dict:
+    """The suggestions as a key-pose table in the import format
+    ``{clip file: [{"frame": row, "type": name, ...}]}`` (rows 0-based, the
+    BVH frame for imported clips), each entry with its ``confidence`` and
+    ``"suggested": true``; unknown ones of a possible new type carry
+    ``"new_type": "new1"`` and so on.  With ``include_marked`` the labelled
+    key poses are listed too (``"suggested": false``, confidence 1), so the
+    file fed back with ``--keyposes`` marks everything.  Suggestions under
+    ``min_confidence`` are left out (unknown ones have confidence 0)."""
+    table = {_file_key(c.name): [] for c in db.clips}
+    if include_marked:
+        for kp in db.key_poses:
+            table[_file_key(db.clips[kp.clip].name)].append(
+                {"frame": int(kp.frame), "type": kp.type, "confidence": 1.0, "suggested": False})
+    for s in result.suggestions:
+        if s.confidence < min_confidence:
+            continue
+        entry = {"frame": int(s.frame), "type": s.type, "confidence": round(float(s.confidence), 4),
+                 "suggested": True, "kinds": list(s.kinds)}
+        if s.group >= 0:
+            entry["new_type"] = f"new{s.group + 1}"
+        table[_file_key(db.clips[s.clip].name)].append(entry)
+    for entries in table.values():
+        entries.sort(key=lambda e: e["frame"])
+    return {k: v for k, v in table.items() if v}
+
+
+def map_positions(db, latent_map, suggestions, *, k: int = 3) -> np.ndarray:
+    """Where suggestions sit on a latent map, ``(n, 2)`` in its (u, v): the
+    average of the map positions of the ``k`` key poses on the map nearest to
+    each (posture distance of the single frame), weighted by closeness.  A
+    suggestion is not part of the map's MDS, so this places it among the
+    poses it resembles without moving them."""
+    kps = np.asarray(latent_map.key_poses, dtype=np.int64)
+    if not len(suggestions) or not len(kps):
+        return np.zeros((0, 2))
+    coords = np.asarray(latent_map.coords, dtype=np.float64).reshape(-1, 2)
+    clouds = np.stack([db.positions(s.clip)[s.frame] for s in suggestions])
+    mapped = db.key_pose_positions()[kps]
+    d = pairwise_posture_distance(clouds, mapped, db.joint_weights, up=db.up)
+    kk = min(k, len(kps))
+    near = np.argsort(d, axis=1, kind="stable")[:, :kk]
+    dn = np.take_along_axis(d, near, axis=1)
+    w = 1.0 / (dn + 1e-6 * (1.0 + dn.mean()))
+    return (coords[near] * w[:, :, None]).sum(axis=1) / w.sum(axis=1, keepdims=True)
