@@ -56,7 +56,8 @@ PROMINENCE = 0.10        # ... by this fraction of the signal's spread over the 
 SPEED_FEATURE_S = 0.3    # effector speeds enter the pose features times this (seconds)
 FEATURE_WEIGHT = 4.0     # pose features against the posture distance, each over its median
 REVIEWED_GAP_S = 2.0     # two marks closer than this: the user went through what lies between
-UNKNOWN_AT = 1.0         # unknown beyond this many type separations from every labelled pose
+WELL_KNOWN = 20          # examples (with mirror images) after which a type's spread is taken as it is
+UNKNOWN_AT = 0.55        # unknown beyond this many type separations from every labelled pose
 VOTE_WIDTH = 0.25        # width of the vote's kernel, in type separations
 NEGATIVE_VOTE = 0.1      # a passed-over candidate's vote against a labelled key pose's
 NEAR_MARKED_S = 0.2      # ... except this close to a mark (the same pose, a frame off)
@@ -545,7 +546,8 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
         clouds = clouds_of(c, uniq)
         typed = _type_candidates(metric(clouds, feats[uniq], examples[0], examples[1]), examples[2],
                                  examples[3], k, separation, type_radius, unknown_at)
-        keep = _space_out(uniq, prior * typed["score"] + 1e-3 * merged_strength, _frames(min_spacing, fps))
+        score = prior * typed["score"] + 1e-3 * merged_strength
+        keep = _space_out(uniq, score, _frames(min_spacing, fps))
         for i in keep:
             if typed["type"][i] == NOT_KEY:
                 continue
@@ -659,9 +661,14 @@ def _type_candidates(d, ex_types, ex_source, k, separation, type_radius, unknown
     d_key = np.where(is_key[None, :], d, np.inf)
     arg_key = d_key.argmin(axis=1)
     d_key = d_key[np.arange(n), arg_key]
-    # unknown: farther from the winning type than that type is from its neighbour types
-    radius = np.array([type_radius.get(t, separation) for t in type_names])[win]
-    known = (d_key <= unknown_at * separation) & (d_win <= unknown_at * radius)
+    # unknown: farther from every labelled pose than a fraction of the way
+    # from that pose's type to its nearest other type
+    # A type known from few examples has not shown its variety yet: be as
+    # much more lenient as the standard error of its spread is larger.
+    counts = np.array([np.count_nonzero(ex_types == t) for t in type_names])
+    lenient = np.sqrt(np.maximum(1.0, WELL_KNOWN / np.maximum(counts, 1)))
+    radius = (np.array([type_radius.get(t, separation) for t in type_names]) * lenient)[code]
+    known = np.min(np.where(is_key[None, :], d / radius[None, :], np.inf), axis=1) <= unknown_at
     not_key = type_names[win] == NOT_KEY
     out["type"] = np.where(not_key, NOT_KEY, np.where(known, type_names[win], UNKNOWN))
     out["confidence"] = np.where(known & ~not_key, share * closeness, 0.0)
