@@ -56,8 +56,10 @@ PROMINENCE = 0.10        # ... by this fraction of the signal's spread over the 
 SPEED_FEATURE_S = 0.3    # effector speeds enter the pose features times this (seconds)
 FEATURE_WEIGHT = 4.0     # pose features against the posture distance, each over its median
 REVIEWED_GAP_S = 2.0     # two marks closer than this: the user went through what lies between
+BLOCK_ELEMENTS = 1_000_000   # distance-matrix entries per block (candidates x examples)
+MAX_GROUPED = 2000       # unknown suggestions clustered directly; the rest join their nearest
 WELL_KNOWN = 20          # examples (with mirror images) after which a type's spread is taken as it is
-UNKNOWN_AT = 0.55        # unknown beyond this many type separations from every labelled pose
+UNKNOWN_AT = 0.55        # unknown beyond this share of the way from every labelled pose to its nearest other type
 VOTE_WIDTH = 0.25        # width of the vote's kernel, in type separations
 NEGATIVE_VOTE = 0.1      # a passed-over candidate's vote against a labelled key pose's
 NEAR_MARKED_S = 0.2      # ... except this close to a mark (the same pose, a frame off)
@@ -448,9 +450,10 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
     typed from the key poses ``labelled`` (indices into ``db.key_poses``,
     default all).  ``min_spacing`` is in seconds.  With ``skip_marked`` no
     suggestion falls within ``min_spacing`` of a labelled key pose of the
-    same clip (it is already marked).  A candidate is "unknown" when its
-    nearest labelled key pose is farther than ``unknown_at`` times the
-    separation of the labelled types (see ``type_separation``).  With ``mirror`` a labelled key pose
+    same clip (it is already marked).  A candidate is "unknown" when it is
+    farther from every labelled key pose than ``unknown_at`` times the
+    distance from that pose's type to its nearest other type (see
+    ``type_separation``; more lenient for types with few examples).  With ``mirror`` a labelled key pose
     also stands for its mirror image (a left punch types a right punch).
     With ``negatives`` the candidates the user passed over between two
     close labelled key poses (see ``passed_over``) vote too, for "not a key
@@ -539,13 +542,14 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
         if not len(rows):
             continue
         # one candidate per row, with every kind that produced it
-        uniq, inverse = np.unique(rows, return_inverse=True)
-        merged_kinds = [tuple(sorted(set(kinds[inverse == i]))) for i in range(len(uniq))]
+        uniq, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+        merged_kinds = [tuple(sorted(set(part))) for part in np.split(kinds, first[1:])]   # rows are sorted
         merged_strength = np.asarray(ndimage.maximum(strength, inverse, np.arange(len(uniq))))
         prior = np.array([max(reliability.get(canonical.get(x, x), 0.5) for x in ks) for ks in merged_kinds])
         clouds = clouds_of(c, uniq)
-        typed = _type_candidates(metric(clouds, feats[uniq], examples[0], examples[1]), examples[2],
-                                 examples[3], k, separation, type_radius, unknown_at)
+        typed = _blockwise(lambda lo, hi: _type_candidates(
+            metric(clouds[lo:hi], feats[uniq[lo:hi]], examples[0], examples[1]), examples[2], examples[3], k,
+            separation, type_radius, unknown_at), len(uniq), examples[0].shape[0])
         score = prior * typed["score"] + 1e-3 * merged_strength
         keep = _space_out(uniq, score, _frames(min_spacing, fps))
         for i in keep:
@@ -632,6 +636,15 @@ def chiral_types(d_mirror, types) -> set:
     return {a for a, b in major.items() if b != a and major.get(b) == a}
 
 
+def _blockwise(fn, n, width, budget=None):
+    """``fn(lo, hi)`` (a dict of arrays over rows lo..hi) over blocks of rows
+    whose (rows x ``width``) matrices stay within ``budget`` elements,
+    concatenated: one long take must not need one huge distance matrix."""
+    step = max(1, int((BLOCK_ELEMENTS if budget is None else budget) // max(width, 1)))
+    parts = [fn(lo, min(lo + step, n)) for lo in range(0, n, step)]
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+
+
 def _type_candidates(d, ex_types, ex_source, k, separation, type_radius, unknown_at):
     """k-nearest vote of the examples (columns of ``d``) for each candidate
     (rows), each neighbour weighted by ``exp(-d / (VOTE_WIDTH * separation))``."""
@@ -698,27 +711,44 @@ def _space_out(rows, score, spacing):
 def _group_unknown(results, cand, metric, cut):
     """Group the unknown suggestions that look alike (average linkage on the
     square root of the dissimilarity, cut at ``cut``); groups of two or more
-    are possible new types."""
-    idx = [i for i, s in enumerate(results) if s.type == UNKNOWN]
+    are possible new types.  Beyond ``MAX_GROUPED`` unknown suggestions an
+    even sample is clustered and every other one joins the group of its
+    nearest sampled suggestion when that is within the cut."""
+    idx = np.array([i for i, s in enumerate(results) if s.type == UNKNOWN], dtype=np.int64)
     if len(idx) < 2:
         return []
     clouds = np.stack([cand[0][i] for i in idx])
     feats = np.stack([cand[1][i] for i in idx])
-    d = metric(clouds, feats, clouds, feats)
+    sample = np.unique(np.linspace(0, len(idx) - 1, min(len(idx), MAX_GROUPED)).astype(np.int64))
+    d = metric(clouds[sample], feats[sample], clouds[sample], feats[sample])
     d = 0.5 * (d + d.T)
     np.fill_diagonal(d, 0.0)
     root = np.sqrt(np.maximum(d, 0.0))
-    labels = fcluster(linkage(squareform(root, checks=False), method="average"), np.sqrt(cut), criterion="distance")
+    labels = np.zeros(len(idx), np.int64)
+    labels[sample] = fcluster(linkage(squareform(root, checks=False), method="average"), np.sqrt(cut),
+                              criterion="distance")
+    rest = np.setdiff1d(np.arange(len(idx)), sample)
+    if len(rest):
+        near = _blockwise(lambda lo, hi: _nearest(metric(clouds[rest[lo:hi]], feats[rest[lo:hi]], clouds[sample],
+                                                         feats[sample])), len(rest), len(sample))
+        labels[rest] = np.where(near["distance"] <= cut, labels[sample][near["index"]], 0)
     groups = []
-    for lab in np.unique(labels):
+    for lab in np.unique(labels[labels > 0]):
         members = np.flatnonzero(labels == lab)
         if len(members) < 2:
             continue
-        rep = members[np.argmin(root[np.ix_(members, members)].sum(axis=1))]
+        core = np.intersect1d(members, sample)
+        pos = np.searchsorted(sample, core)
+        rep = core[np.argmin(root[np.ix_(pos, pos)].sum(axis=1))]
         for m in members:
             results[idx[m]].group = len(groups)
-        groups.append(NewType([idx[m] for m in members], idx[rep]))
+        groups.append(NewType([int(idx[m]) for m in members], int(idx[rep])))
     return groups
+
+
+def _nearest(d):
+    arg = np.argmin(d, axis=1)
+    return {"index": arg, "distance": d[np.arange(len(d)), arg]}
 
 
 # ---------------------------------------------------------------------------

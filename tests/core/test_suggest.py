@@ -209,3 +209,21 @@ def test_three_labelled_per_type(fight_db):
     assert s["labelled"] == 24
     assert s["recall"] >= 0.7, s
     assert s["type_accuracy"] >= 0.75, s
+
+
+def test_long_take_blockwise_and_sampled_groups(monkeypatch):
+    """One long take: typing in small blocks and grouping a sample of the
+    unknown suggestions give what the one-piece computation gives."""
+    db = _labelled_db()
+    kicks = np.arange(1.0, 59.0, 1.7)
+    take = _clip("take", 60.0, 30.0, punches=kicks[::2] + 0.85, kicks=kicks)
+    db = _db(db.clips + [take], db.key_poses)
+    whole = suggest.suggest_key_poses(db, clips=[2])
+    monkeypatch.setattr(suggest, "BLOCK_ELEMENTS", 50)
+    monkeypatch.setattr(suggest, "MAX_GROUPED", 8)
+    blocks = suggest.suggest_key_poses(db, clips=[2])
+    assert [(s.frame, s.type) for s in blocks.suggestions] == [(s.frame, s.type) for s in whole.suggestions]
+    assert np.allclose([s.confidence for s in blocks.suggestions], [s.confidence for s in whole.suggestions])
+    at_kicks = [s for s in blocks.suggestions if np.min(np.abs(s.frame - 30 * kicks)) <= 2]
+    assert len(at_kicks) == len(kicks) and {s.type for s in at_kicks} == {suggest.UNKNOWN}
+    assert len({s.group for s in at_kicks}) == 1 and at_kicks[0].group >= 0
