@@ -56,13 +56,16 @@ def _parser():
                 epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    def common(sp, graph=True):
+    def inputs(sp):
         g = sp.add_argument_group("input")
         g.add_argument("--blend", help="open this .blend first")
         g.add_argument("--bvh-dir", help="import this folder of BVH files onto one armature")
         g.add_argument("--keyposes", help="key-pose JSON for --bvh-dir ({file: [{frame, type}]})")
         g.add_argument("--scale", default="auto", help="BVH scale: auto (centimetres -> 0.01) or a number")
         g.add_argument("--armature", help="armature object (default: the panel's, else the only one)")
+
+    def common(sp, graph=True):
+        inputs(sp)
         o = sp.add_argument_group("output")
         o.add_argument("--out", help="save the .blend here")
         o.add_argument("--report", help="write the JSON report here")
@@ -101,12 +104,7 @@ def _parser():
     common(sp)
 
     sp = sub.add_parser("suggest", help="suggest key poses; write them as a key-pose JSON")
-    g = sp.add_argument_group("input")
-    g.add_argument("--blend", help="open this .blend first")
-    g.add_argument("--bvh-dir", help="import this folder of BVH files onto one armature")
-    g.add_argument("--keyposes", help="key-pose JSON for --bvh-dir: the key poses already marked")
-    g.add_argument("--scale", default="auto", help="BVH scale: auto (centimetre data -> 0.01) or a number")
-    g.add_argument("--armature", help="armature object (default: the panel's, else the only one)")
+    inputs(sp)
     sp.add_argument("--out", dest="suggest_out", required=True,
                     help="write the suggestions here (key-pose JSON, each entry with a confidence)")
     sp.add_argument("--min-confidence", type=float, default=0.0, help="leave out less confident suggestions")

@@ -58,22 +58,13 @@ class KEYPOSE_PG_suggestions(bpy.types.PropertyGroup):
 # ---------------------------------------------------------------------------
 # the one code path (operators and CLI)
 # ---------------------------------------------------------------------------
-def scene_frame(obj, clip, row) -> float:
-    """Scene frame at which row ``row`` of ``clip`` (a core Clip) plays on
-    ``obj``: through the NLA strip holding its action, else the action frame."""
-    action_frame = clip.first_frame + row
-    ad = obj.animation_data if obj is not None else None
-    if ad is not None:
-        if ad.action is not None and ad.action.name == clip.name:
-            return float(action_frame)
-        for track in ad.nla_tracks:
-            for strip in track.strips:
-                if strip.action is not None and strip.action.name == clip.name and not strip.mute:
-                    scale = abs(strip.scale) or 1.0
-                    if strip.use_reverse:
-                        return strip.frame_start + (strip.action_frame_end - action_frame) * scale
-                    return strip.frame_start + (action_frame - strip.action_frame_start) * scale
-    return float(action_frame)
+def scene_frame(obj, db, clip, row) -> float:
+    """Scene frame at which row ``row`` of clip ``clip`` plays on ``obj``
+    (the cache's mapping through the NLA strip holding its action)."""
+    from types import SimpleNamespace
+
+    from . import cache
+    return cache.scene_frame(SimpleNamespace(db=db, armature=obj.name), clip, row)
 
 
 def suggest_for_scene(scene, obj=None, *, min_spacing=None):
@@ -101,7 +92,7 @@ def fill_list(scene, obj, data, result):
         clip = data.db.clips[s.clip]
         it.action = clip.name
         it.row = s.frame
-        it.frame = int(round(scene_frame(obj, clip, s.frame)))
+        it.frame = int(round(scene_frame(obj, data.db, s.clip, s.frame)))
         it.type = s.type
         it.confidence = s.confidence
         it.kinds = ", ".join(s.kinds)
@@ -178,14 +169,6 @@ def _has_list(context):
     return holder is not None and len(holder.items) > 0
 
 
-def _item(op, context):
-    holder = context.scene.keypose_suggest
-    i = holder.index if op.index < 0 else op.index
-    if not 0 <= i < len(holder.items):
-        return None, i
-    return holder.items[i], i
-
-
 def _mark(scene, item, kind):
     """Mark ``item`` as an ordinary key-pose marker through keypose.mark_key_pose."""
     saved = scene.frame_current
@@ -194,6 +177,34 @@ def _mark(scene, item, kind):
         bpy.ops.keypose.mark_key_pose(type=kind)
     finally:
         scene.frame_current = saved
+
+
+class _OnSuggestion:
+    """Operators on one suggestion of the list: by index, -1 the active one."""
+
+    index: IntProperty(name="Index", default=-1, options={'SKIP_SAVE'},
+                       description="Suggestion (-1: the active one)")
+
+    @classmethod
+    def poll(cls, context):
+        return _has_list(context)
+
+    def chosen(self, context):
+        """(item, index), or (None, index) after reporting the error."""
+        holder = context.scene.keypose_suggest
+        i = holder.index if self.index < 0 else self.index
+        if not 0 <= i < len(holder.items):
+            self.report({'ERROR'}, f"No suggestion {i}: the list has {len(holder.items)}")
+            return None, i
+        return holder.items[i], i
+
+
+def _drop(context, i):
+    holder = context.scene.keypose_suggest
+    holder.items.remove(i)
+    holder.index = min(i, len(holder.items) - 1) if len(holder.items) else 0
+    _refresh(context.scene)
+    _redraw(context)
 
 
 class KEYPOSE_OT_suggest_key_poses(bpy.types.Operator):
@@ -229,24 +240,15 @@ class KEYPOSE_OT_suggest_key_poses(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class KEYPOSE_OT_accept_suggestion(bpy.types.Operator):
+class KEYPOSE_OT_accept_suggestion(_OnSuggestion, bpy.types.Operator):
     """Mark the suggestion as a key pose (a timeline marker named by its type)"""
     bl_idname = "keypose.accept_suggestion"
     bl_label = "Accept"
     bl_options = {'REGISTER', 'UNDO'}
 
-    index: IntProperty(name="Index", default=-1, options={'SKIP_SAVE'},
-                       description="Suggestion to accept (-1: the active one)")
-
-    @classmethod
-    def poll(cls, context):
-        return _has_list(context)
-
     def execute(self, context):
-        scene = context.scene
-        item, i = _item(self, context)
+        item, i = self.chosen(context)
         if item is None:
-            self.report({'ERROR'}, f"No suggestion {i}: the list has {len(scene.keypose_suggest.items)}")
             return {'CANCELLED'}
         kind = item.type.strip()
         if not kind or kind == core_suggest.UNKNOWN:
@@ -254,17 +256,12 @@ class KEYPOSE_OT_accept_suggestion(bpy.types.Operator):
                                    f"type a name in its Type field, then accept")
             return {'CANCELLED'}
         try:
-            _mark(scene, item, kind)
+            _mark(context.scene, item, kind)
         except RuntimeError as exc:
             self.report({'ERROR'}, " ".join(str(exc).split()).removeprefix("Error: "))
             return {'CANCELLED'}
-        frame = item.frame
-        holder = scene.keypose_suggest
-        holder.items.remove(i)
-        holder.index = min(i, len(holder.items) - 1) if len(holder.items) else 0
-        self.report({'INFO'}, f"Marked {kind!r} at frame {frame}")
-        _refresh(scene)
-        _redraw(context)
+        self.report({'INFO'}, f"Marked {kind!r} at frame {item.frame}")
+        _drop(context, i)
         return {'FINISHED'}
 
 
@@ -309,54 +306,32 @@ class KEYPOSE_OT_accept_suggestions(bpy.types.Operator):
         return {'FINISHED'} if marked else {'CANCELLED'}
 
 
-class KEYPOSE_OT_reject_suggestion(bpy.types.Operator):
+class KEYPOSE_OT_reject_suggestion(_OnSuggestion, bpy.types.Operator):
     """Remove the suggestion from the list without marking it"""
     bl_idname = "keypose.reject_suggestion"
     bl_label = "Reject"
     bl_options = {'REGISTER', 'UNDO'}
 
-    index: IntProperty(name="Index", default=-1, options={'SKIP_SAVE'},
-                       description="Suggestion to reject (-1: the active one)")
-
-    @classmethod
-    def poll(cls, context):
-        return _has_list(context)
-
     def execute(self, context):
-        scene = context.scene
-        item, i = _item(self, context)
+        item, i = self.chosen(context)
         if item is None:
-            self.report({'ERROR'}, f"No suggestion {i}: the list has {len(scene.keypose_suggest.items)}")
             return {'CANCELLED'}
-        holder = scene.keypose_suggest
-        holder.items.remove(i)
-        holder.index = min(i, len(holder.items) - 1) if len(holder.items) else 0
-        _refresh(scene)
-        _redraw(context)
+        _drop(context, i)
         return {'FINISHED'}
 
 
-class KEYPOSE_OT_jump_to_suggestion(bpy.types.Operator):
+class KEYPOSE_OT_jump_to_suggestion(_OnSuggestion, bpy.types.Operator):
     """Go to the suggestion's frame to see the pose"""
     bl_idname = "keypose.jump_to_suggestion"
     bl_label = "Jump"
     bl_options = {'REGISTER'}
 
-    index: IntProperty(name="Index", default=-1, options={'SKIP_SAVE'},
-                       description="Suggestion to show (-1: the active one)")
-
-    @classmethod
-    def poll(cls, context):
-        return _has_list(context)
-
     def execute(self, context):
-        scene = context.scene
-        item, i = _item(self, context)
+        item, i = self.chosen(context)
         if item is None:
-            self.report({'ERROR'}, f"No suggestion {i}: the list has {len(scene.keypose_suggest.items)}")
             return {'CANCELLED'}
-        scene.keypose_suggest.index = i
-        scene.frame_set(item.frame)
+        context.scene.keypose_suggest.index = i
+        context.scene.frame_set(item.frame)
         return {'FINISHED'}
 
 

@@ -23,8 +23,9 @@ import sys
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+for _path in (ROOT, ROOT / "tools"):
+    if str(_path) not in sys.path:
+        sys.path.insert(0, str(_path))
 
 from keypose_addon.core import suggest  # noqa: E402
 
@@ -84,30 +85,20 @@ def few_labels(db, per_type=3, **options):
     return s
 
 
-def locomotion_time(reps=3, per_type=3):
+def locomotion_time(reps=3, labelled=12):
     """Seconds to suggest for every clip of bandai_locomotion, typed from
-    ``per_type`` key poses per motion (the strides of largest foot
-    separation in the first clips of each motion), positions precomputed."""
+    ``labelled`` key poses spread evenly over it (typed by the motion in the
+    clip's name, as tools/bench_map.py does), once with the forward
+    kinematics of every clip included and then with positions cached."""
+    import bench_map
     from keypose_addon.core.bvh import load_motion_set
-    from keypose_addon.core.database import KeyPose, MotionDatabase
 
-    db = load_motion_set(MOCAP / "bandai_locomotion")
-    labels = []
-    motions = {}
-    for c, clip in enumerate(db.clips):
-        motion = clip.name.split("_")[1]
-        if motions.get(motion, 0) < per_type:
-            motions[motion] = motions.get(motion, 0) + 1
-            labels.append(KeyPose(c, clip.n_frames // 2, motion))
-    def fresh():
-        return MotionDatabase(db.skeleton, db.clips, labels, up_axis=db.up_axis, root=db.root,
-                              joint_weights=db.joint_weights)
-
-    cold = fresh()
+    plain = load_motion_set(MOCAP / "bandai_locomotion")
+    cold = bench_map._with_key_poses(plain, labelled)
     t = time.perf_counter()
-    suggest.suggest_key_poses(cold)           # forward kinematics of every clip included
+    suggest.suggest_key_poses(cold)
     with_fk = time.perf_counter() - t
-    db = fresh()
+    db = bench_map._with_key_poses(plain, labelled)
     db.all_positions()
     times = []
     result = None
@@ -115,7 +106,7 @@ def locomotion_time(reps=3, per_type=3):
         t = time.perf_counter()
         result = suggest.suggest_key_poses(db)
         times.append(time.perf_counter() - t)
-    return {"frames": db.n_frames, "clips": len(db.clips), "labelled": len(labels),
+    return {"frames": db.n_frames, "clips": len(db.clips), "labelled": labelled, "types": db.types,
             "suggestions": len(result.suggestions), "unknown": result.stats["unknown"],
             "new_types": len(result.new_types), "seconds": statistics.median(times), "times": times,
             "seconds_with_fk": with_fk}

@@ -18,20 +18,31 @@ the leaves that sit lowest on average, so other skeletons, other frame
 rates and single long takes need no names.  Every window and spacing is in
 seconds and converted with the clip's own fps.
 
-Types: each candidate is compared with every labelled key pose under the
-paper's posture distance (``alignment.pairwise_posture_distance``, weights
-``db.joint_weights``, per unit weight so it reads as m^2 per point) and gets
-the distance-weighted vote of its ``k`` nearest labelled key poses.  The
-confidence is the winning share of that vote times how close the nearest
-labelled pose of that type is compared with the spread of the labelled
-poses of the same type.  A candidate farther from every labelled key pose
-than that spread allows is ``"unknown"``; unknown candidates that resemble
-each other are grouped (average linkage on the square root of the distance,
-which is a metric) and offered as possible new types.
+Types: each candidate is compared with the labelled key poses (k-nearest
+vote, ``k`` = 5) under a dissimilarity made of the paper's posture distance
+(``alignment.pairwise_posture_distance``, weights ``db.joint_weights``) over
+a short window of frames around the pose, so a step forward and a step back
+differ, plus the distance of a few pose features (each limb end's reach,
+height and speed in body heights), so a punch thrown from a crouch still
+reads as a punch.  The examples that vote are
 
-Of the candidates closer together than the minimum spacing one is kept:
-the most confident, so a punch's reach peak wins over the hold two frames
-earlier when the labelled punches look like the peak.
+* the labelled key poses;
+* their mirror images (left and right swapped, found from the hierarchy),
+  except for key poses that travel sideways and for types that are each
+  other's mirror image (a step left, a step right);
+* the candidates the user passed over between two close marks, voting for
+  "not a key pose" with a small weight: a candidate they win is dropped.
+
+The confidence is the winning share of the vote times the closeness of the
+nearest example of that type.  A candidate farther from every labelled
+pose than about half the way from that pose's type to its nearest other
+type is ``"unknown"``; unknown candidates that resemble each other are
+grouped (average linkage on the square root of the dissimilarity) and
+offered as possible new types.
+
+Of the candidates closer together than the minimum spacing one is kept: the
+best scored (vote, closeness, and how often its kind of extreme fell on a
+marked key pose).
 """
 from __future__ import annotations
 
@@ -47,25 +58,26 @@ from .alignment import pairwise_posture_distance
 UNKNOWN = "unknown"
 NOT_KEY = ""             # the vote of candidates the user passed over
 
-# seconds
-LIMBS_ONLY = True
+# candidates (times in seconds)
 SMOOTH_S = 0.05          # Gaussian sigma of the position smoothing (mocap jitter)
 MIN_SPACING_S = 0.25     # default minimum time between two suggestions in a clip
 PROMINENCE_WINDOW_S = 0.6   # an extreme must stand out within this window
 PROMINENCE = 0.10        # ... by this fraction of the signal's spread over the clip
+CONTEXT_S = (-0.2, -0.1, 0.0, 0.1, 0.2)   # frames compared around a pose (Kovar's window)
+# typing
 SPEED_FEATURE_S = 0.3    # effector speeds enter the pose features times this (seconds)
 FEATURE_WEIGHT = 4.0     # pose features against the posture distance, each over its median
-REVIEWED_GAP_S = 2.0     # two marks closer than this: the user went through what lies between
-BLOCK_ELEMENTS = 1_000_000   # distance-matrix entries per block (candidates x examples)
-MAX_GROUPED = 2000       # unknown suggestions clustered directly; the rest join their nearest
-WELL_KNOWN = 20          # examples (with mirror images) after which a type's spread is taken as it is
-UNKNOWN_AT = 0.55        # unknown beyond this share of the way from every labelled pose to its nearest other type
 VOTE_WIDTH = 0.25        # width of the vote's kernel, in type separations
+UNKNOWN_AT = 0.55        # unknown beyond this share of the way from every labelled pose to its nearest other type
+WELL_KNOWN = 20          # examples (with mirror images) after which a type's spread is taken as it is
+REVIEWED_GAP_S = 2.0     # two marks closer than this: the user went through what lies between
+NEAR_MARKED_S = 0.2      # passed over: not this close to a mark (the same pose, a frame off)
 NEGATIVE_VOTE = 0.1      # a passed-over candidate's vote against a labelled key pose's
-NEAR_MARKED_S = 0.2      # ... except this close to a mark (the same pose, a frame off)
 MIRROR_MAX_SIDEWAYS = 0.2    # body heights per second, over MIRROR_SPAN_S
 MIRROR_SPAN_S = 1.2          # long enough that a punch's weight shift and back cancels out
-CONTEXT_S = (-0.2, -0.1, 0.0, 0.1, 0.2)   # frames compared around a pose (Kovar's window)
+# memory
+BLOCK_ELEMENTS = 1_000_000   # distance-matrix entries per block (candidates x examples)
+MAX_GROUPED = 2000       # unknown suggestions clustered directly; the rest join their nearest
 
 
 @dataclass(frozen=True)
@@ -83,7 +95,8 @@ class Limbs:
 
 
 def find_limbs(skeleton, positions=None, up: int = 2) -> Limbs:
-    """Leaf joints of ``skeleton`` and the joints they hang from.  With
+    """Leaf joints of ``skeleton`` that end a limb (one of a mirrored pair,
+    when there are pairs) and the joints they hang from.  With
     ``positions`` (F, J, 3) the feet are the two leaves lowest on average;
     without, the two leaves farthest below their anchor in the rest pose."""
     parents = np.asarray(skeleton.parents)
@@ -94,7 +107,7 @@ def find_limbs(skeleton, positions=None, up: int = 2) -> Limbs:
     # spine and its extremes are mostly those of the whole body
     perm = mirror_permutation(skeleton)
     paired = leaves[perm[leaves] != leaves]
-    if LIMBS_ONLY and len(paired):
+    if len(paired):
         leaves = paired
     anchors = []
     for leaf in leaves:
@@ -216,7 +229,8 @@ def _extremes(signal, fps, spacing_s, *, maximum=True):
     peak = x == ndimage.maximum_filter1d(x, size, axis=0, mode="nearest")
     wide = 2 * _frames(PROMINENCE_WINDOW_S / 2, fps) + 1
     floor = ndimage.minimum_filter1d(x, wide, axis=0, mode="nearest")
-    spread = np.percentile(x, 95, axis=0) - np.percentile(x, 5, axis=0)
+    low, high = np.percentile(x, [5, 95], axis=0)
+    spread = high - low
     strength = (x - floor) / np.maximum(spread, 1e-9)
     keep = peak & (strength >= PROMINENCE)
     # plateaus: keep the first row of a run of equal values
@@ -291,8 +305,7 @@ def contact_changes(positions, fps, feet, up: int = 2):
     if len(p) < 3:
         return np.zeros(0, np.int64)
     h = p[:, :, up]
-    low = np.percentile(h, 5, axis=0)
-    high = np.percentile(h, 95, axis=0)
+    low, high = np.percentile(h, [5, 95], axis=0)
     speed = np.linalg.norm(np.gradient(p, axis=0), axis=2) * fps
     slow = np.percentile(speed, 50, axis=0)
     contact = (h < low + 0.2 * np.maximum(high - low, 1e-9)) & (speed <= slow)
@@ -528,46 +541,79 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
         per_clip.append((kinds, *reviewed(rows, marked, db.clips[c].fps)))
     reliability = kind_reliability(per_clip, canonical) if weigh_kinds else {}
 
-    results = []
-    cand = ([], [])
+    # every clip's candidates, one per row with every kind that produced it
+    per_clip = []
     for c in clips:
         fps = db.clips[c].fps
         rows, kinds, strength, feats = analyse(c)
         if skip_marked and len(rows):
-            marked = np.array([kp.frame for kp in kps if kp.clip == c], dtype=np.int64)
-            if len(marked):
-                gap = np.abs(rows[:, None] - marked[None, :]).min(axis=1)
-                far = gap >= _frames(min_spacing, fps)
-                rows, kinds, strength = rows[far], kinds[far], strength[far]
+            marked = np.array(sorted(kp.frame for kp in kps if kp.clip == c), dtype=np.int64)
+            far = _gap_to(rows, marked) >= _frames(min_spacing, fps)
+            rows, kinds, strength = rows[far], kinds[far], strength[far]
         if not len(rows):
             continue
-        # one candidate per row, with every kind that produced it
         uniq, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
         merged_kinds = [tuple(sorted(set(part))) for part in np.split(kinds, first[1:])]   # rows are sorted
         merged_strength = np.asarray(ndimage.maximum(strength, inverse, np.arange(len(uniq))))
         prior = np.array([max(reliability.get(canonical.get(x, x), 0.5) for x in ks) for ks in merged_kinds])
-        clouds = clouds_of(c, uniq)
-        typed = _blockwise(lambda lo, hi: _type_candidates(
-            metric(clouds[lo:hi], feats[uniq[lo:hi]], examples[0], examples[1]), examples[2], examples[3], k,
-            separation, type_radius, unknown_at), len(uniq), examples[0].shape[0])
-        score = prior * typed["score"] + 1e-3 * merged_strength
-        keep = _space_out(uniq, score, _frames(min_spacing, fps))
-        for i in keep:
-            if typed["type"][i] == NOT_KEY:
+        per_clip.append((c, uniq, merged_kinds, prior * 1.0, merged_strength))
+    if not per_clip:
+        return SuggestionResult([], [], separation, {"labelled": len(kps), "clips": len(clips), "suggestions": 0,
+                                                     "unknown": 0, "passed_over": n_negative,
+                                                     "separation": separation})
+    cand_clip = np.concatenate([np.full(len(p[1]), p[0]) for p in per_clip])
+    cand_row = np.concatenate([p[1] for p in per_clip])
+
+    def gather(sel):
+        """Context clouds and features of the candidates ``sel``."""
+        clouds = np.empty((len(sel), examples[0].shape[1], 3))
+        feats = np.empty((len(sel), examples[1].shape[1]))
+        for c in np.unique(cand_clip[sel]):
+            m = cand_clip[sel] == c
+            clouds[m] = clouds_of(int(c), cand_row[sel][m])
+            feats[m] = analyse(int(c))[3][cand_row[sel][m]]
+        return clouds, feats
+
+    # typed all together, in blocks: the examples' share of the work is done once per block
+    typed = _blockwise(lambda lo, hi: _type_candidates(
+        metric(*gather(np.arange(lo, hi)), examples[0], examples[1]), examples[2], examples[3], k,
+        separation, type_radius, unknown_at), len(cand_row), examples[0].shape[0])
+
+    results, chosen = [], []
+    start = 0
+    for c, uniq, merged_kinds, prior, merged_strength in per_clip:
+        part = slice(start, start + len(uniq))
+        start += len(uniq)
+        score = prior * typed["score"][part] + 1e-3 * merged_strength
+        for i in _space_out(uniq, score, _frames(min_spacing, db.clips[c].fps)):
+            g = part.start + i
+            if typed["type"][g] == NOT_KEY:
                 continue
-            src = int(typed["nearest"][i])
-            results.append(Suggestion(clip=c, frame=int(uniq[i]), type=str(typed["type"][i]),
-                                      confidence=float(typed["confidence"][i]), kinds=merged_kinds[i],
-                                      distance=float(typed["distance"][i]),
+            src = int(typed["nearest"][g])
+            results.append(Suggestion(clip=int(c), frame=int(uniq[i]), type=str(typed["type"][g]),
+                                      confidence=float(typed["confidence"][g]), kinds=merged_kinds[i],
+                                      distance=float(typed["distance"][g]),
                                       nearest=int(labelled[src]) if src >= 0 else -1))
-            cand[0].append(clouds[i])
-            cand[1].append(feats[uniq[i]])
-    new_types = _group_unknown(results, cand, metric, separation * unknown_at)
+            chosen.append(g)
+    unknown = np.array([n for n, s in enumerate(results) if s.type == UNKNOWN], dtype=np.int64)
+    new_types = (_group_unknown(results, unknown, gather(np.asarray(chosen, dtype=np.int64)[unknown]), metric,
+                                separation * unknown_at) if len(unknown) >= 2 else [])
     return SuggestionResult(results, new_types, separation,
                             {"labelled": len(kps), "clips": len(clips), "suggestions": len(results),
                              "unknown": sum(s.type == UNKNOWN for s in results), "passed_over": n_negative,
                              "separation": separation, "effectors": [names[j] for j in limbs.effectors],
                              "feet": [names[j] for j in limbs.feet]})
+
+
+def _gap_to(rows, marked):
+    """Frames from each of ``rows`` to the nearest of ``marked`` (sorted)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    if not len(marked):
+        return np.full(len(rows), np.iinfo(np.int64).max)
+    slot = np.searchsorted(marked, rows)
+    lo = marked[np.clip(slot - 1, 0, len(marked) - 1)]
+    hi = marked[np.clip(slot, 0, len(marked) - 1)]
+    return np.minimum(np.abs(rows - lo), np.abs(hi - rows))
 
 
 def reviewed(rows, marked, fps, *, reviewed_gap: float = REVIEWED_GAP_S, margin: float = NEAR_MARKED_S):
@@ -708,17 +754,14 @@ def _space_out(rows, score, spacing):
     return sorted(keep, key=lambda i: rows[i])
 
 
-def _group_unknown(results, cand, metric, cut):
+def _group_unknown(results, idx, cand, metric, cut):
     """Group the unknown suggestions that look alike (average linkage on the
     square root of the dissimilarity, cut at ``cut``); groups of two or more
     are possible new types.  Beyond ``MAX_GROUPED`` unknown suggestions an
     even sample is clustered and every other one joins the group of its
-    nearest sampled suggestion when that is within the cut."""
-    idx = np.array([i for i, s in enumerate(results) if s.type == UNKNOWN], dtype=np.int64)
-    if len(idx) < 2:
-        return []
-    clouds = np.stack([cand[0][i] for i in idx])
-    feats = np.stack([cand[1][i] for i in idx])
+    nearest sampled suggestion when that is within the cut.  ``idx``: the
+    unknown ones among ``results``; ``cand``: their (clouds, features)."""
+    clouds, feats = cand
     sample = np.unique(np.linspace(0, len(idx) - 1, min(len(idx), MAX_GROUPED)).astype(np.int64))
     d = metric(clouds[sample], feats[sample], clouds[sample], feats[sample])
     d = 0.5 * (d + d.T)
