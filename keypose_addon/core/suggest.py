@@ -63,7 +63,7 @@ SMOOTH_S = 0.05          # Gaussian sigma of the position smoothing (mocap jitte
 MIN_SPACING_S = 0.25     # default minimum time between two suggestions in a clip
 PROMINENCE_WINDOW_S = 0.6   # an extreme must stand out within this window
 PROMINENCE = 0.10        # ... by this fraction of the signal's spread over the clip
-CONTEXT_S = (-0.2, -0.1, 0.0, 0.1, 0.2)   # frames compared around a pose (Kovar's window)
+CONTEXT_S = (-0.15, 0.0, 0.15)   # frames compared around a pose (Kovar's window)
 # typing
 SPEED_FEATURE_S = 0.3    # effector speeds enter the pose features times this (seconds)
 FEATURE_WEIGHT = 4.0     # pose features against the posture distance, each over its median
@@ -389,18 +389,18 @@ class SuggestionResult:
         return [s for s in self.suggestions if s.confidence >= min_confidence]
 
 
-def context_clouds(positions, rows, fps, context=CONTEXT_S):
+def context_clouds(positions, rows, fps, context=None):
     """Point clouds of the frames around each of ``rows``, (len(rows), W * J, 3):
     the posture plus where it is going, so a step forward and a step back
     (alike frozen) differ.  Offsets in seconds; clamped at the clip's ends."""
     positions = np.asarray(positions)
-    offsets = np.array([int(round(t * fps)) for t in context])
+    offsets = np.array([int(round(t * fps)) for t in (CONTEXT_S if context is None else context)])
     idx = np.clip(np.asarray(rows, dtype=np.int64)[:, None] + offsets[None, :], 0, len(positions) - 1)
     return positions[idx].reshape(len(idx), -1, 3)
 
 
-def _context_weights(weights, context=CONTEXT_S):
-    return np.tile(np.asarray(weights, dtype=np.float64), len(context))
+def _context_weights(weights, context=None):
+    return np.tile(np.asarray(weights, dtype=np.float64), len(CONTEXT_S if context is None else context))
 
 
 def _sq_distances(a, b):
@@ -432,7 +432,10 @@ class Dissimilarity:
             self.feature_scale = float(np.median(df)) or self.feature_scale
 
     def posture(self, a, b):
-        return pairwise_posture_distance(a, b, self.w, up=self.up) / float(self.w.sum())
+        # float32 like the windowed distance: half the memory traffic, and
+        # its rounding (~1e-5 m^2) is far below the differences that matter
+        d = pairwise_posture_distance(a, b, self.w, up=self.up, dtype=np.float32)
+        return d.astype(np.float64) / float(self.w.sum())
 
     def __call__(self, clouds_a, feats_a, clouds_b, feats_b):
         return (self.posture(clouds_a, clouds_b) / self.posture_scale
@@ -701,7 +704,7 @@ def _type_candidates(d, ex_types, ex_source, k, separation, type_radius, unknown
     if not np.any(is_key) or not n:
         return out
     kk = min(k, d.shape[1])
-    near = np.argsort(d, axis=1, kind="stable")[:, :kk]
+    near = np.argpartition(d, kk - 1, axis=1)[:, :kk] if kk < d.shape[1] else np.argsort(d, axis=1)
     dn = np.take_along_axis(d, near, axis=1)
     type_names = np.array(sorted(set(ex_types)), dtype=object)
     code = np.searchsorted(type_names, ex_types)
