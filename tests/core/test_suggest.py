@@ -191,14 +191,14 @@ def test_leave_one_clip_out_types_learnt_elsewhere(loo):
 
 
 @pytest.mark.xfail(strict=True, reason="not met yet: fight takes get 32-60% precision (extra suggestions "
-                                       "at wind-ups and recoveries), see tools/bench_suggest.py")
+                                       "in long guards, at wind-ups and recoveries); walks 100%")
 def test_leave_one_clip_out_precision(loo):
     rows, _ = loo
     assert min(r["precision"] for r in rows) >= 0.6
 
 
-@pytest.mark.xfail(strict=True, reason="not met yet: a walking direction that no other clip has is typed as "
-                                       "a labelled walking direction instead of unknown")
+@pytest.mark.xfail(strict=True, reason="not met yet: a walking direction no other clip has is mostly typed "
+                                       "as a labelled one (forward: 25% unknown), left jabs as stance (56%)")
 def test_leave_one_clip_out_type_accuracy(loo):
     rows, _ = loo
     assert min(r["type_accuracy"] for r in rows) >= 0.8
