@@ -9,6 +9,8 @@ Commands:
   generate    --from KEY --to KEY [--via KEY ...] [--frames N] [--shortest]; or --all-pairs
               (one motion per ordered pair of key-pose types).  KEY: a marker name, or a type
               (its first marker; with --all-pairs its first key pose the graph kept)
+  suggest     --out FILE.json [--min-confidence X]: key poses proposed at the extremes of the motion,
+              typed from the marked ones, as a key-pose JSON (+ confidence) to review and feed back
   demo        sample_blends/fighter.blend -> out/demo.blend, latent_map.png, motion_graph.png,
               demo_contact_sheet.png, demo.bvh, report.json (stance > punch > kick > guard)
 
@@ -42,7 +44,7 @@ from . import register as register_addon  # noqa: E402
 # The rest of the add-on imports scipy / scikit-learn: only once they pass the
 # check, so that run() can report a broken stack as one line.
 if dependencies.problem() is None:
-    from . import bvh_import, compat, pipeline, scene_read  # noqa: E402
+    from . import bvh_import, compat, pipeline, scene_read, suggest_ops  # noqa: E402
     from .core import pictures  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -63,7 +65,7 @@ def _parser():
                 epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    def common(sp, graph=True):
+    def inputs(sp):
         g = sp.add_argument_group("input")
         g.add_argument("--blend", help="open this .blend first")
         g.add_argument("--bvh-dir", help="import this folder of BVH files onto one armature")
@@ -72,6 +74,9 @@ def _parser():
         g.add_argument("--importer", default="keypose", type=str.lower, choices=("keypose", "blender"),
                        help="BVH importer: keypose (fast, strict; default) or blender (Blender's own)")
         g.add_argument("--armature", help="armature object (default: the panel's, else the only one)")
+
+    def common(sp, graph=True):
+        inputs(sp)
         o = sp.add_argument_group("output")
         o.add_argument("--out", help="save the .blend here")
         o.add_argument("--report", help="write the JSON report here")
@@ -108,6 +113,15 @@ def _parser():
     sp.add_argument("--all-pairs", action="store_true", help="one motion per ordered pair of types")
     gen_opts(sp)
     common(sp)
+
+    sp = sub.add_parser("suggest", help="suggest key poses; write them as a key-pose JSON")
+    inputs(sp)
+    sp.add_argument("--out", dest="suggest_out", required=True,
+                    help="write the suggestions here (key-pose JSON, each entry with a confidence)")
+    sp.add_argument("--min-confidence", type=float, default=0.0, help="leave out less confident suggestions")
+    sp.add_argument("--min-spacing", type=float, default=None, help="least seconds between two suggestions")
+    sp.add_argument("--report", help="write the JSON report here")
+    sp.add_argument("--quiet", action="store_true", help="no summary on stdout")
 
     sp = sub.add_parser("demo", help="the sample fighter demo into out/")
     sp.add_argument("--out-dir", default=os.path.join(ROOT, "out"), help="folder for the demo files")
@@ -366,6 +380,10 @@ def _summary(report, command):
     m = report.get("map")
     if m:
         lines.append(f"map: {m['points']} points, stress {m['stress']:.3f}")
+    sg = report.get("suggest")
+    if sg:
+        lines.append(f"suggest: {sg['suggestions']} suggestions from {sg['marked']} marked key poses "
+                     f"({sg['unknown']} unknown, {sg['new_types']} possible new types), {sg['written']} written")
     for mo in report.get("motions", [])[:10]:
         if "error" in mo:
             lines.append(f"  {mo['from']} > {mo['to']}: FAILED {mo['error']}")
@@ -401,6 +419,8 @@ def run(argv) -> int:
         if args.command == "import-bvh" and not (args.bvh_dir or args.files):
             raise CLIError("import-bvh needs BVH files or --bvh-dir")
         obj = _load_inputs(args, report)
+        if args.command == "suggest":
+            suggest_ops.cli_suggest(args, obj, report)
         if args.command in ("build", "generate"):
             entry = _build(obj, report)
             if args.command == "generate":

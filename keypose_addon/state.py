@@ -170,6 +170,11 @@ def map_view(scene):
     return MapView.around(tuple(s.map_centre), s.map_zoom)
 
 
+# Extra layers of the map picture that modules on higher floors add at register
+# time (suggested key poses): fn(scene, view, latent_map) -> render_map keyword arguments.
+MAP_LAYERS = []
+
+
 def refresh_map(scene):
     """Redraw the latent map image from the built data and the selection."""
     view = current_build(scene)
@@ -187,6 +192,8 @@ def refresh_map(scene):
     highlights = _detail_highlights(scene, view)
     if highlights:
         kwargs["highlights"] = highlights
+    for layer in MAP_LAYERS:
+        kwargs.update(layer(scene, view, lmap))
     try:
         rgba = pictures.render_map(lmap, view.db, **kwargs)
     except TypeError:
