@@ -37,8 +37,15 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .alignment import floor_rotation_matrix, floor_axes
+from .contacts import blend_contacts, close_gaps, foot_contacts
 from .database import _quat_matrices, forward_kinematics
+from .footik import lock_feet
+from .inertialize import inertialize
 from .quality import motion_quality
+
+# Transition blending: Kovar's cross-fade, or inertialization (core/inertialize.py).
+BLEND_MODES = ("crossfade", "inertialize")
+DEFAULT_BLEND_MODE = "crossfade"
 
 
 @dataclass
@@ -52,6 +59,9 @@ class Motion:
     # (F-1,) the larger source clip's own largest joint step at each step a
     # transition touches (NaN elsewhere): the blend's reference for "no pop"
     reference_steps: np.ndarray | None = None
+    # (F, n_feet) planted feet (core/contacts.py legs order); (F, P) their contact points
+    contacts: np.ndarray | None = None
+    contact_points: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -300,10 +310,16 @@ def _label(db, k):
     return kp.label or kp.type
 
 
-def synthesize(db, graph, paths, *, blend=None) -> Motion:
+def synthesize(db, graph, paths, *, blend=None, blend_mode=None, foot_lock=True) -> Motion:
     """One motion from one PathResult or a list of consecutive ones (each
     starting at the previous one's end key pose).  ``blend``: frames of each
-    transition blend, default ``graph.window`` (at most the window)."""
+    transition blend, default ``graph.window`` (at most the window).
+    ``blend_mode``: "crossfade" or "inertialize" (None: DEFAULT_BLEND_MODE).
+    ``foot_lock``: hold planted feet (core/footik.py); the requested key
+    poses keep their exact pose."""
+    mode = DEFAULT_BLEND_MODE if blend_mode is None else str(blend_mode).lower()
+    if mode not in BLEND_MODES:
+        raise ValueError(f"blend mode must be one of {', '.join(BLEND_MODES)}, not {blend_mode!r}")
     if not isinstance(paths, (list, tuple)):
         paths = [paths]
     paths = list(paths)
@@ -325,26 +341,30 @@ def synthesize(db, graph, paths, *, blend=None) -> Motion:
     blended = (alpha > 0.0) & (alpha < 1.0)
     cut = np.flatnonzero((alpha[:-1] == 1.0) & (alpha[1:] == 0.0))   # hard cut (blend 1)
     blended[cut] = blended[cut + 1] = True
-    runs, masks, refs = [], [], []
+    fc = foot_contacts(db)
+    runs, masks, refs, touches = [], [], [], []
     key_pose_frames = [0]
     seg_report, passed = [], []
     fps = float(db.clips[paths[0].segments[0].clip].fps)
     total = 0
     for n_path, path in enumerate(paths):
-        parts, mask, ref_steps = [], [], []
+        parts, mask, ref_steps, touch = [], [], [], []
         row = 0
         for sg in path.segments:
             if sg.kind == "clip":
                 parts.append(place.apply(rig.clip_frames(sg.clip, sg.start, sg.end)))
                 mask.append(np.zeros(sg.length, dtype=bool))
+                touch.append(fc.clips[sg.clip][sg.start:sg.end])
                 seg_report.append({"clip": db.clips[sg.clip].name, "start": sg.start, "end": sg.end,
                                    "transition": False})
             else:
                 out = place.apply(rig.clip_frames(sg.clip, sg.start, sg.end))
                 place = place.compose(_Placement.from_align(up, *sg.align))
                 inc = place.apply(rig.clip_frames(sg.to_clip, sg.to_start, sg.to_end))
-                parts.append(_blend(out, inc, alpha))
+                parts.append(_blend(out, inc, alpha) if mode == "crossfade" else _Frames(*inertialize(out, inc)))
                 mask.append(blended.copy())
+                touch.append(blend_contacts(fc.clips[sg.clip][sg.start:sg.end],
+                                            fc.clips[sg.to_clip][sg.to_start:sg.to_end], alpha))
                 ref_steps.append((row, _source_steps(db, sg, k)))
                 seg_report.append({"clip": db.clips[sg.clip].name, "start": sg.start, "end": sg.end,
                                    "transition": True, "to_clip": db.clips[sg.to_clip].name,
@@ -352,6 +372,7 @@ def synthesize(db, graph, paths, *, blend=None) -> Motion:
             row += sg.length
         run = _Frames.concat(parts)
         m = np.concatenate(mask)
+        planted = np.concatenate(touch)
         # the sources' own largest joint step at the steps around each transition
         ref = np.full(max(len(run) - 1, 0), np.nan)
         for r0, steps in ref_steps:
@@ -364,14 +385,17 @@ def synthesize(db, graph, paths, *, blend=None) -> Motion:
         if n_out != natural:
             lo = np.minimum(np.floor(times).astype(int), natural - 1)
             m = m[lo] | m[np.minimum(lo + 1, natural - 1)]
+            planted = planted[lo] & planted[np.minimum(lo + 1, natural - 1)]
             rate = (natural - 1) / max(n_out - 1, 1)
             ref = ref[np.minimum(lo[:-1], len(ref) - 1)] * rate if len(ref) else ref
         if n_path > 0:   # the shared key pose is already the last frame written
             run = _Frames(run.rot[1:], run.trans[1:], run.root_rot[1:], run.root_pos[1:])
             m = m[1:]
+            planted = planted[1:]
             # its internal steps all stay: step 0 leaves the shared frame
         runs.append(run)
         masks.append(m)
+        touches.append(planted)
         refs.append(ref)
         total += len(run)
         key_pose_frames.append(total - 1)
@@ -383,6 +407,13 @@ def synthesize(db, graph, paths, *, blend=None) -> Motion:
     rotations, translations = rig.solve_root(frames)
     rotations = _continuous(rotations)
     transition_frames = np.concatenate(masks)
+    point_contacts = close_gaps(np.concatenate(touches))
+    lock_info = {"foot_lock": False}
+    if foot_lock:
+        rotations, translations, lock_info = lock_feet(db, rotations, translations, point_contacts,
+                                                       key_pose_frames, contacts=fc)
+    elif fc.warning:
+        lock_info["foot_lock_warning"] = fc.warning
     reference = np.concatenate(refs) if refs else np.zeros(0)
     positions = forward_kinematics(db.skeleton, rotations, translations)
     requested = {db.key_poses[p.start].type for p in paths} | {db.key_poses[paths[-1].end].type}
@@ -403,8 +434,14 @@ def synthesize(db, graph, paths, *, blend=None) -> Motion:
         # per segment: played source frames per output frame (1 = real time)
         "time_scale": [float((p.frames - 1) / max(p.output_frames - 1, 1)) for p in paths],
         "requested_types": sorted(requested),
+        "blend_mode": mode,
+        "feet": [leg.name for leg in fc.legs],
+        "planted_foot_frames": [int(n) for n in fc.feet(point_contacts).sum(axis=0)],
     }
+    report.update(lock_info)
+    if lock_info.get("foot_lock_warning"):
+        report.setdefault("warnings", []).append(lock_info["foot_lock_warning"])
     report.update(motion_quality(db, positions, transition_frames, fps, reference_steps=reference))
     return Motion(rotations=rotations, translations=translations, fps=fps, report=report,
                   transition_frames=transition_frames, key_pose_frames=key_pose_frames,
-                  reference_steps=reference)
+                  reference_steps=reference, contacts=fc.feet(point_contacts), contact_points=point_contacts)

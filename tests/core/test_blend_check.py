@@ -28,7 +28,7 @@ def played_steps(db, a, i, b, j, k, lead=3, tail=3):
     g = make_graph(sub, [(a, i, b, j)], window=k)
     res = find_path(g, sub, 0, 1, avoid_unspecified=False)
     assert res.transitions == 1
-    m = synthesize(sub, g, res)
+    m = synthesize(sub, g, res, blend_mode="crossfade", foot_lock=False)   # the blend the check models
     pos = forward_kinematics(sub.skeleton, m.rotations, m.translations)[:, sub.root:]
     touched = np.flatnonzero(np.isfinite(m.reference_steps))
     assert len(touched) == k

@@ -1,0 +1,363 @@
+"""Foot locking: planted feet stay where they were planted, legs solved by IK.
+
+Two-bone IK (``two_bone_ik``).  Hip, knee and ankle positions and a target
+for the ankle: the ankle goes to the target along the hip -> target axis
+(the leg straightens toward a target it cannot reach, never past its
+length), the knee keeps its side -- it lies in the plane of that axis and the
+pose's own knee, so the knee direction of the pose is kept and cannot flip.
+Bone lengths are kept exactly.  Everything is vectorised over frames.
+
+Writing back (``solve_legs``).  The new joint positions become local
+rotations (x, y, z, w) in the joint model of ``core.database``
+(``P_j = P_parent @ T(offset_j) @ R(rest_j) @ T(loc_j) @ R(q_j)``): the
+thigh turns by the smallest rotation taking the old knee onto the new one,
+the shin likewise for the ankle, and the ankle's local rotation is solved
+so that the foot keeps its world orientation -- the toe moves rigidly with
+the ankle (the foot is translated, not bent).
+
+Locking (``lock_feet``).  Per leg and per frame one contact point is the
+pivot: the toe when it is planted, else the ankle when it is.  While a point
+is the pivot its floor position (the two horizontal axes; height stays the
+pose's) is held, so the foot is moved by ``offset = locked - current``.  A
+pivot change inside a contact keeps the offset continuous (the new point is
+locked where it is shown at that frame).  When the foot lifts, the offset
+decays to zero with a smoothstep over ``ease_frames(offset)`` frames (few
+frames for small offsets, more for large ones so the foot never snaps), and
+a new contact locks the point where it is shown then, so it eases in
+without a jump.  Key-pose frames (the requested poses, endpoints included)
+are reached exactly: the offset is weighted by a smoothstep of the distance
+in frames to the nearest key-pose frame, zero on it.  The pelvis is lowered
+only on frames where a leg cannot reach its target (more than
+``REACH`` of its length, or the pose's own reach if that is larger), by the
+smallest amount that lets it, smoothed over a few frames.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial.transform import Rotation
+
+from .alignment import floor_axes
+from .database import forward_kinematics
+
+EASE_MIN = 4            # frames a lock takes to release, at least
+EASE_MAX = 16           # and at most
+EASE_SPEED_M = 0.02     # release speed budget: metres per frame of extra foot motion
+KEY_FRAMES = 6          # frames over which the lock fades out toward a key pose
+REACH = 0.98            # share of the leg length a lock may use before the pelvis is lowered
+PELVIS_SMOOTH = 4       # half-width (frames) of the pelvis drop's smoothing
+MAX_OFFSET_M = 0.12     # a lock holds the foot at most about this far from the pose (soft limit)
+MAX_DROP_M = 0.06       # the pelvis comes down at most this far
+
+
+def smoothstep(x):
+    x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _unit(v, eps=1e-12):
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, eps), n[..., 0]
+
+
+def swing(a, b) -> np.ndarray:
+    """(n, 3, 3) smallest rotations taking the directions of ``a`` onto those of ``b``."""
+    a, _ = _unit(np.asarray(a, dtype=np.float64))
+    b, _ = _unit(np.asarray(b, dtype=np.float64))
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis, axis=-1)
+    c = np.einsum("...i,...i->...", a, b)
+    angle = np.arctan2(s, c)
+    # opposite vectors: any axis perpendicular to a
+    perp = np.cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+    axis = np.where((s < 1e-12)[..., None] & (c < 0)[..., None], perp, axis)
+    axis, _ = _unit(axis)
+    return Rotation.from_rotvec((axis * angle[..., None]).reshape(-1, 3)).as_matrix().reshape(a.shape + (3,))
+
+
+def knee_bend(hip, knee, ankle):
+    """(n, 3) the knee's offset from the hip -> ankle line: the pose's bend direction."""
+    rel = knee - hip
+    ua, _ = _unit(ankle - hip)
+    return rel - np.einsum("ni,ni->n", rel, ua)[:, None] * ua
+
+
+def two_bone_ik(hip, knee, ankle, target, hint=None):
+    """New (knee, ankle) positions (n, 3) reaching ``target`` with the
+    thigh and shin lengths of the pose, the knee bent the way the pose
+    bends it (its offset from the hip -> ankle line, carried onto the hip ->
+    target axis; ``hint`` (n, 3), a steady knee-forward direction, decides for
+    an almost straight leg).  An unreachable target straightens the leg toward it."""
+    hip, knee, ankle, target = (np.asarray(x, dtype=np.float64) for x in (hip, knee, ankle, target))
+    l1 = np.linalg.norm(knee - hip, axis=-1)
+    l2 = np.linalg.norm(ankle - knee, axis=-1)
+    u, d = _unit(target - hip)
+    lo = np.abs(l1 - l2) + 1e-9
+    hi = (l1 + l2) * (1.0 - 1e-9)
+    dc = np.clip(d, lo, hi)
+    pole = knee_bend(hip, knee, ankle)
+    if hint is not None:
+        h_unit, _ = _unit(np.asarray(hint, dtype=np.float64))
+        pole = pole + 0.02 * l1[:, None] * h_unit
+    pole = pole - np.einsum("ni,ni->n", pole, u)[:, None] * u
+    still = np.linalg.norm(pole, axis=-1) < 1e-9
+    fallback = np.cross(u, np.where(np.abs(u[:, :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+    n, _ = _unit(np.where(still[:, None], fallback, pole))
+    a = (l1 * l1 - l2 * l2 + dc * dc) / (2.0 * dc)
+    h = np.sqrt(np.maximum(l1 * l1 - a * a, 0.0))
+    new_knee = hip + a[:, None] * u + h[:, None] * n
+    new_ankle = hip + dc[:, None] * u
+    return new_knee, new_ankle
+
+
+def _local_from_world(rest, parent_world, world):
+    """R(q) = R(rest)^T W_parent^T W (pose space), as xyzw quaternions."""
+    m = np.einsum("ba,ncb,ncd->nad", rest, parent_world, world)
+    return Rotation.from_matrix(m).as_quat()
+
+
+def _same_sign(q, ref):
+    flip = np.sum(q * ref, axis=-1) < 0
+    q = q.copy()
+    q[flip] *= -1.0
+    return q
+
+
+def solve_legs(skeleton, rotations, translations, legs, targets, frames=None):
+    """Local rotations with each leg's ankle moved to ``targets[i] (F, 3)``
+    (world positions; NaN rows = leave the leg).  ``frames``: FK output
+    ``(positions, pose-space world rotations)`` of the input, if at hand."""
+    rotations = np.array(rotations, dtype=np.float64)
+    if frames is None:
+        frames = forward_kinematics(skeleton, rotations, translations, return_rotations=True)
+    pos, wrot = frames
+    w = skeleton.world_matrix[:3, :3]
+    scale = float(np.cbrt(np.linalg.det(w))) if np.linalg.det(w) > 0 else 1.0
+    m = w / scale
+    rest = Rotation.from_quat(skeleton.rest_rotations).as_matrix()
+    for leg, target in zip(legs, targets):
+        target = np.asarray(target, dtype=np.float64)
+        sel = np.flatnonzero(np.all(np.isfinite(target), axis=1))
+        if not len(sel):
+            continue
+        # the knee's forward direction in the thigh's frame, averaged over the
+        # motion (weighted by how bent the knee is), for legs almost straight
+        bend = knee_bend(pos[:, leg.hip], pos[:, leg.knee], pos[:, leg.ankle])
+        local = np.einsum("nba,cb,nc->na", wrot[:, leg.hip], m, bend).sum(axis=0)
+        hint = np.einsum("ab,nbc,c->na", m, wrot[sel, leg.hip], local)
+        hip, knee, ankle = pos[sel, leg.hip], pos[sel, leg.knee], pos[sel, leg.ankle]
+        new_knee, new_ankle = two_bone_ik(hip, knee, ankle, target[sel], hint=hint)
+        d1 = swing(knee - hip, new_knee - hip)                               # world space
+        d2 = swing(np.einsum("nab,nb->na", d1, ankle - knee), new_ankle - new_knee)
+        p1 = np.einsum("ba,nbc,cd->nad", m, d1, m)                          # pose space: M^T D M
+        p2 = np.einsum("ba,nbc,cd->nad", m, d2, m)
+        par = int(skeleton.parents[leg.hip])
+        w_par = wrot[sel, par] if par >= 0 else np.broadcast_to(np.eye(3), (len(sel), 3, 3))
+        w_hip = p1 @ wrot[sel, leg.hip]
+        w_knee = p2 @ p1 @ wrot[sel, leg.knee]
+        w_ankle = wrot[sel, leg.ankle]
+        for j, parent_w, world in ((leg.hip, w_par, w_hip), (leg.knee, w_hip, w_knee),
+                                   (leg.ankle, w_knee, w_ankle)):
+            q = _local_from_world(rest[j], parent_w, world)
+            rotations[sel, j] = _same_sign(q, rotations[sel, j])
+    return rotations
+
+
+def ease_frames(offset) -> int:
+    """Frames to release a lock whose foot is ``offset`` metres off the pose."""
+    need = int(np.ceil(1.5 * float(offset) / EASE_SPEED_M))
+    return int(min(max(need, EASE_MIN), EASE_MAX))
+
+
+def _runs(values):
+    """(start, end_exclusive, value) of the runs of equal values of a 1D array."""
+    v = np.asarray(values)
+    if not len(v):
+        return []
+    edges = np.flatnonzero(v[1:] != v[:-1]) + 1
+    starts = np.concatenate([[0], edges])
+    ends = np.concatenate([edges, [len(v)]])
+    return list(zip(starts.tolist(), ends.tolist(), v[starts].tolist()))
+
+
+def _hold(points, pivots, start):
+    """Offsets (n, 2) holding the pivot points of a contact from its first
+    frame on (offset ``start`` there), continuous across pivot changes."""
+    out = np.empty((len(points), 2))
+    prev = np.asarray(start, dtype=np.float64)
+    for s, e, piv in _runs(pivots):
+        # a new pivot is locked where it is shown: the offset carries on
+        out[s:e] = points[s, piv] + prev - points[s:e, piv]
+        prev = out[e - 1]
+    return out
+
+
+def lock_offsets(points, pivots, key_frames=()):
+    """(F, 2) floor offsets of one foot.  ``points (F, P, 2)`` floor
+    positions of its contact points, ``pivots (F,)`` the planted point of
+    each frame (index into P) or -1; a contact holding a key-pose frame is
+    locked where that frame shows the foot (offset 0 there), and the foot
+    eases toward it before landing (see the module docstring)."""
+    pivots = np.asarray(pivots)
+    n = len(points)
+    out = np.zeros((n, 2))
+    keys = np.asarray(sorted(set(int(k) for k in key_frames if 0 <= int(k) < n)), dtype=np.int64)
+    anchors = []
+    release = None                           # (last locked frame, its offset) of the foot in the air
+
+    def released(t):
+        if release is None:
+            return np.zeros((len(t), 2))
+        t0, d0 = release
+        return d0 * (1.0 - smoothstep((t - t0) / ease_frames(np.linalg.norm(d0))))[:, None]
+
+    prev_end = 0
+    for s, e, on in _runs(pivots >= 0):
+        if not on:
+            continue
+        gap = np.arange(prev_end, s)
+        out[gap] = released(gap)
+        inside = keys[(keys >= s) & (keys < e)]
+        if len(inside):                      # keyed contact: anchored on its first key-pose frame
+            a = int(inside[0])
+            anchors.append(a)
+            out[a:e] = _hold(points[a:e], pivots[a:e], np.zeros(2))
+            if a > s:
+                out[s:a + 1] = _hold(points[s:a + 1][::-1], pivots[s:a + 1][::-1], np.zeros(2))[::-1]
+            if len(gap):                     # ease onto the offset this contact starts with
+                miss = out[s] - out[s - 1]
+                gap_keys = keys[(keys >= prev_end) & (keys < s)]
+                t_lo = max(int(gap_keys[-1]) if len(gap_keys) else prev_end - 1,
+                           s - 1 - ease_frames(np.linalg.norm(miss)))
+                lift = np.arange(t_lo + 1, s)
+                out[lift] += miss * smoothstep((lift - t_lo) / float(s - t_lo))[:, None]
+        else:                                # landing, maybe while the last lock still releases
+            out[s:e] = _hold(points[s:e], pivots[s:e], released(np.array([s]))[0])
+        release = (e - 1, out[e - 1].copy())
+        prev_end = e
+    rest = np.arange(prev_end, n)
+    out[rest] = released(rest)
+    # key-pose frames no contact is anchored on: the offset fades out there
+    free = np.setdiff1d(keys, np.asarray(anchors, dtype=np.int64))
+    if len(free):
+        out = out * key_weights(n, free)[:, None]
+    return soft_limit(out, MAX_OFFSET_M)
+
+
+def soft_limit(offsets, limit):
+    """Offsets (n, 2) shortened smoothly to at most ``limit`` (``limit tanh(|d|/limit)``):
+    a foot the pose drags far from its lock slides along instead of stretching the leg."""
+    size = np.linalg.norm(offsets, axis=-1, keepdims=True)
+    scale = np.where(size > 1e-12, limit * np.tanh(size / limit) / np.maximum(size, 1e-12), 1.0)
+    return offsets * scale
+
+
+def key_weights(n, key_frames, width=KEY_FRAMES):
+    """(n,) 0 on the key-pose frames, rising smoothly to 1 ``width`` frames away."""
+    if n == 0:
+        return np.zeros(0)
+    keys = np.unique(np.clip(np.asarray(list(key_frames), dtype=np.int64), 0, n - 1))
+    if not len(keys):
+        return np.ones(n)
+    t = np.arange(n)
+    idx = np.searchsorted(keys, t)
+    left = keys[np.maximum(idx - 1, 0)]
+    right = keys[np.minimum(idx, len(keys) - 1)]
+    dist = np.minimum(np.abs(t - left), np.abs(t - right))
+    return smoothstep(dist / float(max(width, 1)))
+
+
+def _pelvis_drop(pos, legs, targets, up):
+    """(F,) how far the pelvis must come down for every leg to reach."""
+    drop = np.zeros(len(pos))
+    for leg, target in zip(legs, targets):
+        ok = np.all(np.isfinite(target), axis=1)
+        hip = pos[:, leg.hip]
+        length = (np.linalg.norm(pos[:, leg.knee] - hip, axis=-1)
+                  + np.linalg.norm(pos[:, leg.ankle] - pos[:, leg.knee], axis=-1))
+        own = np.linalg.norm(pos[:, leg.ankle] - hip, axis=-1)
+        reach = np.minimum(np.maximum(REACH * length, own), length * (1.0 - 1e-6))
+        d = np.where(ok[:, None], target, pos[:, leg.ankle]) - hip
+        dz = d[:, up]
+        horiz2 = np.sum(d * d, axis=1) - dz * dz
+        room = np.sqrt(np.maximum(reach * reach - horiz2, 0.0))
+        need = np.maximum(-dz - room, 0.0)                 # target below the hip: dz < 0
+        need[np.linalg.norm(d, axis=1) <= reach] = 0.0
+        drop = np.maximum(drop, np.where(ok, need, 0.0))
+    return drop
+
+
+def lower_pelvis(skeleton, translations, wrot, root, drop, up):
+    """Local translations with the root moved down by ``drop (F,)`` metres (world)."""
+    trans = np.array(translations, dtype=np.float64)
+    w = skeleton.world_matrix[:3, :3]
+    scale = float(np.cbrt(np.linalg.det(w))) if np.linalg.det(w) > 0 else 1.0
+    m = w / scale
+    rest = Rotation.from_quat(skeleton.rest_rotations).as_matrix()
+    delta = np.zeros((len(drop), 3))
+    delta[:, up] = -drop / scale
+    par = int(skeleton.parents[root])
+    w_par = wrot[:, par] if par >= 0 else np.broadcast_to(np.eye(3), (len(drop), 3, 3))
+    # world delta = scale * M W_parent R(rest_root) dloc
+    dloc = np.einsum("ba,ncb,dc,nd->na", rest[root], w_par, m, delta)
+    trans[:, root] += dloc
+    return trans
+
+
+def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contacts=None):
+    """Foot-locked local channels of an output motion.
+
+    ``point_contacts (F, P)``: planted contact points (``FootContacts.points``
+    order) of every output frame; ``key_frames``: output frames that must
+    keep their pose.  Returns ``(rotations, translations, info)``; info is a
+    JSON-safe dict (locked frames, largest foot offset, pelvis drop)."""
+    from .contacts import foot_contacts
+
+    fc = contacts if contacts is not None else foot_contacts(db)
+    sk = db.skeleton
+    info = {"foot_lock": False, "locked_frames": 0, "foot_lock_offset_max_m": 0.0, "pelvis_drop_max_m": 0.0}
+    if not fc.legs or len(rotations) < 2:
+        if fc.warning:
+            info["foot_lock_warning"] = fc.warning
+        return rotations, translations, info
+    pc = np.asarray(point_contacts, dtype=bool)
+    pos, wrot = forward_kinematics(sk, rotations, translations, return_rotations=True)
+    a, b = floor_axes(db.up)
+    n = len(pos)
+    weight = key_weights(n, key_frames)
+    targets, locked = [], np.zeros(n, dtype=bool)
+    largest = 0.0
+    for f, leg in enumerate(fc.legs):
+        cols = np.flatnonzero(fc.point_leg == f)
+        joints = fc.points[cols]
+        floor_xy = pos[:, joints][..., [a, b]]
+        # pivot: the last planted point of the leg (the toe before the ankle)
+        planted = pc[:, cols]
+        order = np.arange(len(cols))[None, :]
+        pivots = np.where(planted.any(axis=1), np.max(np.where(planted, order, -1), axis=1), -1)
+        off = lock_offsets(floor_xy, pivots, key_frames)
+        size = np.linalg.norm(off, axis=1)
+        largest = max(largest, float(size.max()))
+        moved = size > 1e-9
+        locked |= pivots >= 0
+        target = np.full((n, 3), np.nan)
+        target[moved] = pos[moved, leg.ankle]
+        target[moved, a] += off[moved, 0]
+        target[moved, b] += off[moved, 1]
+        targets.append(target)
+    drop = _pelvis_drop(pos, fc.legs, targets, db.up)
+    if drop.max() > 0:
+        width = 2 * PELVIS_SMOOTH + 1
+        drop = ndimage.uniform_filter1d(ndimage.maximum_filter1d(drop, width, mode="nearest"), width,
+                                        mode="nearest") * weight
+        drop = MAX_DROP_M * np.tanh(drop / MAX_DROP_M)
+        translations = lower_pelvis(sk, translations, wrot, db.root, drop, db.up)
+        low = drop > 0
+        for leg, target in zip(fc.legs, targets):      # feet stay where they were while the pelvis drops
+            keep = low & ~np.all(np.isfinite(target), axis=1)
+            target[keep] = pos[keep, leg.ankle]
+        pos, wrot = forward_kinematics(sk, rotations, translations, return_rotations=True)
+    rotations = solve_legs(sk, rotations, translations, fc.legs, targets, frames=(pos, wrot))
+    info.update({"foot_lock": True, "locked_frames": int(locked.sum()), "foot_lock_offset_max_m": largest,
+                 "pelvis_drop_max_m": float(drop.max())})
+    return rotations, translations, info
