@@ -14,8 +14,10 @@ has hysteresis, so contacts do not flicker: a contact needs a frame that is
 within ``ENTER_HEIGHT_M`` of the floor level and slower than
 ``ENTER_SPEED_M_S``, and lasts through the connected frames that stay within
 the looser ``EXIT_*`` limits (connected components of the loose mask that
-hold a strict frame, ``scipy.ndimage.label``).  Gaps of one or two frames are
-closed and single-frame contacts dropped.
+hold a strict frame, ``scipy.ndimage.label``).  The exit speed is high on
+purpose: a foot that starts to slide while it is still on the floor (the
+foot skate the report measures) stays planted until it lifts.  Gaps of one
+or two frames are closed and single-frame contacts dropped.
 
 A foot is planted when any of its points is.  The result is computed once
 per database and cached on it (``foot_contacts(db)``).
@@ -31,7 +33,7 @@ from scipy import ndimage
 ENTER_HEIGHT_M = 0.03
 EXIT_HEIGHT_M = 0.05
 ENTER_SPEED_M_S = 0.35
-EXIT_SPEED_M_S = 0.6
+EXIT_SPEED_M_S = 2.5
 FLOOR_PERCENTILE = 2.0
 MIN_GAP = 3          # shorter gaps inside a contact are closed
 MIN_CONTACT = 2      # shorter contacts are dropped

@@ -46,8 +46,9 @@ EASE_SPEED_M = 0.02     # release speed budget: metres per frame of extra foot m
 KEY_FRAMES = 6          # frames over which the lock fades out toward a key pose
 REACH = 0.98            # share of the leg length a lock may use before the pelvis is lowered
 PELVIS_SMOOTH = 4       # half-width (frames) of the pelvis drop's smoothing
-MAX_OFFSET_M = 0.12     # a lock holds the foot at most about this far from the pose (soft limit)
+MAX_OFFSET_M = 0.15     # a lock holds the foot at most about this far from the pose (soft limit)
 MAX_DROP_M = 0.06       # the pelvis comes down at most this far
+MAX_YAW = 0.25          # radians a flat foot's heading is held at most from the pose's (soft limit)
 
 
 def smoothstep(x):
@@ -123,9 +124,11 @@ def _same_sign(q, ref):
     return q
 
 
-def solve_legs(skeleton, rotations, translations, legs, targets, frames=None):
+def solve_legs(skeleton, rotations, translations, legs, targets, frames=None, turns=None, up=2):
     """Local rotations with each leg's ankle moved to ``targets[i] (F, 3)``
-    (world positions; NaN rows = leave the leg).  ``frames``: FK output
+    (world positions; NaN rows = leave the leg) and the foot turned by
+    ``turns[i] (F,)`` radians about the vertical axis ``up`` (None: the
+    foot keeps its world orientation).  ``frames``: FK output
     ``(positions, pose-space world rotations)`` of the input, if at hand."""
     rotations = np.array(rotations, dtype=np.float64)
     if frames is None:
@@ -135,7 +138,10 @@ def solve_legs(skeleton, rotations, translations, legs, targets, frames=None):
     scale = float(np.cbrt(np.linalg.det(w))) if np.linalg.det(w) > 0 else 1.0
     m = w / scale
     rest = Rotation.from_quat(skeleton.rest_rotations).as_matrix()
-    for leg, target in zip(legs, targets):
+    turns = [None] * len(legs) if turns is None else turns
+    axis = np.zeros(3)
+    axis[up] = 1.0
+    for leg, target, turn in zip(legs, targets, turns):
         target = np.asarray(target, dtype=np.float64)
         sel = np.flatnonzero(np.all(np.isfinite(target), axis=1))
         if not len(sel):
@@ -156,6 +162,9 @@ def solve_legs(skeleton, rotations, translations, legs, targets, frames=None):
         w_hip = p1 @ wrot[sel, leg.hip]
         w_knee = p2 @ p1 @ wrot[sel, leg.knee]
         w_ankle = wrot[sel, leg.ankle]
+        if turn is not None:
+            yaw = Rotation.from_rotvec(np.asarray(turn, dtype=np.float64)[sel, None] * axis).as_matrix()
+            w_ankle = np.einsum("ba,nbc,cd->nad", m, yaw, m) @ w_ankle
         for j, parent_w, world in ((leg.hip, w_par, w_hip), (leg.knee, w_hip, w_knee),
                                    (leg.ankle, w_knee, w_ankle)):
             q = _local_from_world(rest[j], parent_w, world)
@@ -192,7 +201,7 @@ def _hold(points, pivots, start):
     return out
 
 
-def lock_offsets(points, pivots, key_frames=()):
+def lock_offsets(points, pivots, key_frames=(), limit=None):
     """(F, 2) floor offsets of one foot.  ``points (F, P, 2)`` floor
     positions of its contact points, ``pivots (F,)`` the planted point of
     each frame (index into P) or -1; a contact holding a key-pose frame is
@@ -241,14 +250,17 @@ def lock_offsets(points, pivots, key_frames=()):
     free = np.setdiff1d(keys, np.asarray(anchors, dtype=np.int64))
     if len(free):
         out = out * key_weights(n, free)[:, None]
-    return soft_limit(out, MAX_OFFSET_M)
+    return soft_limit(out, MAX_OFFSET_M if limit is None else limit)
 
 
-def soft_limit(offsets, limit):
-    """Offsets (n, 2) shortened smoothly to at most ``limit`` (``limit tanh(|d|/limit)``):
-    a foot the pose drags far from its lock slides along instead of stretching the leg."""
+def soft_limit(offsets, limit, knee=0.6):
+    """Offsets (n, 2) kept as they are up to ``knee * limit`` and compressed
+    smoothly above it, never beyond ``limit``: a foot the pose drags far from
+    its lock slides along instead of stretching the leg."""
     size = np.linalg.norm(offsets, axis=-1, keepdims=True)
-    scale = np.where(size > 1e-12, limit * np.tanh(size / limit) / np.maximum(size, 1e-12), 1.0)
+    k = knee * limit
+    squeezed = k + (limit - k) * np.tanh((size - k) / (limit - k))
+    scale = np.where(size > k, squeezed / np.maximum(size, 1e-12), 1.0)
     return offsets * scale
 
 
@@ -327,6 +339,7 @@ def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contac
     weight = key_weights(n, key_frames)
     targets, locked = [], np.zeros(n, dtype=bool)
     largest = 0.0
+    turns = []
     for f, leg in enumerate(fc.legs):
         cols = np.flatnonzero(fc.point_leg == f)
         joints = fc.points[cols]
@@ -336,15 +349,29 @@ def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contac
         order = np.arange(len(cols))[None, :]
         pivots = np.where(planted.any(axis=1), np.max(np.where(planted, order, -1), axis=1), -1)
         off = lock_offsets(floor_xy, pivots, key_frames)
+        turn = np.zeros(n)
+        if len(cols) > 1:
+            # a flat foot (both points planted) also keeps its heading
+            toe_dir = floor_xy[:, 1] - floor_xy[:, 0]
+            heading = np.unwrap(np.arctan2(toe_dir[:, 1], toe_dir[:, 0]))
+            flat = np.where(planted.all(axis=1), 0, -1)
+            turn = lock_offsets(np.stack([heading, np.zeros(n)], axis=1)[:, None, :], flat, key_frames,
+                                limit=MAX_YAW)[:, 0]
         size = np.linalg.norm(off, axis=1)
         largest = max(largest, float(size.max()))
-        moved = size > 1e-9
+        moved = (size > 1e-9) | (np.abs(turn) > 1e-9)
         locked |= pivots >= 0
+        # ankle target: the pivot moved by the offset, the ankle turned about it
+        piv = np.take_along_axis(floor_xy, np.maximum(pivots, 0)[:, None, None], axis=1)[:, 0]
+        arm = floor_xy[:, 0] - piv
+        c, si = np.cos(turn), np.sin(turn)
+        ankle_xy = piv + off + np.stack([c * arm[:, 0] - si * arm[:, 1], si * arm[:, 0] + c * arm[:, 1]], axis=1)
         target = np.full((n, 3), np.nan)
         target[moved] = pos[moved, leg.ankle]
-        target[moved, a] += off[moved, 0]
-        target[moved, b] += off[moved, 1]
+        target[moved, a] = ankle_xy[moved, 0]
+        target[moved, b] = ankle_xy[moved, 1]
         targets.append(target)
+        turns.append(turn)
     drop = _pelvis_drop(pos, fc.legs, targets, db.up)
     if drop.max() > 0:
         width = 2 * PELVIS_SMOOTH + 1
@@ -357,7 +384,8 @@ def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contac
             keep = low & ~np.all(np.isfinite(target), axis=1)
             target[keep] = pos[keep, leg.ankle]
         pos, wrot = forward_kinematics(sk, rotations, translations, return_rotations=True)
-    rotations = solve_legs(sk, rotations, translations, fc.legs, targets, frames=(pos, wrot))
+    rotations = solve_legs(sk, rotations, translations, fc.legs, targets, frames=(pos, wrot), turns=turns,
+                           up=db.up)
     info.update({"foot_lock": True, "locked_frames": int(locked.sum()), "foot_lock_offset_max_m": largest,
                  "pelvis_drop_max_m": float(drop.max())})
     return rotations, translations, info
