@@ -202,7 +202,8 @@ def resolve_key(entry, key) -> int:
     raise ValueError(f"Unknown key pose {text!r}: not a marker name nor a type (types: {types})")
 
 
-def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, transition_cost=0.0):
+def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, transition_cost=None,
+             foot_lock=True, blend_mode=None):
     """Search and synthesise the motion through ``keys`` (marker labels,
     types or indices; at least two).  Returns ``(motion, paths, timings)``;
     raises ValueError (core PathError included) with the user-facing reason."""
@@ -224,7 +225,7 @@ def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, tr
                           transition_cost=transition_cost)
     timings["search"] = time.perf_counter() - t
     t = time.perf_counter()
-    motion = synthesize(entry.db, entry.graph, paths, blend=blend)
+    motion = synthesize(entry.db, entry.graph, paths, blend=blend, blend_mode=blend_mode, foot_lock=foot_lock)
     timings["synthesis"] = time.perf_counter() - t
     entry.last_paths = paths
     entry.last_motion = motion

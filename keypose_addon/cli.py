@@ -36,6 +36,9 @@ if __package__ in (None, ""):
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .core.search import DEFAULT_TRANSITION_COST  # noqa: E402
+from .core.synthesis import BLEND_MODES, DEFAULT_BLEND_MODE  # noqa: E402
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEMO_SEQUENCE = ("stance", "punch", "kick", "guard")
 
@@ -83,9 +86,13 @@ def _parser():
         sp.add_argument("--frames", type=int, default=None, help="frames of each segment")
         sp.add_argument("--shortest", action="store_true",
                         help="plain shortest path (do not avoid unrequested key-pose types)")
-        sp.add_argument("--transition-cost", type=float, default=0.0, metavar="FRAMES",
+        sp.add_argument("--transition-cost", type=float, default=None, metavar="FRAMES",
                         help="count every transition as this many extra frames (fewer, longer runs of "
-                             "original motion; default 0: shortest time)")
+                             f"original motion; default {DEFAULT_TRANSITION_COST:g}, 0: shortest time)")
+        sp.add_argument("--no-foot-lock", dest="foot_lock", action="store_false",
+                        help="do not hold planted feet (foot locking is on by default)")
+        sp.add_argument("--blend-mode", choices=BLEND_MODES, default=None,
+                        help=f"transition blending (default {DEFAULT_BLEND_MODE})")
         sp.add_argument("--output-mode", choices=("active", "nla"), default=None,
                         help="assign as active action or NLA strip (default: active; NLA for --all-pairs)")
         sp.add_argument("--bvh", help="export the result as BVH (a folder for --all-pairs)")
@@ -215,7 +222,7 @@ def _build(obj, report):
 
 def _motion_entry(report):
     keys = ("from", "to", "via", "frames", "segments", "key_poses_passed", "unspecified_types", "transitions",
-            "max_joint_jump_m", "foot_skate_m_s")
+            "max_joint_jump_m", "foot_skate_m_s", "foot_lock", "blend_mode", "quality_vs_source")
     out = {k: report.get(k) for k in keys}
     out["segments"] = [{"clip": s["clip"], "start": int(s["start"]), "end": int(s["end"]),
                         **({"transition": True} if s.get("transition") else {})} for s in report.get("segments", [])]
@@ -283,7 +290,8 @@ def _generate(args, obj, entry, report):
         try:
             action, rep, _ = operators.generate_for_scene(
                 scene, keys, obj=obj, frames=args.frames, avoid_unspecified=not args.shortest, mode=mode,
-                start_frame=start, transition_cost=args.transition_cost)
+                start_frame=start, transition_cost=args.transition_cost, foot_lock=args.foot_lock,
+                blend_mode=args.blend_mode)
         except ValueError as exc:
             if not args.all_pairs:
                 raise CLIError(str(exc).splitlines()[0]) from None
@@ -362,7 +370,8 @@ def _demo(args, report):
     try:
         action, rep, entry = operators.generate_for_scene(
             scene, seq, obj=obj, frames=args.frames, avoid_unspecified=not args.shortest,
-            mode=(args.output_mode or "active").upper(), transition_cost=args.transition_cost)
+            mode=(args.output_mode or "active").upper(), transition_cost=args.transition_cost,
+            foot_lock=args.foot_lock, blend_mode=args.blend_mode)
     except ValueError as exc:
         raise CLIError(str(exc).splitlines()[0]) from None
     _add_timings(report, rep.get("timings_s", {}))

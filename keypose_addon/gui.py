@@ -665,6 +665,9 @@ class KEYPOSE_PT_generate(_Sidebar, bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(s, "transition_cost")
         col.prop(s, "blend_frames")
+        row = col.row(align=True)
+        row.prop(s, "foot_lock")
+        row.prop(s, "blend_mode", text="")
         segs = [it.frames for it in s.sequence][1:]
         if any(segs):
             col.label(text="Frames per segment: " + ", ".join(str(f) if f else "auto" for f in segs))
@@ -719,6 +722,9 @@ def _draw_report(layout, text):
                 text = f"{label}: " + fmt.format(rep[key])
                 if key == "transitions" and rep.get("transition_cost"):
                     text += f" (cost {float(rep['transition_cost']):g} f)"
+                source = (rep.get("quality_vs_source") or {}).get(key)
+                if source:
+                    text += " (source " + fmt.format(source[1]).split()[0] + ")"
                 grid.label(text=text)
             except (TypeError, ValueError):
                 grid.label(text=f"{label}: {rep[key]}")

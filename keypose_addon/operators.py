@@ -107,7 +107,8 @@ def build_for_scene(scene, obj=None, *, progress=None, force=False):
 
 
 def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=None, blend=None, mode=None,
-                       start_frame=None, progress=None, name=None, transition_cost=None):
+                       start_frame=None, progress=None, name=None, transition_cost=None, foot_lock=None,
+                       blend_mode=None):
     """Build if needed, search, synthesise and write the result action.
     Returns ``(action, report, entry)``."""
     import time
@@ -119,8 +120,10 @@ def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=
     if blend is None:
         blend = settings.blend_frames or None
     cost = settings.transition_cost if transition_cost is None else float(transition_cost)
+    lock = settings.foot_lock if foot_lock is None else bool(foot_lock)
+    mode = (settings.blend_mode if blend_mode is None else str(blend_mode)).lower()
     motion, paths, timings = cache.generate(entry, keys, frames=frames, avoid_unspecified=avoid, blend=blend,
-                                            transition_cost=cost)
+                                            transition_cost=cost, foot_lock=lock, blend_mode=mode)
     report = dict(motion.report)
     report["transition_cost"] = cost
     t = time.perf_counter()
@@ -246,6 +249,8 @@ class KEYPOSE_OT_generate(bpy.types.Operator):
         except Exception as exc:
             return _fail(self, exc)
         _report_warnings(self, entry.warnings, limit=1)
+        if report.get("foot_lock_warning"):
+            self.report({'WARNING'}, report["foot_lock_warning"])
         extra = ""
         if report.get("unspecified_types"):
             extra = f"; passes unrequested {', '.join(report['unspecified_types'])}"

@@ -9,6 +9,9 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
+from .core.search import DEFAULT_TRANSITION_COST
+from .core.synthesis import DEFAULT_BLEND_MODE
+
 
 def _is_armature(_self, obj):
     return obj.type == 'ARMATURE'
@@ -52,10 +55,18 @@ class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
     # generation
     avoid_unspecified: BoolProperty(name="Avoid Unrequested Motion", default=True,
                                     description="Prefer paths that pass no key poses of types you did not ask for")
-    transition_cost: FloatProperty(name="Transition Cost", default=0.0, min=0.0, soft_max=30.0, precision=1,
+    transition_cost: FloatProperty(name="Transition Cost", default=DEFAULT_TRANSITION_COST, min=0.0, soft_max=30.0,
+                                   precision=1,
                                    description="Count every transition as this many extra frames: higher values "
                                                "take longer runs of the original motion instead of many short "
                                                "blends (0: shortest time, as in the paper)")
+    foot_lock: BoolProperty(name="Foot Lock", default=True,
+                            description="Hold planted feet where they were planted (leg IK); the requested key "
+                                        "poses keep their exact pose")
+    blend_mode: EnumProperty(name="Blend", default=DEFAULT_BLEND_MODE.upper(), items=(
+        ('CROSSFADE', "Cross-fade", "Mix the two takes over the transition (Kovar et al.)"),
+        ('INERTIALIZE', "Inertialize", "Switch to the incoming take at once; the difference decays smoothly"),
+    ))
     blend_frames: IntProperty(name="Blend Frames", default=0, min=0, max=60,
                               description="Frames blended at each transition (0: the transition window)")
     output_mode: EnumProperty(name="Output", default='ACTIVE', items=(

@@ -6,7 +6,15 @@
   percentile and maximum), so "no worse than the mocap itself" is testable;
 * foot skate: horizontal speed of the foot joints (found by name: foot, toe,
   ankle) while they are near the floor, i.e. lower than the lowest height
-  that joint reaches in the clip plus a margin.
+  that joint reaches in the clip plus a margin;
+* toe skate: horizontal speed of the toe joints while within 5 cm of their
+  lowest height and not moving vertically (a second, stricter view of the
+  same defect);
+* acceleration: the share of frames whose largest joint acceleration
+  exceeds the source clips' own 99th percentile.
+
+Every figure of a result is reported beside the source clips' own figure by
+the same measure (``quality_vs_source``).
 
 All functions take world positions (F, J, 3) as produced by
 ``forward_kinematics`` and the vertical axis ``up``.
@@ -23,6 +31,8 @@ FOOT_KEYS = ("foot", "toe", "ankle")
 # Height above the joint's lowest point in the clip that still counts as
 # "planted": a few centimetres absorbs mocap jitter and heel/toe roll.
 CONTACT_MARGIN_M = 0.03
+TOE_MARGIN_M = 0.05
+TOE_STILL_M_S = 0.1     # vertical speed below which a toe "is not moving vertically"
 
 
 def foot_joints(names) -> list:
@@ -94,27 +104,71 @@ def foot_skate(positions, feet, up: int = 2, fps: float = 30.0, margin: float = 
     return (float(step[planted].mean()) if n else 0.0), n
 
 
+def toe_joints(names) -> list:
+    """Indices of the joints named toe (the foot joints when none is)."""
+    toes = [j for j, name in enumerate(names) if "toe" in re.sub(r"[^a-z]", "", str(name).lower())]
+    return toes or foot_joints(names)
+
+
+def toe_skate(positions, toes, up: int = 2, fps: float = 30.0):
+    """Mean horizontal toe speed (m/s) over the steps where the toe is within
+    ``TOE_MARGIN_M`` of its lowest height and its vertical speed is below
+    ``TOE_STILL_M_S``.  Returns ``(mean speed, number of steps)``."""
+    p = np.asarray(positions, dtype=np.float64)
+    toes = list(toes)
+    if len(p) < 2 or not toes:
+        return 0.0, 0
+    a, b = floor_axes(up)
+    f = p[:, toes]
+    height = f[..., up]
+    low = height <= height.min(axis=0, keepdims=True) + TOE_MARGIN_M
+    still = np.abs(np.diff(height, axis=0)) * float(fps) < TOE_STILL_M_S
+    sel = low[:-1] & low[1:] & still
+    step = np.hypot(np.diff(f[..., a], axis=0), np.diff(f[..., b], axis=0)) * float(fps)
+    n = int(sel.sum())
+    return (float(step[sel].mean()) if n else 0.0), n
+
+
+def frame_accelerations(positions) -> np.ndarray:
+    """(F-2,) largest joint acceleration (second difference, metres per frame^2)."""
+    p = np.asarray(positions, dtype=np.float64)
+    if len(p) < 3:
+        return np.zeros(0)
+    return np.linalg.norm(p[2:] - 2.0 * p[1:-1] + p[:-2], axis=-1).max(axis=1)
+
+
 def source_stats(db) -> dict:
     """Frame-to-frame statistics of the source clips (cached on the database):
     per-frame largest joint displacement (p99, max, mean) and foot skate."""
     cached = getattr(db, "_quality_source_stats", None)
     if cached is not None:
         return cached
-    jumps = []
+    jumps, accels = [], []
     feet = foot_joints(db.skeleton.names)
-    skate_sum, skate_n = 0.0, 0
+    toes = toe_joints(db.skeleton.names)
+    skate_sum, skate_n, toe_sum, toe_n = 0.0, 0, 0.0, 0
     for c, clip in enumerate(db.clips):
         p = db.positions(c)
         jumps.append(frame_jumps(p))
+        accels.append(frame_accelerations(p))
         s, n = foot_skate(p, feet, db.up, clip.fps)
         skate_sum += s * n
         skate_n += n
+        s, n = toe_skate(p, toes, db.up, clip.fps)
+        toe_sum += s * n
+        toe_n += n
     allj = np.concatenate(jumps) if jumps else np.zeros(0)
+    alla = np.concatenate(accels) if accels else np.zeros(0)
+    acc_p99 = float(np.percentile(alla, 99)) if len(alla) else 0.0
     stats = {
         "source_jump_p99_m": float(np.percentile(allj, 99)) if len(allj) else 0.0,
         "source_jump_max_m": float(allj.max()) if len(allj) else 0.0,
         "source_jump_mean_m": float(allj.mean()) if len(allj) else 0.0,
         "source_foot_skate_m_s": skate_sum / skate_n if skate_n else 0.0,
+        "source_toe_skate_m_s": toe_sum / toe_n if toe_n else 0.0,
+        "source_accel_p99_m": acc_p99,
+        "source_accel_over_p99_share": float(np.mean(alla > acc_p99)) if len(alla) else 0.0,
+        "source_blended_share": 0.0,
     }
     try:
         db._quality_source_stats = stats
@@ -148,6 +202,11 @@ def motion_quality(db, positions, transition_frames, fps: float, reference_steps
     else:
         excess, ref_max = 0.0, 0.0
     skate, planted = foot_skate(positions, feet, db.up, fps)
+    toe, _ = toe_skate(positions, toe_joints(db.skeleton.names), db.up, fps)
+    src = source_stats(db)
+    acc = frame_accelerations(positions)
+    acc_share = float(np.mean(acc > src["source_accel_p99_m"])) if len(acc) else 0.0
+    blended = float(np.mean(np.asarray(transition_frames, dtype=bool))) if len(transition_frames) else 0.0
     out = {
         "max_joint_jump_m": max_joint_jump(positions),
         "transition_jump_mean_m": mean_t,
@@ -156,6 +215,17 @@ def motion_quality(db, positions, transition_frames, fps: float, reference_steps
         "transition_excess_max_m": excess,
         "foot_skate_m_s": skate,
         "planted_foot_steps": planted,
+        "toe_skate_m_s": toe,
+        "accel_over_source_p99_share": acc_share,
+        "blended_share": blended,
     }
-    out.update(source_stats(db))
+    out.update(src)
+    # each figure beside the source clips' own by the same measure
+    out["quality_vs_source"] = {
+        "foot_skate_m_s": [skate, src["source_foot_skate_m_s"]],
+        "toe_skate_m_s": [toe, src["source_toe_skate_m_s"]],
+        "max_joint_jump_m": [out["max_joint_jump_m"], src["source_jump_max_m"]],
+        "blended_share": [blended, 0.0],
+        "accel_over_source_p99_share": [acc_share, src["source_accel_over_p99_share"]],
+    }
     return out

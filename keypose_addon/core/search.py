@@ -31,10 +31,14 @@ first, at most ``MAX_TYPE_SUBSETS`` of them per query.  Result order:
 (foreign types, foreign key poses, frames).  With ``avoid_unspecified=False``
 the weight is the length alone: the shortest-time path of Kovar et al.
 
-``transition_cost`` (COST, frames, default 0 = the paper's shortest time):
-every transition counts as that many extra frames, so the search prefers
-longer runs of original motion to chains of short blends (fewer frames that
-are mixtures of two takes) at the price of a longer motion.  Reported
+``transition_cost`` (COST, frames, default ``DEFAULT_TRANSITION_COST``; 0 is
+the paper's shortest time): every transition counts as that many extra
+frames, so the search prefers longer runs of original motion to chains of
+short blends (fewer frames that are mixtures of two takes) at the price of a
+longer motion.  The default is measured on the fight set's 56 type pairs
+(``tools/bench_quality.py``): 20 frames puts 34% of the frames inside
+blends (56% at 0) for motions 9% longer than the shortest (67.3 frames
+against 61.5).  Reported
 frames stay the real ones; timed segments (``frames=N``) ignore it.
 
 Pruned key poses.  Kovar's layout has no transition arriving before row k
@@ -81,6 +85,9 @@ MAX_TIMING_CELLS = 30_000_000
 class PathError(ValueError):
     """A path query that cannot be answered; the message tells the user what to do."""
 
+
+# frames each transition counts in the search by default (see the module docstring)
+DEFAULT_TRANSITION_COST = 20.0
 
 @dataclass(frozen=True)
 class Segment:
@@ -596,7 +603,7 @@ def _walk_types(q, edges):
 
 
 def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None,
-              transition_cost: float = 0.0) -> PathResult:
+              transition_cost: float = None) -> PathResult:
     """Path from key pose ``start`` to key pose ``end`` (indices into
     ``db.key_poses`` or their labels).  See the module docstring for the cost,
     ``transition_cost`` (extra frames per transition) and ``frames`` (exact
@@ -615,7 +622,7 @@ def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None,
             raise PathError(f"frames must be a whole number >= 2 (the first frame is the start key "
                             f"pose, the last the end key pose), not {frames!r}")
     try:
-        cost = float(transition_cost)
+        cost = float(DEFAULT_TRANSITION_COST if transition_cost is None else transition_cost)
     except (TypeError, ValueError):
         raise PathError(f"the transition cost must be a number of frames, not {transition_cost!r}") from None
     if not np.isfinite(cost) or cost < 0:
@@ -658,7 +665,7 @@ def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None,
 
 
 def plan_sequence(graph, db, key_poses, *, avoid_unspecified=True, frames=None,
-                  transition_cost: float = 0.0) -> list:
+                  transition_cost: float = None) -> list:
     """Solve A -> B -> C ... segment by segment.  ``frames``: None, one int for
     every segment, or a list with one entry (int or None) per segment;
     ``transition_cost``: see ``find_path``."""
