@@ -42,21 +42,35 @@ def _apply_rotation_offset(rotvec, q):
         .reshape(shape)
 
 
-def _offsets(a, b, k):
+def _offsets(a, b, span):
+    """Offsets (len(a), ...) decaying from ``a[0] - b[0]`` over ``span`` frames, zero after."""
     x0 = a[0] - b[0]
-    v0 = (a[1] - b[1]) - x0 if k > 1 else np.zeros_like(x0)
-    return decay(k, x0, v0)
+    v0 = (a[1] - b[1]) - x0 if len(a) > 1 and span > 1 else np.zeros_like(x0)
+    out = np.zeros_like(np.asarray(a, dtype=np.float64))
+    n = min(span, len(a))
+    out[:n] = decay(span, x0, v0)[:n]
+    return out
 
 
-def inertialize(out, inc):
-    """(rot, trans, root_rot, root_pos) of a transition window: ``inc``'s
-    frames plus the decaying offset from ``out`` (both runs with attributes
-    ``rot (k, J, 4)``, ``trans (k, J, 3)``, ``root_rot (k, 4)``, ``root_pos (k, 3)``)."""
+def inertialize(out, inc, lead=0, span=None):
+    """(rot, trans, root_rot, root_pos) of a transition window: ``out``'s
+    frames up to ``lead``, then ``inc``'s frames plus the offset from ``out``
+    at frame ``lead``, decaying over ``span`` frames (default: the rest of
+    the window).  Both runs have attributes ``rot (k, J, 4)``,
+    ``trans (k, J, 3)``, ``root_rot (k, 4)``, ``root_pos (k, 3)``."""
     k = len(out.rot)
-    r = _rotation_offset(out.rot[:2], inc.rot[:2])
-    rot = _apply_rotation_offset(_offsets(r, np.zeros_like(r), k), inc.rot)
-    rr = _rotation_offset(out.root_rot[:2], inc.root_rot[:2])
-    root_rot = _apply_rotation_offset(_offsets(rr, np.zeros_like(rr), k), inc.root_rot)
-    trans = inc.trans + _offsets(out.trans, inc.trans, k)
-    root_pos = inc.root_pos + _offsets(out.root_pos, inc.root_pos, k)
-    return rot, trans, root_rot, root_pos
+    lead = int(min(max(lead, 0), k - 1))
+    span = k - lead if span is None else int(max(span, 1))
+    o = slice(lead, k)
+
+    def rotations(qa, qb):
+        r = _rotation_offset(qa[o][:2], qb[o][:2])
+        tail = _apply_rotation_offset(_offsets(np.concatenate([r, np.zeros((k - lead - len(r),) + r.shape[1:])]),
+                                               np.zeros((k - lead,) + r.shape[1:]), span), qb[o])
+        return np.concatenate([qa[:lead], tail])
+
+    def additive(xa, xb):
+        return np.concatenate([xa[:lead], xb[o] + _offsets(xa[o], xb[o], span)])
+
+    return (rotations(out.rot, inc.rot), additive(out.trans, inc.trans),
+            rotations(out.root_rot, inc.root_rot), additive(out.root_pos, inc.root_pos))

@@ -365,7 +365,8 @@ def synthesize(db, graph, paths, *, blend=None, blend_mode=None, foot_lock=True)
                 out = place.apply(rig.clip_frames(sg.clip, sg.start, sg.end))
                 place = place.compose(_Placement.from_align(up, *sg.align))
                 inc = place.apply(rig.clip_frames(sg.to_clip, sg.to_start, sg.to_end))
-                parts.append(_blend(out, inc, alpha) if mode == "crossfade" else _Frames(*inertialize(out, inc)))
+                parts.append(_blend(out, inc, alpha) if mode == "crossfade" else
+                             _Frames(*inertialize(out, inc, lead=(k - blend_k) // 2, span=blend_k)))
                 mask.append(blended.copy())
                 touch.append(blend_contacts(fc.clips[sg.clip][sg.start:sg.end],
                                             fc.clips[sg.to_clip][sg.to_start:sg.to_end], alpha))

@@ -1,5 +1,6 @@
 """Key-pose path search: brute force on small random graphs, timing, errors,
 and the 56 type pairs of the real fight set."""
+import functools
 import itertools
 import time
 
@@ -10,7 +11,14 @@ from keypose_addon.core import graph as graph_module
 from keypose_addon.core.alignment import posture_distance
 from keypose_addon.core.database import Clip, KeyPose, MotionDatabase, Skeleton
 from keypose_addon.core.graph import CLIP_EDGE, TRANSITION_EDGE, MotionGraph
-from keypose_addon.core.search import PathError, find_path, plan_sequence
+from keypose_addon.core import search as search_module
+from keypose_addon.core.search import DEFAULT_TRANSITION_COST, PathError
+
+# These tests check the shortest-time search and the avoidance order, so
+# transitions cost nothing extra here unless a test says otherwise; the
+# default cost is measured in test_default_transition_cost_on_the_fight_set.
+find_path = functools.partial(search_module.find_path, transition_cost=0.0)
+plan_sequence = functools.partial(search_module.plan_sequence, transition_cost=0.0)
 
 
 # ---------------------------------------------------------------------------
@@ -554,3 +562,23 @@ def test_fight_set_timed_and_sequence(fight_db, fight_graph):
             assert abs(res.frames - n) <= g.edge_length.max()
     seq = plan_sequence(g, db, [a, b, c])
     assert [r.start for r in seq] == [a, b] and [r.end for r in seq] == [b, c]
+
+
+def test_default_transition_cost_on_the_fight_set(fight_db, fight_graph):
+    """The default transition cost keeps at most 35% of the frames inside
+    blends on the 56 type pairs, for motions at most 10% longer than the
+    shortest ones, with no unrequested types; 0 still gives the shortest."""
+    db, g = fight_db, fight_graph
+    first = first_of_types(db)
+    shortest, default = [], []
+    for ta, tb in itertools.permutations(sorted(first), 2):
+        shortest.append(search_module.find_path(g, db, first[ta], first[tb], transition_cost=0))
+        default.append(search_module.find_path(g, db, first[ta], first[tb]))
+    assert all(r.info["transition_cost"] == DEFAULT_TRANSITION_COST > 0 for r in default)
+    blends = np.mean([r.transitions * g.window / r.frames for r in default])
+    mean_frames = np.mean([r.frames for r in default])
+    mean_shortest = np.mean([r.frames for r in shortest])
+    assert blends <= 0.35
+    assert mean_frames <= 1.10 * mean_shortest
+    assert sum(len(r.unspecified_types) for r in default) == 0
+    assert all(r.frames <= d.frames for r, d in zip(shortest, default))

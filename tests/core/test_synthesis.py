@@ -164,7 +164,7 @@ def test_large_angle_blend_is_slerp_with_kovar_ease():
     db, g = large_angle_db()
     res = find_path(g, db, 0, 1)
     assert res.transitions == 1
-    m = synthesize(db, g, res)
+    m = synthesize(db, g, res, blend_mode="crossfade")
     start = next(i for i, s in enumerate(res.segments) if s.is_transition)
     row = sum(s.length for s in res.segments[:start])
     k = g.window
@@ -187,7 +187,7 @@ def test_per_component_lerp_would_fail_the_large_angle_test(monkeypatch):
     monkeypatch.setattr(synthesis_module, "slerp", nlerp)
     db, g = large_angle_db()
     res = find_path(g, db, 0, 1)
-    m = synthesize(db, g, res)
+    m = synthesize(db, g, res, blend_mode="crossfade")
     start = next(i for i, s in enumerate(res.segments) if s.is_transition)
     row = sum(s.length for s in res.segments[:start])
     k = g.window
