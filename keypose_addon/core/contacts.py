@@ -117,7 +117,9 @@ def _legs_by_name(skeleton) -> list:
             continue
         knee = int(parents[j])
         hip = int(parents[knee]) if knee >= 0 else -1
-        if hip < 0 or parents[hip] < 0:
+        # a leg is a chain: thigh and shin carry one child each (a branching
+        # "hip" is the pelvis, and a foot hanging from it is no leg)
+        if hip < 0 or parents[hip] < 0 or len(kids[hip]) != 1 or len(kids[knee]) != 1:
             continue
         # an ankle's parent named foot/ankle too (e.g. "foot" + "foot_end") is not a leg
         if any(k in _key(names[knee]) for k in _ANKLE_KEYS):

@@ -41,12 +41,12 @@ from .alignment import floor_axes
 from .database import forward_kinematics
 
 EASE_MIN = 4            # frames a lock takes to release, at least
-EASE_MAX = 16           # and at most
-EASE_SPEED_M = 0.02     # release speed budget: metres per frame of extra foot motion
+EASE_MAX = 20           # and at most
+EASE_SPEED_M = 0.015    # release speed budget: metres per frame of extra foot motion
 KEY_FRAMES = 6          # frames over which the lock fades out toward a key pose
 REACH = 0.98            # share of the leg length a lock may use before the pelvis is lowered
 PELVIS_SMOOTH = 4       # half-width (frames) of the pelvis drop's smoothing
-MAX_OFFSET_M = 0.15     # a lock holds the foot at most about this far from the pose (soft limit)
+MAX_OFFSET_M = 0.3     # a lock holds the foot at most about this far from the pose (soft limit)
 MAX_DROP_M = 0.06       # the pelvis comes down at most this far
 MAX_YAW = 0.25          # radians a flat foot's heading is held at most from the pose's (soft limit)
 

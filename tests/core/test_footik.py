@@ -1,0 +1,210 @@
+"""Two-bone IK, writing legs back as local rotations, lock offsets, and the
+foot-locked synthesis on the fight set's 56 type pairs (the acceptance)."""
+import itertools
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from keypose_addon.core import footik
+from keypose_addon.core.contacts import foot_contacts
+from keypose_addon.core.database import forward_kinematics
+from keypose_addon.core.footik import key_weights, lock_offsets, solve_legs, two_bone_ik
+from keypose_addon.core.graph import build_motion_graph
+from keypose_addon.core.quality import frame_jumps, source_stats
+from keypose_addon.core.search import find_path
+from keypose_addon.core.synthesis import synthesize
+
+from tests.core.test_contacts import stepping_db
+from tests.core.test_synthesis import aligned_error, body, src_pos
+
+
+def random_legs(rng, n):
+    """Bent legs: hip at the origin, thigh 0.4-0.5 m, shin 0.35-0.5 m."""
+    hip = rng.normal(scale=0.2, size=(n, 3))
+    l1 = rng.uniform(0.4, 0.5, n)
+    l2 = rng.uniform(0.35, 0.5, n)
+    d1 = Rotation.random(n, random_state=rng.integers(1 << 30)).apply([0, 0, -1.0])
+    knee = hip + l1[:, None] * d1
+    bend = Rotation.from_rotvec(np.cross(d1, rng.normal(size=(n, 3))) * 0.0 +
+                                Rotation.random(n, random_state=rng.integers(1 << 30)).as_rotvec() * 0.4)
+    ankle = knee + l2[:, None] * bend.apply(d1)
+    return hip, knee, ankle, l1, l2
+
+
+def test_reachable_target_is_hit_with_bone_lengths_kept():
+    rng = np.random.default_rng(0)
+    hip, knee, ankle, l1, l2 = random_legs(rng, 500)
+    # targets inside the reachable shell
+    direction = Rotation.random(500, random_state=5).apply([1.0, 0, 0])
+    reach = np.abs(l1 - l2) + 0.02 + rng.uniform(0, 1, 500) * (l1 + l2 - np.abs(l1 - l2) - 0.04)
+    target = hip + reach[:, None] * direction
+    new_knee, new_ankle = two_bone_ik(hip, knee, ankle, target)
+    assert np.linalg.norm(new_ankle - target, axis=1).max() <= 1e-3
+    np.testing.assert_allclose(np.linalg.norm(new_knee - hip, axis=1), l1, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(new_ankle - new_knee, axis=1), l2, atol=1e-9)
+
+
+def test_knee_keeps_the_pose_side():
+    """A small move of the target keeps the knee bent the way the pose bends it."""
+    rng = np.random.default_rng(1)
+    hip, knee, ankle, l1, l2 = random_legs(rng, 300)
+    target = ankle + rng.normal(scale=0.03, size=ankle.shape)
+    new_knee, _ = two_bone_ik(hip, knee, ankle, target)
+    bend_before = footik.knee_bend(hip, knee, ankle)
+    bend_after = footik.knee_bend(hip, new_knee, target)
+    ok = np.linalg.norm(bend_before, axis=1) > 0.02
+    cos = np.sum(bend_before * bend_after, axis=1) / np.maximum(
+        np.linalg.norm(bend_before, axis=1) * np.linalg.norm(bend_after, axis=1), 1e-12)
+    assert np.all(cos[ok] > 0.9)
+
+
+def test_unreachable_target_straightens_without_flipping_the_knee():
+    hip = np.zeros((1, 3))
+    knee = np.array([[0.0, 0.1, -0.44]])        # knee forward (+y), slightly bent
+    ankle = np.array([[0.0, 0.0, -0.88]])
+    l1 = np.linalg.norm(knee - hip)
+    l2 = np.linalg.norm(ankle - knee)
+    far = np.linspace(0.85, 1.4, 60)            # straight down, further and further
+    targets = np.stack([np.zeros(60), np.zeros(60), -far], axis=1)
+    new_knee, new_ankle = two_bone_ik(np.repeat(hip, 60, 0), np.repeat(knee, 60, 0), np.repeat(ankle, 60, 0),
+                                      targets)
+    # the ankle goes toward the target, at most the leg's length away
+    dist = np.linalg.norm(new_ankle - hip, axis=1)
+    np.testing.assert_allclose(dist, np.minimum(far, l1 + l2), atol=1e-6)
+    np.testing.assert_allclose(new_ankle[:, :2], 0.0, atol=1e-9)
+    # the knee never goes behind the hip-ankle line and straightens monotonically
+    assert np.all(new_knee[:, 1] >= -1e-9)
+    assert np.all(np.diff(new_knee[:, 1]) <= 1e-9)
+    assert new_knee[-1, 1] <= 1e-4
+
+
+def test_solve_legs_writes_local_rotations_the_model_plays():
+    db = stepping_db()
+    sk = db.skeleton
+    clip = db.clips[0]
+    pos = forward_kinematics(sk, clip.rotations, clip.translations)
+    fc = foot_contacts(db)
+    rng = np.random.default_rng(2)
+    # moves of a few cm, up a little so the straight planted legs can reach
+    targets = [pos[:, leg.ankle] + rng.normal(scale=0.03, size=(len(pos), 3)) * [1, 1, 0] + [0, 0, 0.04]
+               for leg in fc.legs]
+    rot = solve_legs(sk, clip.rotations, clip.translations, fc.legs, targets)
+    new = forward_kinematics(sk, rot, clip.translations)
+    np.testing.assert_allclose(np.linalg.norm(rot, axis=-1), 1.0, atol=1e-12)
+    for leg, target in zip(fc.legs, targets):
+        assert np.linalg.norm(new[:, leg.ankle] - target, axis=1).max() <= 1e-3
+        # the foot keeps its world orientation: the toe moves rigidly with the ankle
+        np.testing.assert_allclose(new[:, leg.toe] - new[:, leg.ankle], pos[:, leg.toe] - pos[:, leg.ankle],
+                                   atol=1e-9)
+    np.testing.assert_allclose(new[:, :3], pos[:, :3], atol=1e-12)          # root, hips, spine untouched
+
+
+def test_lock_holds_the_planted_point_and_releases_smoothly():
+    n = 60
+    t = np.arange(n, dtype=float)
+    point = np.stack([0.004 * t, np.zeros(n)], axis=1)[:, None, :]   # slides 4 mm per frame (0.12 m/s)
+    pivots = np.where((t >= 10) & (t < 30), 0, -1)
+    off = lock_offsets(point, pivots)
+    held = point[:, 0] + off
+    np.testing.assert_allclose(held[10:30], np.broadcast_to(held[10], (20, 2)), atol=1e-12)   # held
+    assert np.abs(off[:10]).max() == 0.0                            # no lock before the contact
+    steps = np.linalg.norm(np.diff(off, axis=0), axis=1)
+    # released over a few frames, never faster than the release budget (plus the slide it undoes)
+    assert steps[30:].max() <= footik.EASE_SPEED_M + 1e-9
+    assert np.abs(off[30 + footik.EASE_MAX:]).max() == 0.0
+
+
+def test_keyed_contact_is_anchored_on_the_key_frame():
+    n = 50
+    t = np.arange(n, dtype=float)
+    point = np.stack([0.002 * t, np.zeros(n)], axis=1)[:, None, :]
+    pivots = np.where(t >= 20, 0, -1)
+    off = lock_offsets(point, pivots, key_frames=[0, 49])
+    assert np.abs(off[49]).max() == 0.0 and np.abs(off[0]).max() == 0.0
+    held = point[:, 0] + off
+    np.testing.assert_allclose(held[20:], np.broadcast_to(held[49], (30, 2)), atol=1e-12)   # at the key's spot
+    assert np.linalg.norm(np.diff(off, axis=0), axis=1).max() <= 0.05
+    w = key_weights(20, [0, 19])
+    assert w[0] == 0 and w[19] == 0 and w[10] == 1.0
+
+
+# ---------------------------------------------------------------------------
+# the real fight set, all 56 ordered type pairs, defaults
+@pytest.fixture(scope="module")
+def fight_motions(fight_db):
+    db = fight_db
+    g = build_motion_graph(db)
+    first = {}
+    for i, kp in enumerate(db.key_poses):
+        first.setdefault(kp.type, i)
+    out = []
+    for ta, tb in itertools.permutations(sorted(first), 2):
+        res = find_path(g, db, first[ta], first[tb])
+        out.append((res, synthesize(db, g, res), synthesize(db, g, res, foot_lock=False)))
+    return db, out
+
+
+def test_fight_set_acceptance(fight_motions):
+    db, motions = fight_motions
+    src = source_stats(db)
+    assert len(motions) == 56
+    skate = np.mean([m.report["foot_skate_m_s"] for _, m, _ in motions])
+    skate_off = np.mean([m.report["foot_skate_m_s"] for _, _, m in motions])
+    print(f"\nfoot skate, report's measure: locked {skate:.3f} m/s, unlocked {skate_off:.3f}, "
+          f"source {src['source_foot_skate_m_s']:.3f}")
+    assert skate <= src["source_foot_skate_m_s"]
+    assert skate <= 0.325 / 2
+    toe = np.mean([m.report["toe_skate_m_s"] for _, m, _ in motions])
+    assert toe <= src["source_toe_skate_m_s"] * 1.05
+    for res, m, plain in motions:
+        where = (m.report["from"], m.report["to"])
+        assert m.report["foot_lock"] is True and m.report["unspecified_types"] == [], where
+        pos = body(db, forward_kinematics(db.skeleton, m.rotations, m.translations))
+        ka, kb = db.key_poses[res.start], db.key_poses[res.end]
+        assert np.abs(pos[0] - src_pos(db, ka.clip)[ka.frame]).max() <= 1e-3, where
+        assert aligned_error(pos[-1], src_pos(db, kb.clip)[kb.frame], db.joint_weights[db.root:], db.up) <= 1e-3
+        assert frame_jumps(pos).max() <= src["source_jump_max_m"], where
+        # the requested key poses: no joint moved by more than 1 cm by the lock
+        ref = body(db, forward_kinematics(db.skeleton, plain.rotations, plain.translations))
+        moved = np.linalg.norm(pos[m.key_pose_frames] - ref[m.key_pose_frames], axis=-1).max()
+        assert moved <= 0.01, where
+
+
+def test_fight_set_locks_begin_and_end_without_pops(fight_motions):
+    """Around every frame where a foot's contact begins or ends, no joint
+    moves more in one frame than the source's 99th percentile (unless the
+    unlocked motion already does there)."""
+    db, motions = fight_motions
+    p99 = source_stats(db)["source_jump_p99_m"]
+    checked = 0
+    for _, m, plain in motions:
+        jumps = frame_jumps(forward_kinematics(db.skeleton, m.rotations, m.translations))
+        base = frame_jumps(forward_kinematics(db.skeleton, plain.rotations, plain.translations))
+        edges = np.flatnonzero(np.diff(m.contacts.astype(int), axis=0).any(axis=1))
+        near = np.zeros(len(jumps), bool)
+        for e in edges:
+            near[max(e - 2, 0):e + footik.EASE_MAX] = True
+        checked += int(near.sum())
+        assert np.all(jumps[near] <= np.maximum(p99, base[near])), (m.report["from"], m.report["to"])
+    assert checked > 500
+
+
+def test_fight_set_planted_feet_stay(fight_motions):
+    """A foot planted on a clip piece stays put (its pivot point within 1 cm
+    over the contact) unless the soft limit lets it slide."""
+    db, motions = fight_motions
+    fc = foot_contacts(db)
+    spread = []
+    for _, m, _ in motions:
+        pos = forward_kinematics(db.skeleton, m.rotations, m.translations)
+        for f, leg in enumerate(fc.legs):
+            on = m.contact_points[:, fc.point_leg == f][:, -1]          # the toe
+            runs = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
+            for s, e in zip(runs[::2], runs[1::2]):
+                xy = pos[s:e, leg.toe, :2]
+                if e - s >= 5:
+                    spread.append(np.linalg.norm(xy - xy[0], axis=1).max())
+    spread = np.asarray(spread)
+    assert len(spread) > 50
+    assert np.median(spread) <= 0.01 and np.mean(spread <= 0.01) >= 0.65
