@@ -121,9 +121,9 @@ def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=
         blend = settings.blend_frames or None
     cost = settings.transition_cost if transition_cost is None else float(transition_cost)
     lock = settings.foot_lock if foot_lock is None else bool(foot_lock)
-    mode = (settings.blend_mode if blend_mode is None else str(blend_mode)).lower()
+    mixing = (settings.blend_mode if blend_mode is None else str(blend_mode)).lower()
     motion, paths, timings = cache.generate(entry, keys, frames=frames, avoid_unspecified=avoid, blend=blend,
-                                            transition_cost=cost, foot_lock=lock, blend_mode=mode)
+                                            transition_cost=cost, foot_lock=lock, blend_mode=mixing)
     report = dict(motion.report)
     report["transition_cost"] = cost
     t = time.perf_counter()
