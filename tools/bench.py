@@ -17,6 +17,8 @@ Sections (``--only a,b``; ``--quick`` for a fast smoke run):
              keypose.generate operator in bpy
   write      60 s, 22 bones: bulk writer vs keyframe_insert (tools/bench_blender.py)
   map        MDS 114 / 2,000 key poses, picking, 512 px raster (tools/bench_map.py)
+  quality    bandai_fight, 56 type pairs: transition cost table, foot locking off/on x
+             cross-fade/inertialization, each figure beside the source's own (tools/bench_quality.py)
   read       fight set: BVH folder import once, then scene_read.read_scene
 
 Real data comes from ../shared/mocap (or $KEYPOSE_MOCAP); sections that need
@@ -47,7 +49,7 @@ import numpy as np  # noqa: E402
 MOCAP = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "mocap"))
 FIGHT = MOCAP / "bandai_fight"
 LOCOMOTION = MOCAP / "bandai_locomotion"
-SECTIONS = ("graph", "reference", "query", "write", "map", "read")
+SECTIONS = ("graph", "reference", "query", "write", "map", "read", "quality")
 SIZES_MIN = (1, 2, 4, 8, 12)
 FPS = 30
 
@@ -70,6 +72,14 @@ TARGETS = [
     ("raster", "512 px map raster (ms)", ("map", "render_512_ms"), "<", 20.0),
     ("mds_114", "MDS 114 key poses (s)", ("map", "build_114_s"), "<", 0.5),
     ("mds_2000", "MDS 2,000 key poses (s)", ("map", "build_2000_s"), "<", 5.0),
+    ("foot_skate", "foot skate, 56 fight pairs, defaults (m/s)", ("quality", "default", "foot_skate_m_s"),
+     "<=", 0.1625),
+    ("foot_skate_vs_source", "foot skate, defaults / the source's own", ("quality", "default", "skate_over_source"),
+     "<=", 1.0),
+    ("blended_frames", "frames inside blends at the default cost", ("quality", "default_cost", "frames_in_blends"),
+     "<=", 0.35),
+    ("frames_over_shortest", "mean frames at the default cost / shortest", ("quality", "default_cost",
+                                                                            "frames_over_shortest"), "<=", 1.10),
 ]
 
 
@@ -623,6 +633,12 @@ def section_write(report, insert_frames):
     report["write"] = r["write"]
 
 
+def section_quality(report):
+    import bench_quality
+
+    bench_quality.run(report)
+
+
 def section_map(report):
     import bench_map
 
@@ -673,6 +689,9 @@ def _f(x, nd=3):
 
 
 def print_tables(report):
+    import bench_quality
+
+    bench_quality.print_tables(report)
     g = report.get("graph", {})
     print()
     if g.get("sizes"):
@@ -821,6 +840,8 @@ def main(argv=None):
         step("query (core)", lambda: section_query_core(report, reps))
     if "map" in only:
         step("map", lambda: section_map(report))
+    if "quality" in only:
+        step("quality", lambda: section_quality(report))
     blender_log = ROOT / "out" / "bench_blender.log"
     if "write" in only:
         step("write", lambda: _quiet(blender_log, lambda: section_write(report, args.insert_frames)))

@@ -126,6 +126,13 @@ def run(report):
     out["default_blend_mode"] = DEFAULT_BLEND_MODE
     out["transition_cost"] = cost_table(db, g, pairs)
     out["modes"] = mode_table(db, g, pairs)
+    # the defaults' figures, for bench.py's targets
+    out["default"] = next(r for r in out["modes"] if r["blend_mode"] == DEFAULT_BLEND_MODE and r["foot_lock"])
+    out["default"]["skate_over_source"] = (out["default"]["foot_skate_m_s"]
+                                           / max(out["default"]["source_foot_skate_m_s"], 1e-12))
+    out["default_cost"] = next(r for r in out["transition_cost"] if r["transition_cost"] == DEFAULT_TRANSITION_COST)
+    out["default_cost"]["frames_over_shortest"] = (out["default_cost"]["mean_frames"]
+                                                   / out["transition_cost"][0]["mean_frames"])
     return report
 
 
