@@ -6,12 +6,13 @@ carries the difference between the takes at the switch frame as an offset
 that decays to zero: the incoming take plays unmixed underneath, only
 displaced by an offset that dies out smoothly.
 
-At the switch (frame 0 of the transition window) the offset is
-``x0 = out[0] - inc[0]`` and its rate ``v0 = (out[1] - inc[1]) - x0``, so the
-output starts exactly on the outgoing pose moving at the outgoing velocity.
-Over the ``k`` frames of the window it follows the cubic Hermite curve
-``x(t) = h00(t/k) x0 + h10(t/k) k v0`` that reaches zero with zero velocity at
-``t = k``, where the incoming take continues untouched.  Rotations carry the
+At the switch (the first frame of the blend inside the transition window,
+frame 0 when the blend spans the window) the offset is
+``x0 = out[s] - inc[s]`` and its rate ``v0 = (out[s+1] - inc[s+1]) - x0``, so
+the output starts exactly on the outgoing pose moving at the outgoing
+velocity.  Over the ``n`` blend frames it follows the cubic Hermite curve
+``x(t) = h00(t/n) x0 + h10(t/n) n v0`` that reaches zero with zero velocity at
+``t = n``, where the incoming take continues untouched (``n = 1``: a hard cut).  Rotations carry the
 offset as a rotation vector (``out = exp(x) * inc``, left-multiplied),
 translations and the root position additively.
 """
