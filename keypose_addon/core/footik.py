@@ -316,6 +316,16 @@ def lower_pelvis(skeleton, translations, wrot, root, drop, up):
     return trans
 
 
+def _descendants(parents, root):
+    """Indices of ``root`` and every joint below it (parents come first)."""
+    below = np.zeros(len(parents), dtype=bool)
+    below[root] = True
+    for j, p in enumerate(parents):
+        if p >= 0 and below[p]:
+            below[j] = True
+    return np.flatnonzero(below)
+
+
 def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contacts=None):
     """Foot-locked local channels of an output motion.
 
@@ -383,7 +393,9 @@ def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contac
         for leg, target in zip(fc.legs, targets):      # feet stay where they were while the pelvis drops
             keep = low & ~np.all(np.isfinite(target), axis=1)
             target[keep] = pos[keep, leg.ankle]
-        pos, wrot = forward_kinematics(sk, rotations, translations, return_rotations=True)
+        # the root and everything below it come down; rotations do not change
+        pos = pos.copy()
+        pos[:, _descendants(sk.parents, db.root), db.up] -= drop[:, None]
     rotations = solve_legs(sk, rotations, translations, fc.legs, targets, frames=(pos, wrot), turns=turns,
                            up=db.up)
     info.update({"foot_lock": True, "locked_frames": int(locked.sum()), "foot_lock_offset_max_m": largest,

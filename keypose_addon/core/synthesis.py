@@ -201,7 +201,9 @@ class _Rig:
             m[:3, 3] = sk.offsets[a]
             g = g @ m
         self.g_inv = np.linalg.inv(g)
-        self._cache = {}
+        # the root's world transform per clip, kept on the database like its
+        # positions (clips do not change once in a database)
+        self._cache = db.__dict__.setdefault("_root_world", {})
 
     def clip_frames(self, clip: int, start: int, end: int) -> _Frames:
         """Rows start..end-1 of a clip with the root's world transform."""
