@@ -3,8 +3,10 @@
 Two-bone IK (``two_bone_ik``).  Hip, knee and ankle positions and a target
 for the ankle: the ankle goes to the target along the hip -> target axis
 (the leg straightens toward a target it cannot reach, never past its
-length), the knee keeps its side -- it lies in the plane of that axis and the
-pose's own knee, so the knee direction of the pose is kept and cannot flip.
+length), the knee keeps its side: its offset from the pose's hip -> ankle
+line (the pose's bend) is carried onto the new axis, so the knee direction
+of the pose is kept and cannot flip; an almost straight leg takes the
+motion's average knee-forward direction in the thigh's frame.
 Bone lengths are kept exactly.  Everything is vectorised over frames.
 
 Writing back (``solve_legs``).  The new joint positions become local
@@ -12,24 +14,28 @@ rotations (x, y, z, w) in the joint model of ``core.database``
 (``P_j = P_parent @ T(offset_j) @ R(rest_j) @ T(loc_j) @ R(q_j)``): the
 thigh turns by the smallest rotation taking the old knee onto the new one,
 the shin likewise for the ankle, and the ankle's local rotation is solved
-so that the foot keeps its world orientation -- the toe moves rigidly with
-the ankle (the foot is translated, not bent).
+so that the foot keeps its world orientation, turned about the vertical by
+the foot's heading offset when one is given -- the toe moves rigidly with
+the ankle.
 
 Locking (``lock_feet``).  Per leg and per frame one contact point is the
 pivot: the toe when it is planted, else the ankle when it is.  While a point
 is the pivot its floor position (the two horizontal axes; height stays the
-pose's) is held, so the foot is moved by ``offset = locked - current``.  A
-pivot change inside a contact keeps the offset continuous (the new point is
-locked where it is shown at that frame).  When the foot lifts, the offset
-decays to zero with a smoothstep over ``ease_frames(offset)`` frames (few
-frames for small offsets, more for large ones so the foot never snaps), and
-a new contact locks the point where it is shown then, so it eases in
-without a jump.  Key-pose frames (the requested poses, endpoints included)
-are reached exactly: the offset is weighted by a smoothstep of the distance
-in frames to the nearest key-pose frame, zero on it.  The pelvis is lowered
-only on frames where a leg cannot reach its target (more than
-``REACH`` of its length, or the pose's own reach if that is larger), by the
-smallest amount that lets it, smoothed over a few frames.
+pose's) is held, so the foot is moved by ``offset = locked - current``; a
+flat foot (ankle and toe planted) also holds its heading, the same way.  A
+pivot change inside a contact keeps the offset continuous.  When the foot
+lifts, the offset decays to zero with a smoothstep over
+``ease_frames(offset)`` frames (few for small offsets, more for large ones,
+so the foot never snaps), and a new contact locks the point where it is
+shown then, so it eases in without a jump.  Key-pose frames (the requested
+poses, endpoints included) keep their pose: a contact that holds one is
+locked where that frame shows the foot (offset zero there; the foot eases
+toward that spot before landing), and elsewhere the offset fades out
+toward a key-pose frame.  Offsets are limited softly (``MAX_OFFSET_M``): a
+foot the pose drags further slides along.  The pelvis is lowered only on
+frames where a leg cannot reach its target (more than ``REACH`` of its
+length, or the pose's own reach if that is larger), by the smallest amount
+that lets it, smoothed over a few frames, at most ``MAX_DROP_M``.
 """
 from __future__ import annotations
 

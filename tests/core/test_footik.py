@@ -26,8 +26,7 @@ def random_legs(rng, n):
     l2 = rng.uniform(0.35, 0.5, n)
     d1 = Rotation.random(n, random_state=rng.integers(1 << 30)).apply([0, 0, -1.0])
     knee = hip + l1[:, None] * d1
-    bend = Rotation.from_rotvec(np.cross(d1, rng.normal(size=(n, 3))) * 0.0 +
-                                Rotation.random(n, random_state=rng.integers(1 << 30)).as_rotvec() * 0.4)
+    bend = Rotation.from_rotvec(Rotation.random(n, random_state=rng.integers(1 << 30)).as_rotvec() * 0.4)
     ankle = knee + l2[:, None] * bend.apply(d1)
     return hip, knee, ankle, l1, l2
 
