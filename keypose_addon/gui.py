@@ -716,6 +716,8 @@ def _draw_report(layout, text):
     for label, key, fmt in (("Transitions", "transitions", "{}"),
                             ("Max jump", "max_joint_jump_m", "{:.3f} m"),
                             ("Foot skate", "foot_skate_m_s", "{:.3f} m/s"),
+                            ("Blended", "blended_share", "{:.0%}"),
+                            ("Accel > p99", "accel_over_source_p99_share", "{:.1%}"),
                             ("Pops", "pops", "{}")):
         if key in rep and rep[key] is not None:
             try:

@@ -64,12 +64,14 @@ def test_bad_input_is_one_line_and_nonzero(args, message):
 def test_generate_on_the_sample_writes_blend_bvh_report_and_map(tmp_path):
     out, bvh, report, png = (tmp_path / n for n in ("out.blend", "out.bvh", "r.json", "map.png"))
     proc = run_cli("generate", "--blend", SAMPLE, "--from", "stance", "--via", "punch", "--to", "guard",
-                   "--out", out, "--bvh", bvh, "--report", report, "--map", png, "--transition-cost", "6")
+                   "--out", out, "--bvh", bvh, "--report", report, "--map", png, "--transition-cost", "6",
+                   "--no-foot-lock", "--blend-mode", "crossfade")
     assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads(report.read_text())
     (motion,) = data["motions"]
     assert (motion["from"], motion["via"], motion["to"]) == ("stance", ["punch"], "guard")
     assert motion["transition_cost"] == 6.0
+    assert motion["foot_lock"] is False and motion["blend_mode"] == "crossfade"
     assert motion["frames"] > 10 and motion["segments"]
     for key in ("frames", "frames_kept", "nodes", "edges", "transitions", "key_poses", "key_poses_reachable",
                 "threshold", "window"):
@@ -102,6 +104,11 @@ def test_all_pairs_on_the_fight_set(fight_dir, tmp_path):
         assert m["frames"] >= 2 and m["segments"]
         assert set(m) >= {"from", "to", "via", "frames", "segments", "key_poses_passed", "unspecified_types",
                           "transitions", "max_joint_jump_m", "foot_skate_m_s"}
+        # the defaults: feet locked, inertialized blends, the measured transition cost
+        assert m["foot_lock"] is True and m["blend_mode"] == "inertialize" and m["transition_cost"] == 20.0
+    skate = sum(m["quality_vs_source"]["foot_skate_m_s"][0] for m in motions) / len(motions)
+    source = motions[0]["quality_vs_source"]["foot_skate_m_s"][1]
+    assert skate <= min(source, 0.325 / 2)
     assert data["import"] == {"armature": "bandai_fight", "actions": 11, "markers": 114, "scale": 0.01,
                               "warnings": []}
     # speed goal (< 60 s) is checked in tools/bench_blender.py; shown here for the log
