@@ -227,7 +227,8 @@ def _motion_entry(report):
     out["segments"] = [{"clip": s["clip"], "start": int(s["start"]), "end": int(s["end"]),
                         **({"transition": True} if s.get("transition") else {})} for s in report.get("segments", [])]
     out["key_poses_passed"] = [p["label"] if isinstance(p, dict) else p for p in report.get("key_poses_passed", [])]
-    for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m", "transition_cost"):
+    for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m", "transition_cost",
+              "foot_lock_warning"):
         if k in report:
             out[k] = report[k]
     return out

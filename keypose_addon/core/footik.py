@@ -119,7 +119,7 @@ def two_bone_ik(hip, knee, ankle, target, hint=None):
 
 def _local_from_world(rest, parent_world, world):
     """R(q) = R(rest)^T W_parent^T W (pose space), as xyzw quaternions."""
-    m = np.einsum("ba,ncb,ncd->nad", rest, parent_world, world)
+    m = rest.T @ np.swapaxes(parent_world, -1, -2) @ world
     return Rotation.from_matrix(m).as_quat()
 
 
@@ -155,14 +155,14 @@ def solve_legs(skeleton, rotations, translations, legs, targets, frames=None, tu
         # the knee's forward direction in the thigh's frame, averaged over the
         # motion (weighted by how bent the knee is), for legs almost straight
         bend = knee_bend(pos[:, leg.hip], pos[:, leg.knee], pos[:, leg.ankle])
-        local = np.einsum("nba,cb,nc->na", wrot[:, leg.hip], m, bend).sum(axis=0)
-        hint = np.einsum("ab,nbc,c->na", m, wrot[sel, leg.hip], local)
+        local = (np.swapaxes(wrot[:, leg.hip], -1, -2) @ (bend @ m)[:, :, None])[:, :, 0].sum(axis=0)
+        hint = (wrot[sel, leg.hip] @ local) @ m.T
         hip, knee, ankle = pos[sel, leg.hip], pos[sel, leg.knee], pos[sel, leg.ankle]
         new_knee, new_ankle = two_bone_ik(hip, knee, ankle, target[sel], hint=hint)
         d1 = swing(knee - hip, new_knee - hip)                               # world space
-        d2 = swing(np.einsum("nab,nb->na", d1, ankle - knee), new_ankle - new_knee)
-        p1 = np.einsum("ba,nbc,cd->nad", m, d1, m)                          # pose space: M^T D M
-        p2 = np.einsum("ba,nbc,cd->nad", m, d2, m)
+        d2 = swing((d1 @ (ankle - knee)[:, :, None])[:, :, 0], new_ankle - new_knee)
+        p1 = m.T @ d1 @ m                                                   # pose space: M^T D M
+        p2 = m.T @ d2 @ m
         par = int(skeleton.parents[leg.hip])
         w_par = wrot[sel, par] if par >= 0 else np.broadcast_to(np.eye(3), (len(sel), 3, 3))
         w_hip = p1 @ wrot[sel, leg.hip]
@@ -170,7 +170,7 @@ def solve_legs(skeleton, rotations, translations, legs, targets, frames=None, tu
         w_ankle = wrot[sel, leg.ankle]
         if turn is not None:
             yaw = Rotation.from_rotvec(np.asarray(turn, dtype=np.float64)[sel, None] * axis).as_matrix()
-            w_ankle = np.einsum("ba,nbc,cd->nad", m, yaw, m) @ w_ankle
+            w_ankle = m.T @ yaw @ m @ w_ankle
         for j, parent_w, world in ((leg.hip, w_par, w_hip), (leg.knee, w_hip, w_knee),
                                    (leg.ankle, w_knee, w_ankle)):
             q = _local_from_world(rest[j], parent_w, world)
@@ -317,7 +317,7 @@ def lower_pelvis(skeleton, translations, wrot, root, drop, up):
     par = int(skeleton.parents[root])
     w_par = wrot[:, par] if par >= 0 else np.broadcast_to(np.eye(3), (len(drop), 3, 3))
     # world delta = scale * M W_parent R(rest_root) dloc
-    dloc = np.einsum("ba,ncb,dc,nd->na", rest[root], w_par, m, delta)
+    dloc = (np.swapaxes(w_par, -1, -2) @ (delta @ m)[:, :, None])[:, :, 0] @ rest[root]
     trans[:, root] += dloc
     return trans
 

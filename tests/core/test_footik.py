@@ -207,3 +207,16 @@ def test_fight_set_planted_feet_stay(fight_motions):
     spread = np.asarray(spread)
     assert len(spread) > 50
     assert np.median(spread) <= 0.01 and np.mean(spread <= 0.01) >= 0.65
+
+
+def test_lower_pelvis_moves_the_body_straight_down(fight_db):
+    db = fight_db
+    clip = db.clips[0]
+    pos, wrot = forward_kinematics(db.skeleton, clip.rotations, clip.translations, return_rotations=True)
+    drop = np.linspace(0.0, 0.05, clip.n_frames)
+    trans = footik.lower_pelvis(db.skeleton, clip.translations, wrot, db.root, drop, db.up)
+    new = forward_kinematics(db.skeleton, clip.rotations, trans)
+    below = footik._descendants(db.skeleton.parents, db.root)
+    want = pos.copy()
+    want[:, below, db.up] -= drop[:, None]
+    np.testing.assert_allclose(new, want, atol=1e-9)
