@@ -90,18 +90,27 @@ def foot_skate(positions, feet, up: int = 2, fps: float = 30.0, margin: float = 
     A step t -> t+1 of foot joint j counts when the joint is below
     ``min height of j in this clip + margin`` on both frames.  Returns
     ``(mean speed, number of planted steps)``."""
+    return _floor_slide(positions, feet, up, fps, margin)
+
+
+def _floor_slide(positions, joints, up, fps, margin, vertical_limit=None):
+    """(mean horizontal speed, steps) of ``joints`` over the steps where they
+    are within ``margin`` of their lowest height on both frames (and, with
+    ``vertical_limit``, move slower than that vertically)."""
     p = np.asarray(positions, dtype=np.float64)
-    feet = list(feet)
-    if len(p) < 2 or not feet:
+    joints = list(joints)
+    if len(p) < 2 or not joints:
         return 0.0, 0
     a, b = floor_axes(up)
-    f = p[:, feet]
+    f = p[:, joints]
     height = f[..., up]
     low = height <= height.min(axis=0, keepdims=True) + margin
-    planted = low[:-1] & low[1:]
+    sel = low[:-1] & low[1:]
+    if vertical_limit is not None:
+        sel &= np.abs(np.diff(height, axis=0)) * float(fps) < vertical_limit
     step = np.hypot(np.diff(f[..., a], axis=0), np.diff(f[..., b], axis=0)) * float(fps)
-    n = int(planted.sum())
-    return (float(step[planted].mean()) if n else 0.0), n
+    n = int(sel.sum())
+    return (float(step[sel].mean()) if n else 0.0), n
 
 
 def toe_joints(names) -> list:
@@ -114,19 +123,7 @@ def toe_skate(positions, toes, up: int = 2, fps: float = 30.0):
     """Mean horizontal toe speed (m/s) over the steps where the toe is within
     ``TOE_MARGIN_M`` of its lowest height and its vertical speed is below
     ``TOE_STILL_M_S``.  Returns ``(mean speed, number of steps)``."""
-    p = np.asarray(positions, dtype=np.float64)
-    toes = list(toes)
-    if len(p) < 2 or not toes:
-        return 0.0, 0
-    a, b = floor_axes(up)
-    f = p[:, toes]
-    height = f[..., up]
-    low = height <= height.min(axis=0, keepdims=True) + TOE_MARGIN_M
-    still = np.abs(np.diff(height, axis=0)) * float(fps) < TOE_STILL_M_S
-    sel = low[:-1] & low[1:] & still
-    step = np.hypot(np.diff(f[..., a], axis=0), np.diff(f[..., b], axis=0)) * float(fps)
-    n = int(sel.sum())
-    return (float(step[sel].mean()) if n else 0.0), n
+    return _floor_slide(positions, toes, up, fps, TOE_MARGIN_M, vertical_limit=TOE_STILL_M_S)
 
 
 def frame_accelerations(positions) -> np.ndarray:

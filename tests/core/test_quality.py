@@ -104,3 +104,23 @@ def test_fight_source_statistics_are_plausible(fight_db):
     assert s["source_foot_skate_m_s"] < 0.5
     assert [fight_db.skeleton.names[j] for j in foot_joints(fight_db.skeleton.names)] == \
         ["Foot_L", "Toes_L", "Foot_R", "Toes_R"]
+
+
+def test_each_figure_beside_the_source_by_the_same_measure(fight_db):
+    """A source clip played back as a 'result' scores like the source on
+    every figure it shares (same measure), and nothing is blended."""
+    from keypose_addon.core.quality import motion_quality, source_stats
+
+    db = fight_db
+    src = source_stats(db)
+    assert 0.005 <= src["source_accel_over_p99_share"] <= 0.015     # p99: about 1% above it
+    c = max(range(len(db.clips)), key=lambda i: db.clips[i].n_frames)
+    q = motion_quality(db, db.positions(c), np.zeros(db.clips[c].n_frames, bool), db.clips[c].fps)
+    pairs = q["quality_vs_source"]
+    assert set(pairs) == {"foot_skate_m_s", "toe_skate_m_s", "max_joint_jump_m", "blended_share",
+                          "accel_over_source_p99_share"}
+    assert pairs["blended_share"] == [0.0, 0.0]
+    assert pairs["max_joint_jump_m"][0] <= pairs["max_joint_jump_m"][1]
+    assert pairs["accel_over_source_p99_share"][0] <= 0.05
+    for key in ("foot_skate_m_s", "toe_skate_m_s"):
+        assert 0 < pairs[key][0] < 3 * pairs[key][1]
