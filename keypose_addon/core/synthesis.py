@@ -45,9 +45,9 @@ from .quality import motion_quality
 
 # Transition blending: Kovar's cross-fade, or inertialization (core/inertialize.py).
 # Inertialization is the default: on the fight set's 56 pairs (tools/bench_quality.py)
-# it gives less foot skate (0.152 against 0.157 m/s with foot locking), smaller
-# joint jumps (0.172 against 0.174 m mean largest) and fewer frames over the
-# source's acceleration p99 (2.9% against 3.0%).
+# it gives less foot skate (0.122 against 0.125 m/s with foot locking), smaller
+# joint jumps (0.177 against 0.179 m mean largest) and fewer frames over the
+# source's acceleration p99 (4.2% against 4.4%).
 BLEND_MODES = ("crossfade", "inertialize")
 DEFAULT_BLEND_MODE = "inertialize"
 
@@ -371,7 +371,7 @@ def synthesize(db, graph, paths, *, blend=None, blend_mode=None, foot_lock=True)
                              _Frames(*inertialize(out, inc, lead=(k - blend_k) // 2, span=blend_k)))
                 mask.append(blended.copy())
                 touch.append(blend_contacts(fc.clips[sg.clip][sg.start:sg.end],
-                                            fc.clips[sg.to_clip][sg.to_start:sg.to_end], alpha))
+                                            fc.clips[sg.to_clip][sg.to_start:sg.to_end]))
                 ref_steps.append((row, _source_steps(db, sg, k)))
                 seg_report.append({"clip": db.clips[sg.clip].name, "start": sg.start, "end": sg.end,
                                    "transition": True, "to_clip": db.clips[sg.to_clip].name,

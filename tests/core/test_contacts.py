@@ -123,9 +123,9 @@ def test_close_gaps_and_blend_rule():
     assert close_gaps(c)[:, 0].tolist() == [1, 1, 1, 1, 1, 0, 0, 0, 1]
     out = np.array([[1, 1], [1, 0], [1, 0]], bool)
     inc = np.array([[1, 0], [1, 0], [0, 1]], bool)
-    both = blend_contacts(out, inc, np.array([0.9, 0.5, 0.1]))
+    both = blend_contacts(out, inc)
     assert both[:, 0].all()                              # planted on both sides: stays planted
-    assert both[:, 1].tolist() == [True, False, True]
+    assert both[:, 1].tolist() == [True, False, True]    # planted on either side: planted
 
 
 # ---------------------------------------------------------------------------
