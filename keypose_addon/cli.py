@@ -46,6 +46,10 @@ from . import register as register_addon  # noqa: E402
 if dependencies.problem() is None:
     from . import bvh_import, compat, pipeline, scene_read, suggest_ops  # noqa: E402
     from .core import pictures  # noqa: E402
+    from .core.search import DEFAULT_TRANSITION_COST  # noqa: E402
+    from .core.synthesis import BLEND_MODES, DEFAULT_BLEND_MODE  # noqa: E402
+else:   # the parser's help still names the defaults; nothing of the core runs
+    DEFAULT_TRANSITION_COST, BLEND_MODES, DEFAULT_BLEND_MODE = 20.0, ("crossfade", "inertialize"), "inertialize"
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEMO_SEQUENCE = ("stance", "punch", "kick", "guard")
@@ -99,9 +103,13 @@ def _parser():
         sp.add_argument("--frames", type=int, default=None, help="frames of each segment")
         sp.add_argument("--shortest", action="store_true",
                         help="plain shortest path (do not avoid unrequested key-pose types)")
-        sp.add_argument("--transition-cost", type=float, default=0.0, metavar="FRAMES",
+        sp.add_argument("--transition-cost", type=float, default=None, metavar="FRAMES",
                         help="count every transition as this many extra frames (fewer, longer runs of "
-                             "original motion; default 0: shortest time)")
+                             f"original motion; default {DEFAULT_TRANSITION_COST:g}, 0: shortest time)")
+        sp.add_argument("--no-foot-lock", dest="foot_lock", action="store_false",
+                        help="do not hold planted feet (foot locking is on by default)")
+        sp.add_argument("--blend-mode", choices=BLEND_MODES, default=None,
+                        help=f"transition blending (default {DEFAULT_BLEND_MODE})")
         sp.add_argument("--output-mode", choices=("active", "nla"), default=None,
                         help="assign as active action or NLA strip (default: active; NLA for --all-pairs)")
         sp.add_argument("--bvh", help="export the result as BVH (a folder for --all-pairs)")
@@ -244,12 +252,13 @@ def _build(obj, report):
 
 def _motion_entry(report):
     keys = ("from", "to", "via", "frames", "segments", "key_poses_passed", "unspecified_types", "transitions",
-            "max_joint_jump_m", "foot_skate_m_s")
+            "max_joint_jump_m", "foot_skate_m_s", "foot_lock", "blend_mode", "quality_vs_source")
     out = {k: report.get(k) for k in keys}
     out["segments"] = [{"clip": s["clip"], "start": int(s["start"]), "end": int(s["end"]),
                         **({"transition": True} if s.get("transition") else {})} for s in report.get("segments", [])]
     out["key_poses_passed"] = [p["label"] if isinstance(p, dict) else p for p in report.get("key_poses_passed", [])]
-    for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m", "transition_cost"):
+    for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m", "transition_cost",
+              "foot_lock_warning"):
         if k in report:
             out[k] = report[k]
     return out
@@ -309,7 +318,8 @@ def _generate(args, obj, entry, report):
         try:
             action, rep, _ = pipeline.generate_for_scene(
                 scene, keys, obj=obj, frames=args.frames, avoid_unspecified=not args.shortest, mode=mode,
-                start_frame=start, transition_cost=args.transition_cost)
+                start_frame=start, transition_cost=args.transition_cost, foot_lock=args.foot_lock,
+                blend_mode=args.blend_mode)
         except ValueError as exc:
             if not args.all_pairs:
                 raise CLIError(str(exc).splitlines()[0]) from None
@@ -342,7 +352,8 @@ def _demo(args, report):
     try:
         action, rep, entry = pipeline.generate_for_scene(
             scene, seq, obj=obj, frames=args.frames, avoid_unspecified=not args.shortest,
-            mode=(args.output_mode or "active").upper(), transition_cost=args.transition_cost)
+            mode=(args.output_mode or "active").upper(), transition_cost=args.transition_cost,
+            foot_lock=args.foot_lock, blend_mode=args.blend_mode)
     except ValueError as exc:
         raise CLIError(str(exc).splitlines()[0]) from None
     _add_timings(report, rep.get("timings_s", {}))

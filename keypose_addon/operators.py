@@ -184,6 +184,8 @@ class KEYPOSE_OT_generate(bpy.types.Operator):
         except Exception as exc:
             return _fail(self, exc)
         _report_warnings(self, entry.warnings, limit=1)
+        if report.get("foot_lock_warning"):
+            self.report({'WARNING'}, report["foot_lock_warning"])
         extra = ""
         if report.get("unspecified_types"):
             extra = f"; passes unrequested {', '.join(report['unspecified_types'])}"

@@ -67,7 +67,8 @@ def scene_frame(entry, clip, row) -> float:
     return nla.scene_frame(bpy.data.objects.get(entry.armature), c.name, c.first_frame + row)
 
 
-def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, transition_cost=0.0):
+def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, transition_cost=None,
+             foot_lock=True, blend_mode=None):
     """Search and synthesise the motion through ``keys`` (marker labels,
     types or indices; at least two).  Returns ``(motion, paths, timings)``;
     raises ValueError (core PathError included) with the user-facing reason."""
@@ -86,7 +87,7 @@ def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, tr
                           transition_cost=transition_cost)
     timings["search"] = time.perf_counter() - t
     t = time.perf_counter()
-    motion = synthesize(entry.db, entry.graph, paths, blend=blend)
+    motion = synthesize(entry.db, entry.graph, paths, blend=blend, blend_mode=blend_mode, foot_lock=foot_lock)
     timings["synthesis"] = time.perf_counter() - t
     entry.last_paths = paths
     entry.last_motion = motion
@@ -94,7 +95,8 @@ def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, tr
 
 
 def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=None, blend=None, mode=None,
-                       start_frame=None, progress=None, name=None, transition_cost=None):
+                       start_frame=None, progress=None, name=None, transition_cost=None, foot_lock=None,
+                       blend_mode=None):
     """Build if needed, search, synthesise and write the result action.
     Returns ``(action, report, entry)``."""
     settings = scene.keypose
@@ -104,8 +106,10 @@ def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=
     if blend is None:
         blend = settings.blend_frames or None
     cost = settings.transition_cost if transition_cost is None else float(transition_cost)
+    lock = settings.foot_lock if foot_lock is None else bool(foot_lock)
+    mixing = (settings.blend_mode if blend_mode is None else str(blend_mode)).lower()
     motion, paths, timings = generate(entry, keys, frames=frames, avoid_unspecified=avoid, blend=blend,
-                                      transition_cost=cost)
+                                      transition_cost=cost, foot_lock=lock, blend_mode=mixing)
     report = dict(motion.report)
     report["transition_cost"] = cost
     t = time.perf_counter()

@@ -17,6 +17,8 @@ Sections (``--only a,b``; ``--quick`` for a fast smoke run):
              keypose.generate operator in bpy
   write      60 s, 22 bones: bulk writer vs keyframe_insert (tools/bench_blender.py)
   map        MDS 114 / 2,000 key poses, picking, 512 px raster (tools/bench_map.py)
+  quality    bandai_fight, 56 type pairs: transition cost table, foot locking off/on x
+             cross-fade/inertialization, each figure beside the source's own (tools/bench_quality.py)
   read       fight set: BVH folder import once, then scene_read.read_scene
   import     12 min of bandai_locomotion through the add-on's BVH import and
              through Blender's importer in the same run; the hour set through ours
@@ -51,7 +53,7 @@ import numpy as np  # noqa: E402
 MOCAP = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "mocap"))
 FIGHT = MOCAP / "bandai_fight"
 LOCOMOTION = MOCAP / "bandai_locomotion"
-SECTIONS = ("graph", "reference", "query", "write", "map", "read", "import", "suggest")
+SECTIONS = ("graph", "reference", "query", "write", "map", "read", "import", "suggest", "quality")
 SIZES_MIN = (1, 2, 4, 8, 12)
 FPS = 30
 
@@ -85,6 +87,14 @@ TARGETS = [
     ("suggest_few_type", "suggest, 3 labelled per type: type accuracy", ("suggest", "few_labels",
                                                                          "type_accuracy"), ">=", 0.75),
     ("suggest_12min", "suggest for 12 min of locomotion (s)", ("suggest", "locomotion", "seconds"), "<", 10.0),
+    ("foot_skate", "foot skate, 56 fight pairs, defaults (m/s)", ("quality", "default", "foot_skate_m_s"),
+     "<=", 0.1625),
+    ("foot_skate_vs_source", "foot skate, defaults / the source's own", ("quality", "default", "skate_over_source"),
+     "<=", 1.0),
+    ("blended_frames", "frames inside blends at the default cost", ("quality", "default_cost", "frames_in_blends"),
+     "<=", 0.35),
+    ("frames_over_shortest", "mean frames at the default cost / shortest", ("quality", "default_cost",
+                                                                            "frames_over_shortest"), "<=", 1.10),
 ]
 
 
@@ -644,10 +654,18 @@ def section_import(report):
     r = {}
     bench_blender.bench_import(r)
     report["import"] = r["import"]
+
+
 def section_suggest(report):
     import bench_suggest
 
     bench_suggest.run(report)
+
+
+def section_quality(report):
+    import bench_quality
+
+    bench_quality.run(report)
 
 
 def section_map(report):
@@ -700,6 +718,9 @@ def _f(x, nd=3):
 
 
 def print_tables(report):
+    import bench_quality
+
+    bench_quality.print_tables(report)
     g = report.get("graph", {})
     print()
     imp = report.get("import", {})
@@ -863,6 +884,8 @@ def main(argv=None):
         step("map", lambda: section_map(report))
     if "suggest" in only:
         step("suggest", lambda: section_suggest(report))
+    if "quality" in only:
+        step("quality", lambda: section_quality(report))
     blender_log = ROOT / "out" / "bench_blender.log"
     if "write" in only:
         step("write", lambda: _quiet(blender_log, lambda: section_write(report, args.insert_frames)))
