@@ -18,6 +18,9 @@ Sections (``--only a,b``; ``--quick`` for a fast smoke run):
   write      60 s, 22 bones: bulk writer vs keyframe_insert (tools/bench_blender.py)
   map        MDS 114 / 2,000 key poses, picking, 512 px raster (tools/bench_map.py)
   read       fight set: BVH folder import once, then scene_read.read_scene
+  gapfill    fight set, leave one clip out: gaps of 5/15/30/45 frames filled by
+             the graph vs interpolation and zero velocity, L2P / L2Q
+             (tools/bench_gapfill.py)
 
 Real data comes from ../shared/mocap (or $KEYPOSE_MOCAP); sections that need
 it are skipped with a message when it is absent.  BLAS environment variables
@@ -47,7 +50,7 @@ import numpy as np  # noqa: E402
 MOCAP = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "mocap"))
 FIGHT = MOCAP / "bandai_fight"
 LOCOMOTION = MOCAP / "bandai_locomotion"
-SECTIONS = ("graph", "reference", "query", "write", "map", "read")
+SECTIONS = ("graph", "reference", "query", "write", "map", "read", "gapfill")
 SIZES_MIN = (1, 2, 4, 8, 12)
 FPS = 30
 
@@ -70,6 +73,10 @@ TARGETS = [
     ("raster", "512 px map raster (ms)", ("map", "render_512_ms"), "<", 20.0),
     ("mds_114", "MDS 114 key poses (s)", ("map", "build_114_s"), "<", 0.5),
     ("mds_2000", "MDS 2,000 key poses (s)", ("map", "build_2000_s"), "<", 5.0),
+    ("gapfill_gain_30", "gap fill L2P gain vs interpolation, 30 f", ("gapfill", "by_length", "30", "gain"), ">=", 0.2),
+    ("gapfill_gain_45", "gap fill L2P gain vs interpolation, 45 f", ("gapfill", "by_length", "45", "gain"), ">=", 0.2),
+    ("gapfill_steps", "gap fill largest step / source max", ("gapfill", "max_step_over_source_max"), "<=", 1.0),
+    ("gapfill_end", "gap fill end error (mm)", ("gapfill", "max_end_error_mm"), "<=", 1.0),
 ]
 
 
@@ -733,6 +740,9 @@ def print_tables(report):
         print(f"\nOne keypose.generate call ({pg['pair']}, {1000 * pg['wall_s']:.0f} ms), cumulative:")
         for row in pg["top_cumulative"][:8]:
             print(f"  {1000 * row['cumulative_s']:7.1f} ms  {row['function']}")
+    if report.get("gapfill"):
+        import bench_gapfill
+        bench_gapfill.print_table(report["gapfill"])
     print("\nTargets")
     for t in report.get("targets", []):
         v = t["value"]
@@ -827,6 +837,10 @@ def main(argv=None):
     if "query" in only or "read" in only:
         step("blender (import/read/generate)",
              lambda: _quiet(blender_log, lambda: section_blender(report, reps, "query" in only, "read" in only)))
+
+    if "gapfill" in only:
+        import bench_gapfill
+        step("gapfill", lambda: bench_gapfill.section(report))
 
     check_targets(report)
     report["runtime_s"] = time.perf_counter() - t_start

@@ -406,57 +406,82 @@ def _timed_walk(q: _Query, target: int, base_edges, base_len: int):
         return base_edges, base_len
     # Anything longer than target + (target - base_len) is farther away than the base.
     lmax = 2 * target - base_len
-    n, E = graph.n_nodes, graph.n_edges
+    n = graph.n_nodes
     if (lmax + 1) * n > MAX_TIMING_CELLS:
         raise PathError(f"a timed segment of {target} frames is too long for this graph "
                         f"({n} nodes); ask for fewer frames or add key poses in between")
-    big = np.iinfo(np.int64).max // 4
+    count = q.count if q.avoid else np.zeros(graph.n_edges, dtype=np.int64)
+    key = length_table(graph, q.src, count, q.allowed, lmax)
+    col = key[:, q.dst]
+    reach = np.flatnonzero(col < UNREACHED)
+    if len(reach) == 0:  # pragma: no cover - base walk exists
+        return base_edges, base_len
+    cnt = col[reach] // (graph.n_edges + 1)
+    score = np.lexsort((reach, np.abs(reach - target), cnt if q.avoid else np.zeros_like(cnt)))
+    L = int(reach[score[0]])
+    edges = walk_back(graph, key, L, q.dst)
+    return edges, int(sum(int(graph.edge_length[e]) for e in edges))
+
+
+# "not reachable" in a length table (above every cost * stride + edge)
+UNREACHED = np.iinfo(np.int64).max // 4
+
+
+def length_table(graph, src: int, count, allowed, lmax: int) -> np.ndarray:
+    """Cheapest walks from node ``src`` by exact played length.
+
+    Returns ``key`` (lmax+1, n_nodes) int64: ``key[L, v] = cost * (E+1) + e``
+    for the walk src -> v of exactly L frames with the smallest summed
+    ``count`` (per edge, non-negative integers) over the ``allowed`` edges,
+    ``e`` its last edge (E for the empty walk at src), ``UNREACHED`` where no
+    walk has that length.  A dynamic programme over lengths, vectorised over
+    the edges for each length; ``walk_back`` reads a walk out of it."""
+    n, E = graph.n_nodes, graph.n_edges
     stride = E + 1
-    key = np.full((lmax + 1, n), big, dtype=np.int64)   # count * stride + incoming edge
-    key[0, q.src] = E                                   # count 0, "start" marker
+    key = np.full((lmax + 1, n), UNREACHED, dtype=np.int64)
+    key[0, src] = E                                     # cost 0, "start" marker
     length = graph.edge_length.astype(np.int64)
-    src, dst = graph.edge_src.astype(np.int64), graph.edge_dst.astype(np.int64)
-    count = q.count if q.avoid else np.zeros(E, dtype=np.int64)
+    src_e, dst_e = graph.edge_src.astype(np.int64), graph.edge_dst.astype(np.int64)
+    count = np.asarray(count, dtype=np.int64)
     ids = np.arange(E, dtype=np.int64)
-    # forbidden edges (other unspecified types) get an unreachable length
-    by_len = np.argsort(np.where(q.allowed, length, lmax + 1), kind="stable")
-    by_len = by_len[q.allowed[by_len]]
+    # forbidden edges get an unreachable length
+    by_len = np.argsort(np.where(allowed, length, lmax + 1), kind="stable")
+    by_len = by_len[allowed[by_len]]
     sorted_len = length[by_len]
     for L in range(1, lmax + 1):
         m = np.searchsorted(sorted_len, L, side="right")
         if m == 0:
             continue
         e = by_len[:m]
-        prev = key[L - length[e], src[e]]
-        ok = prev < big
+        prev = key[L - length[e], src_e[e]]
+        ok = prev < UNREACHED
         if not ok.any():
             continue
         e = e[ok]
         cand = (prev[ok] // stride + count[e]) * stride + ids[e]
-        np.minimum.at(key[L], dst[e], cand)
-    col = key[:, q.dst]
-    reach = np.flatnonzero(col < big)
-    if len(reach) == 0:  # pragma: no cover - base walk exists
-        return base_edges, base_len
-    cnt = col[reach] // stride
-    score = np.lexsort((reach, np.abs(reach - target), cnt if q.avoid else np.zeros_like(cnt)))
-    L = int(reach[score[0]])
-    edges, v = [], q.dst
+        np.minimum.at(key[L], dst_e[e], cand)
+    return key
+
+
+def walk_back(graph, key, L: int, v: int) -> list:
+    """Edges (in play order) of the walk ``length_table`` stored for (L, v)."""
+    E = graph.n_edges
+    stride = E + 1
+    edges = []
     while True:
         e = int(key[L, v] % stride)
         if e == E:
             break
         edges.append(e)
-        L -= int(length[e])
-        v = int(src[e])
+        L -= int(graph.edge_length[e])
+        v = int(graph.edge_src[e])
     edges.reverse()
-    return edges, int(sum(int(length[e]) for e in edges))
+    return edges
 
 
 def _segments_for(graph, q: _Query, walk_edges, direct):
     """Played pieces (Segment list) and the edge list for a solved query."""
     segs = []
-    k = int(graph.window)
     if direct:
         c, s, e = q.direct[0]
         cover = np.flatnonzero((graph.edge_kind == CLIP_EDGE) & (graph.edge_clip == c)
@@ -466,7 +491,17 @@ def _segments_for(graph, q: _Query, walk_edges, direct):
     c, s, e = q.head
     if e > s:
         segs.append(Segment("clip", c, s, e, edge=q.ea))
-    for ed in walk_edges:
+    segs.extend(edge_segments(graph, walk_edges))
+    c, s, e = q.tail
+    segs.append(Segment("clip", c, s, e, edge=q.eb))
+    return merge_segments(segs), [q.ea] + list(walk_edges) + [q.eb]
+
+
+def edge_segments(graph, edges) -> list:
+    """The played pieces (Segment list) of a walk's edges, in order."""
+    k = int(graph.window)
+    segs = []
+    for ed in edges:
         if int(graph.edge_kind[ed]) == CLIP_EDGE:
             segs.append(Segment("clip", int(graph.edge_clip[ed]), int(graph.edge_start[ed]),
                                 int(graph.edge_end[ed]), edge=ed))
@@ -476,9 +511,11 @@ def _segments_for(graph, q: _Query, walk_edges, direct):
                                 int(graph.edge_start[ed]) + k, edge=ed,
                                 to_clip=int(graph.edge_to_clip[ed]), to_start=j - k + 1, to_end=j + 1,
                                 align=tuple(float(x) for x in graph.edge_align[ed])))
-    c, s, e = q.tail
-    segs.append(Segment("clip", c, s, e, edge=q.eb))
-    # merge consecutive pieces of the same clip (node boundaries are invisible)
+    return segs
+
+
+def merge_segments(segs) -> list:
+    """Consecutive clip pieces of the same clip joined (node boundaries are invisible)."""
     merged = []
     for sg in segs:
         if (merged and sg.kind == "clip" and merged[-1].kind == "clip"
@@ -486,7 +523,7 @@ def _segments_for(graph, q: _Query, walk_edges, direct):
             last = merged.pop()
             sg = Segment("clip", sg.clip, last.start, sg.end, edge=last.edge)
         merged.append(sg)
-    return merged, [q.ea] + list(walk_edges) + [q.eb]
+    return merged
 
 
 def _passed(idx: _Index, segments):

@@ -1,0 +1,594 @@
+"""Continue from any pose, end at any pose: motion-graph in-betweening.
+
+A request gives the frames up to a start pose that need not be in the graph
+(the armature's pose at the playhead, a frame of any clip) and an end: a key
+pose of the database, or a target pose of its own (a frame of any action).
+The answer is a Motion of the frames after the start pose up to and
+including the end pose; ``frames=N`` asks for exactly N frames between the
+two (the motion then has N + 1 frames).
+
+Entries.  The last ``window`` frames before the start are compared, as one
+point cloud, with every window of every clip (the windowed posture distance
+of Kovar et al., ``core.windowed``: matrix products in column blocks).  The
+local minima of that row are the candidate entries: a window ending at row
+f of clip c means "play on from row f+1", aligned onto the start by the
+window's 2D transform (``windowed.window_alignment``).
+
+Exits.  For a key-pose end the exit is the key pose's own row (the motion
+ends exactly on it, wherever it is on the floor).  For a target pose, every
+row of every clip is scored by the windowed distance of the target (and the
+frames after it, when given) to the rows from there on: the motion leaves
+the graph at a row that looks like the target.
+
+Search.  From the first graph node after an entry, ``search.length_table``
+gives the cheapest walk to every node for every played length (cost: key
+poses of other types than the end's, when avoiding them, then the number of
+transitions).  A walk to node v followed by t rows of v's clip ends on an
+exit row; with ``frames=N`` the lengths must add up to N + 1 rows, without
+it a small cost per frame picks the length.  The best few (entry, walk,
+exit) candidates are played and, for a target pose, re-scored by how far
+the played motion ends from the target on the floor.
+
+Blending.  The played rows are offset so that they start on the start pose
+and end on the end pose: the difference between the start pose and the
+entry row (joint rotations, local translations, the root's world transform)
+is added in full before the first frame and faded out with a smoothstep
+over the transition window; the difference between the played last row and
+the target pose is faded in, over the whole motion for the root (so travel
+and facing are corrected gradually) and over the last two windows for the
+other joints, reaching it exactly on the last frame.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial.transform import Rotation
+
+from .alignment import apply_floor_transform, pairwise_posture_distance, posture_distance
+from .database import forward_kinematics
+from .graph import TRANSITION_EDGE
+from .quality import frame_jumps, motion_quality, source_stats
+from .search import (MAX_TIMING_CELLS, UNREACHED, PathError, Segment, _index, _resolve, _unspecified_mask,
+                     edge_segments, length_table, merge_segments, walk_back)
+from .synthesis import Motion, _blend, _continuous, _Frames, _Placement, _retime, _Rig, blend_weights
+from .windowed import window_alignment
+
+# entries tried per request, candidates played per request
+ENTRIES = 6
+CANDIDATES = 32
+# natural length: cost of one frame, in m^2 per weighted point (30 frames ~ 7.7 cm RMS of pose mismatch)
+FRAME_COST = 2e-4
+# placement re-score: m^2 per weighted point per m^2 of root distance from the target on the floor
+PLACEMENT_COST = 0.05
+# and per radian^2 of the root's turn from the target
+TURN_COST = 0.005
+# frames of context compared for an entry (at least the graph's window)
+ENTRY_WINDOW = 0
+# detail re-score: m^2 per weighted point per m^2 of mean joint deviation from the straight blend
+DETAIL_COST = 1.0
+DETAIL_CANDIDATES = 4
+# the foreign key-pose count weighs more than any exit distance (lexicographic)
+FOREIGN = 1e6
+# windows compared per matrix product
+BLOCK = 4096
+# the transition count sits below this in the walk cost (foreign count above it)
+_TRANSITION_UNIT = 1024
+
+
+@dataclass
+class PoseFrames:
+    """Frames of a pose sequence outside the graph, skeleton of the database:
+    ``rotations`` (n, J, 4) xyzw and ``translations`` (n, J, 3) local channels.
+    As a start: the frames up to and including the start pose (the last one).
+    As an end: the target pose first, then any frames after it."""
+
+    rotations: np.ndarray
+    translations: np.ndarray | None = None
+    label: str = ""
+
+    def __post_init__(self):
+        rot = np.asarray(self.rotations, dtype=np.float64)
+        if rot.ndim == 2:
+            rot = rot[None]
+        if rot.ndim != 3 or rot.shape[-1] != 4 or len(rot) < 1:
+            raise PathError(f"pose {self.label or ''!r}: rotations must be (frames, joints, 4), got {rot.shape}")
+        norm = np.linalg.norm(rot, axis=-1, keepdims=True)
+        if not np.all(np.isfinite(rot)) or np.any(norm < 1e-9):
+            raise PathError(f"pose {self.label or ''!r}: rotations must be finite, non-zero quaternions")
+        self.rotations = rot / norm
+        tr = np.zeros(rot.shape[:2] + (3,)) if self.translations is None else \
+            np.asarray(self.translations, dtype=np.float64)
+        if tr.ndim == 2:
+            tr = tr[None]
+        if tr.shape != rot.shape[:2] + (3,) or not np.all(np.isfinite(tr)):
+            raise PathError(f"pose {self.label or ''!r}: translations must be finite, {rot.shape[:2] + (3,)}")
+        self.translations = tr
+
+    def __len__(self):
+        return len(self.rotations)
+
+
+def clip_pose(db, clip: int, frame: int, *, before: int = 0, after: int = 0, label: str = "") -> PoseFrames:
+    """Rows ``frame - before .. frame + after`` of a database clip (clamped to
+    the clip) as PoseFrames: a start with context, or an end with frames after."""
+    c = db.clips[int(clip)]
+    if not 0 <= frame < c.n_frames:
+        raise PathError(f"frame {frame} is outside clip {c.name!r} (0..{c.n_frames - 1})")
+    a, b = max(0, frame - before), min(c.n_frames, frame + after + 1)
+    return PoseFrames(c.rotations[a:b], c.translations[a:b], label or f"{c.name}:{frame}")
+
+
+def smoothstep(m: int) -> np.ndarray:
+    """``3x^2 - 2x^3`` at x = 1/m .. 1 (m values, the last exactly 1)."""
+    x = np.arange(1, m + 1) / float(m)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _pose_run(rig, pose: PoseFrames) -> _Frames:
+    """A pose sequence as a run of frames with the root's world transform."""
+    pos, rot = forward_kinematics(rig.db.skeleton, pose.rotations, pose.translations, return_rotations=True)
+    root_rot = Rotation.from_matrix(rig.world_rot @ rot[:, rig.root]).as_quat()
+    return _Frames(pose.rotations.copy(), pose.translations.copy(), root_rot, pos[:, rig.root].copy())
+
+
+def _row(frames: _Frames, i: int) -> _Frames:
+    return _Frames(frames.rot[i:i + 1], frames.trans[i:i + 1], frames.root_rot[i:i + 1], frames.root_pos[i:i + 1])
+
+
+def window_row(db, positions, window: int) -> np.ndarray:
+    """Windowed distance (m^2 per weighted point) of the cloud ``positions``
+    (window, J, 3) against every window of every clip, indexed by the global
+    row (``db.clip_offsets``) where the clip's window starts; ``inf`` where no
+    window starts (the last window-1 rows of each clip).  One matrix product
+    per block of windows (``alignment.pairwise_posture_distance`` on the
+    stacked k x J clouds)."""
+    k = int(window)
+    w = np.tile(np.asarray(db.joint_weights, dtype=np.float64), k)
+    keep = w > 0
+    query = np.asarray(positions, dtype=np.float64).reshape(1, -1, 3)[:, keep]
+    offsets = db.clip_offsets
+    out = np.full(int(offsets[-1]), np.inf)
+    for c in range(len(db.clips)):
+        p = db.positions(c)
+        n = len(p) - k + 1
+        for b0 in range(0, max(n, 0), BLOCK):
+            starts = np.arange(b0, min(b0 + BLOCK, n))
+            clouds = p[starts[:, None] + np.arange(k)[None, :]].reshape(len(starts), -1, 3)[:, keep]
+            out[offsets[c] + starts] = pairwise_posture_distance(query, clouds, w[keep], up=db.up)[0]
+    return out / w.sum()
+
+
+def _local_minima(cost, radius: int) -> np.ndarray:
+    """Rows where ``cost`` is finite and the smallest within +-radius."""
+    filled = np.where(np.isfinite(cost), cost, np.finfo(np.float64).max)
+    low = ndimage.minimum_filter1d(filled, size=2 * radius + 1, mode="nearest")
+    return np.flatnonzero(np.isfinite(cost) & (cost <= low))
+
+
+@dataclass
+class _Entry:
+    clip: int
+    row: int              # last row of the matched window: play from row + 1
+    cost: float
+    place: _Placement
+    src: int | None       # first graph node after the row, or None
+    head: int             # rows played before that node
+
+
+@dataclass
+class _Candidate:
+    score: float
+    entry: _Entry
+    walk: list            # graph edges
+    tail: tuple           # (clip, first row, end row) played after the walk
+    foreign: int
+    transitions: int
+
+
+def _entries(db, graph, idx, start_pos, window, count):
+    """The ``count`` best entries for the context clouds ``start_pos``."""
+    row = window_row(db, start_pos[-window:], window)
+    offsets = db.clip_offsets
+    clip_of = np.searchsorted(offsets, np.arange(len(row)), side="right") - 1
+    last = np.arange(len(row)) - offsets[clip_of] + window - 1          # last row of each window
+    row[last + 1 >= offsets[clip_of + 1] - offsets[clip_of]] = np.inf   # nothing to play after it
+    cand = _local_minima(row, int(graph.window))
+    cand = cand[np.argsort(row[cand], kind="stable")][:count]
+    if len(cand) == 0:
+        raise PathError("no clip has a window to continue from: the database clips are shorter than the window")
+    out = []
+    for g in cand:
+        c, s = int(clip_of[g]), int(g - offsets[clip_of[g]])
+        _, th, x0, z0 = window_alignment(start_pos[-window:], db.positions(c), [0], [s], db.joint_weights,
+                                         window, up=db.up)
+        f = s + window - 1
+        nxt = idx.next_node(c, f)
+        out.append(_Entry(c, f, float(row[g]), _Placement.from_align(db.up, float(th[0]), float(x0[0]),
+                                                                     float(z0[0])),
+                          None if nxt is None else nxt[0], 0 if nxt is None else nxt[1] - f - 1))
+    return out
+
+
+def _tail_best(db, graph, exit_cost, frame_cost):
+    """Per graph node: the best exit among the rows from the node to the next
+    node of its clip (or the clip's end), with ``frame_cost`` per row played:
+    (value, rows t) -- the walk's last piece when the length is free."""
+    offsets = db.clip_offsets
+    n = len(exit_cost)
+    node_global = offsets[graph.node_clip] + graph.node_frame
+    starts = np.unique(np.concatenate([node_global, offsets[:-1]]))
+    starts = starts[starts < n]
+    local = np.arange(n) - np.repeat(starts, np.diff(np.append(starts, n)))
+    val = exit_cost + frame_cost * (local + 1)
+    seg_min = np.minimum.reduceat(val, starts)
+    seg = np.searchsorted(starts, node_global)
+    ok = seg < len(starts)
+    best = np.full(graph.n_nodes, np.inf)
+    best[ok] = seg_min[seg[ok]]
+    # rows of the minimum: the first row of its segment reaching it
+    seg_of_row = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, n)))
+    order = np.lexsort((val, seg_of_row))
+    arg = order[np.searchsorted(seg_of_row[order], np.arange(len(starts)))]
+    t = np.zeros(graph.n_nodes, dtype=np.int64)
+    t[ok] = arg[seg[ok]] - starts[seg[ok]] + 1
+    return best, t
+
+
+def _walk_candidates(db, graph, e: _Entry, key, exit_cost, total, frame_cost, tail_best, keep):
+    """Best (score, L, v, t) states of one entry's length table."""
+    offsets = db.clip_offsets
+    lengths = np.asarray([c.n_frames for c in db.clips], dtype=np.int64)
+    reach = key < UNREACHED
+    cnt = np.where(reach, key // (graph.n_edges + 1), 0)
+    foreign, n_tr = cnt // _TRANSITION_UNIT, cnt % _TRANSITION_UNIT
+    L = np.arange(key.shape[0])[:, None]
+    if total is not None:
+        t = total - e.head - L                                      # (nL, 1)
+        g = graph.node_frame[None, :] + t - 1
+        ok = reach & (t >= 1) & (g < lengths[graph.node_clip][None, :])
+        glob = offsets[graph.node_clip][None, :] + np.where(ok, g, 0)
+        exit_v = np.where(ok, exit_cost[glob], np.inf)
+        tt = np.broadcast_to(t, key.shape)
+    else:
+        exit_v = np.where(reach, tail_best[0][None, :], np.inf) + frame_cost * (e.head + L)
+        tt = np.broadcast_to(tail_best[1][None, :], key.shape)
+    score = exit_v + e.cost + FOREIGN * foreign + 1e-6 * n_tr
+    flat = np.flatnonzero(np.isfinite(score.ravel()))
+    if len(flat) == 0:
+        return []
+    pick = flat[np.argsort(score.ravel()[flat], kind="stable")[:keep]]
+    out = []
+    for p in pick:
+        li, v = divmod(int(p), graph.n_nodes)
+        out.append((float(score.ravel()[p]), li, v, int(tt[li, v]), int(foreign[li, v]), int(n_tr[li, v])))
+    return out
+
+
+def _play(rig, db, graph, segments, place):
+    """Play segments from a placement: (frames, blended mask, final placement)."""
+    k = int(graph.window)
+    alpha = blend_weights(k, k)
+    blended = (alpha > 0.0) & (alpha < 1.0)
+    parts, mask = [], []
+    for sg in segments:
+        out = place.apply(rig.clip_frames(sg.clip, sg.start, sg.end))
+        if sg.kind == "clip":
+            parts.append(out)
+            mask.append(np.zeros(sg.length, dtype=bool))
+        else:
+            place = place.compose(_Placement.from_align(db.up, *sg.align))
+            inc = place.apply(rig.clip_frames(sg.to_clip, sg.to_start, sg.to_end))
+            parts.append(_blend(out, inc, alpha))
+            mask.append(blended.copy())
+    return _Frames.concat(parts), np.concatenate(mask), place
+
+
+def _end_row(rig, db, segments, place) -> _Frames:
+    """The last played row, placed (placements composed, nothing blended)."""
+    for sg in segments[:-1]:
+        if sg.kind != "clip":
+            place = place.compose(_Placement.from_align(db.up, *sg.align))
+    last = segments[-1]
+    return place.apply(rig.clip_frames(last.clip, last.end - 1, last.end))
+
+
+def _add_offset(frames: _Frames, frm: _Frames, to: _Frames, w_local, w_root):
+    """Add ``w * (to - frm)`` to every frame: rotations as a fraction of the
+    rotation from ``frm`` to ``to`` (left-multiplied), translations linearly.
+    ``frm``/``to``: one frame each; ``w_local`` (n,) for the joints' local
+    channels, ``w_root`` (n,) for the root's world transform."""
+    n, J = frames.rot.shape[:2]
+    d = (Rotation.from_quat(to.rot[0]) * Rotation.from_quat(frm.rot[0]).inv()).as_rotvec()    # (J, 3)
+    step = Rotation.from_rotvec((w_local[:, None, None] * d[None]).reshape(-1, 3))
+    rot = (step * Rotation.from_quat(frames.rot.reshape(-1, 4))).as_quat().reshape(n, J, 4)
+    trans = frames.trans + w_local[:, None, None] * (to.trans[0] - frm.trans[0])[None]
+    dr = (Rotation.from_quat(to.root_rot[0]) * Rotation.from_quat(frm.root_rot[0]).inv()).as_rotvec()
+    root_rot = (Rotation.from_rotvec(w_root[:, None] * dr[None]) * Rotation.from_quat(frames.root_rot)).as_quat()
+    root_pos = frames.root_pos + w_root[:, None] * (to.root_pos[0] - frm.root_pos[0])[None]
+    return _Frames(rot, trans, root_rot, root_pos)
+
+
+def _interpolated(a: _Frames, b: _Frames, n: int) -> _Frames:
+    """n frames from just after ``a`` to ``b`` (the last): slerp, lerp."""
+    t = np.arange(1, n + 1) / float(n)
+    return _blend(_Frames(*(np.repeat(getattr(a, f), n, axis=0) for f in ("rot", "trans", "root_rot", "root_pos"))),
+                  _Frames(*(np.repeat(getattr(b, f), n, axis=0) for f in ("rot", "trans", "root_rot", "root_pos"))),
+                  1.0 - t)
+
+
+def _fade(run: _Frames, mask, entry_row, start_row, end_row, k):
+    """Offset the played frames so they leave the start pose and arrive on
+    the end pose (None: a key pose, reached as played).  Returns (frames,
+    blended mask)."""
+    n = len(run)
+    if end_row is not None:
+        # both differences over the whole gap: the straight blend of the two
+        # poses plus the played motion's own detail around its endpoints
+        ramp = np.arange(1, n + 1) / float(n)
+        run = _add_offset(run, entry_row, start_row, 1.0 - ramp, 1.0 - ramp)
+        run = _add_offset(run, _row(run, n - 1), end_row, ramp, ramp)
+        return run, np.ones(n, dtype=bool)
+    m_s = min(k, n)
+    w_s = np.zeros(n)
+    w_s[:m_s] = 1.0 - smoothstep(m_s)
+    return _add_offset(run, entry_row, start_row, w_s, w_s), mask | (w_s > 0)
+
+
+def _placed_onto(rig, db, pose: _Frames, onto: _Frames) -> _Frames:
+    """``pose`` rotated about the vertical and moved on the floor onto ``onto``
+    (the 2D transform of the posture distance between their joint clouds)."""
+    p = _root_local_cloud(rig, onto)[0]
+    q = _root_local_cloud(rig, pose)[0]
+    _, th, x0, z0 = posture_distance(p, q, db.joint_weights, up=db.up)
+    return _Placement.from_align(db.up, float(th), float(x0), float(z0)).apply(pose)
+
+
+def _root_local_cloud(rig, run: _Frames) -> np.ndarray:
+    """Joint positions (n, J, 3) of a run: the body in the root's world frame
+    plus the root's world position (what a viewer compares)."""
+    rot, trans = rig.solve_root(run)
+    return forward_kinematics(rig.db.skeleton, rot, trans)
+
+
+def _segments(graph, e: _Entry, walk, tail):
+    if e.src is None:
+        return [Segment("clip", e.clip, e.row + 1, tail[2])]
+    segs = []
+    if e.head > 0:
+        segs.append(Segment("clip", e.clip, e.row + 1, e.row + 1 + e.head))
+    segs += edge_segments(graph, walk)
+    segs.append(Segment("clip", tail[0], tail[1], tail[2]))
+    return merge_segments(segs)
+
+
+def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecified=True,
+             transition_cost: float = 0.0, entries: int = ENTRIES, candidates: int = CANDIDATES,
+             max_frames: int | None = None, place_end: bool = True) -> Motion:
+    """Motion from the last frame of ``start`` to ``end`` (a key-pose index or
+    label, or PoseFrames whose first frame is the target pose), through the
+    motion graph.  ``frames``: exactly that many frames between the two poses
+    (the result has frames + 1: the in-betweens, then the end pose); None
+    picks the length.  ``avoid_unspecified``: for a key-pose end, walks that
+    play key poses of other types cost more (as in ``search.find_path``);
+    ``transition_cost``: extra frames per transition when the length is free.
+    ``place_end``: for an end pose, True reaches it where it stands (filling a
+    gap of one animation); False reaches the posture wherever the motion
+    arrives on the floor (a pose of another take: rotated about the vertical
+    and moved on the floor onto the played last row).
+    Raises PathError with a user-facing message."""
+    if not isinstance(start, PoseFrames):
+        raise PathError("the start must be a pose (frames up to the start pose)")
+    J = db.skeleton.n_joints
+    if start.rotations.shape[1] != J:
+        raise PathError(f"the start pose has {start.rotations.shape[1]} joints, the database skeleton {J}")
+    target = None
+    end_kp = None
+    if isinstance(end, PoseFrames):
+        if end.rotations.shape[1] != J:
+            raise PathError(f"the end pose has {end.rotations.shape[1]} joints, the database skeleton {J}")
+        target = end
+    else:
+        end_kp = _resolve(db, end, "end key pose")
+        if len(graph.key_pose_edge) != len(db.key_poses):
+            raise PathError("the motion graph was built for different key poses; rebuild the graph")
+    total = None
+    if frames is not None:
+        try:
+            n_gap = int(frames)
+        except (TypeError, ValueError):
+            raise PathError(f"frames must be a whole number of frames, not {frames!r}") from None
+        if n_gap != frames or n_gap < 1:
+            raise PathError(f"frames must be a whole number >= 1 (the frames between the two poses), "
+                            f"not {frames!r}")
+        total = n_gap + 1
+    try:
+        cost_tr = float(transition_cost)
+    except (TypeError, ValueError):
+        raise PathError(f"the transition cost must be a number of frames, not {transition_cost!r}") from None
+    if not np.isfinite(cost_tr) or cost_tr < 0:
+        raise PathError(f"the transition cost must be 0 or more frames, not {transition_cost!r}")
+    if graph.n_nodes == 0:
+        raise PathError("the motion graph is empty; rebuild it with a higher threshold")
+
+    k = int(graph.window)
+    rig = _Rig(db)
+    idx = _index(graph, db)
+    offsets = db.clip_offsets
+    start_run = _pose_run(rig, start)
+    start_pos = forward_kinematics(db.skeleton, start.rotations, start.translations)
+    w_in = min(max(k, int(ENTRY_WINDOW)), len(start))
+    ents = _entries(db, graph, idx, start_pos, w_in, int(entries))
+
+    # exits: cost of leaving at each global row
+    if target is None:
+        kp = db.key_poses[end_kp]
+        exit_cost = np.full(int(offsets[-1]), np.inf)
+        exit_cost[offsets[kp.clip] + kp.frame] = 0.0
+        types = {kp.type}
+    else:
+        w_out = min(k, len(target))
+        tpos = forward_kinematics(db.skeleton, target.rotations[:w_out], target.translations[:w_out])
+        exit_cost = window_row(db, tpos, w_out)
+        types = set()
+    # walk cost per edge: foreign key poses (avoiding), then transitions
+    is_tr = graph.edge_kind == TRANSITION_EDGE
+    foreign = np.zeros(graph.n_edges, dtype=np.int64)
+    if avoid_unspecified and types and idx.n_kp:
+        mask = _unspecified_mask(idx, types)
+        foreign = np.rint(idx.incidence @ mask[: idx.incidence.shape[1]]).astype(np.int64)
+    count = foreign * _TRANSITION_UNIT + is_tr.astype(np.int64)
+    allowed = np.ones(graph.n_edges, dtype=bool)
+    fc = FRAME_COST
+    n_max = int(max_frames) if max_frames else int(8 * float(db.clips[0].fps))
+
+    def search(total):
+        lmax = total - 1 if total is not None else n_max
+        lmax = max(0, min(lmax, MAX_TIMING_CELLS // max(graph.n_nodes, 1) - 1))
+        tail_best = _tail_best(db, graph, exit_cost, fc) if total is None else None
+        cands = []
+        for e in ents:
+            if e.src is None:        # no graph after this entry: its clip plays on
+                c, n_c = e.clip, db.clips[e.clip].n_frames
+                rows = np.arange(e.row + 1, n_c) if total is None else np.arange(e.row + total, n_c)[:1]
+                sc = exit_cost[offsets[c] + rows] + e.cost + (fc * (rows - e.row) if total is None else 0.0)
+                for i in np.argsort(sc, kind="stable")[: int(candidates)]:
+                    if np.isfinite(sc[i]):
+                        cands.append(_Candidate(float(sc[i]), e, [], (c, e.row + 1, int(rows[i]) + 1), 0, 0))
+                continue
+            key = length_table(graph, e.src, count, allowed, max(0, lmax - e.head))
+            for sc, L, v, t, nf, ntr in _walk_candidates(db, graph, e, key, exit_cost, total, fc, tail_best,
+                                                          int(candidates)):
+                sc += fc * cost_tr * ntr if total is None else 0.0
+                c, r = int(graph.node_clip[v]), int(graph.node_frame[v])
+                cands.append(_Candidate(sc, e, walk_back(graph, key, L, v), (c, r, r + t), nf, ntr))
+        cands.sort(key=lambda c: c.score)
+        return cands[: int(candidates)]
+
+    cands = search(total)
+    retime = False
+    if not cands and total is not None:
+        # no walk of exactly that length: the best free-length one, time-warped
+        cands, retime = search(None), True
+    if not cands:
+        to = (db.key_poses[end_kp].label or db.key_poses[end_kp].type) if target is None else "the end pose"
+        raise PathError(f"the motion graph has no way from the start pose to {to}; "
+                        f"raise the threshold or pick another end")
+
+    # for a target pose, re-score by where the candidates end on the floor
+    end_run = _pose_run(rig, target) if target is not None else None
+    cd_score = {id(cd): cd.score for cd in cands}
+    if end_run is not None and place_end and len(cands) > 1:
+        a, b = db.floor
+        for cd in cands:
+            row = _end_row(rig, db, _segments(graph, cd.entry, cd.walk, cd.tail), cd.entry.place)
+            d = end_run.root_pos[0] - row.root_pos[0]
+            turn = (Rotation.from_quat(end_run.root_rot[0]) * Rotation.from_quat(row.root_rot[0]).inv()).magnitude()
+            cd_score[id(cd)] += PLACEMENT_COST * float(d[a] ** 2 + d[b] ** 2) + TURN_COST * float(turn) ** 2
+    ranked = sorted(cands, key=lambda cd: cd_score[id(cd)])
+    cand = ranked[0]
+    start_row = _row(start_run, len(start) - 1)
+    end_row = _row(end_run, 0) if end_run is not None else None
+
+    src_max = source_stats(db)["source_jump_max_m"]
+    body = np.ones(J, dtype=bool)
+    body[rig.ancestors] = False        # written at rest: where the take was shot, not the pose
+
+    def realise(cd):
+        """Play a candidate and blend it onto the start (and end) pose."""
+        segs = _segments(graph, cd.entry, cd.walk, cd.tail)
+        run, mask, _ = _play(rig, db, graph, segs, cd.entry.place)
+        end_at = end_row
+        if end_row is not None and not place_end:
+            end_at = _placed_onto(rig, db, end_row, _row(run, len(run) - 1))
+        natural = len(run)
+        if retime and natural != total:
+            run, times = _retime(run, total)
+            lo = np.minimum(np.floor(times).astype(int), natural - 1)
+            mask = mask[lo] | mask[np.minimum(lo + 1, natural - 1)]
+        e = cd.entry
+        entry_row = e.place.apply(rig.clip_frames(e.clip, e.row, e.row + 1))
+        return (segs, natural) + _fade(run, mask, entry_row, start_row, end_at, k) + (end_at,)
+
+    if end_row is not None and DETAIL_COST > 0 and len(ranked) > 1:
+        # among the best few, the one that needs the least motion of its own
+        # beyond the straight blend of the two poses: the least surprising fill
+        best, lin = None, None
+        for cd in ranked[:DETAIL_CANDIDATES]:
+            got = realise(cd)
+            n = len(got[2])
+            if lin is None or not place_end or len(lin) != n:
+                lin = _root_local_cloud(rig, _interpolated(start_row, got[4], n))
+            cloud = _root_local_cloud(rig, got[2])
+            dev = cloud - lin
+            sc = cd_score[id(cd)] + DETAIL_COST * float(np.mean(np.sum(dev * dev, axis=-1)))
+            # a fill that steps further than the source ever does comes last
+            pops = frame_jumps(np.concatenate([start_pos[-1:, body], cloud[:, body]])).max() > src_max
+            if best is None or (pops, sc) < best[0]:
+                best = ((pops, sc), cd, got)
+        _, cand, (segs, natural, run, blend_mask, end_row) = best
+    else:
+        segs, natural, run, blend_mask, end_row = realise(cand)
+    n = len(run)
+    e = cand.entry
+    rotations, translations = rig.solve_root(run)
+    rotations = _continuous(rotations)
+    positions = forward_kinematics(db.skeleton, rotations, translations)
+    fps = float(db.clips[e.clip].fps)
+
+    # report: what was played, continuity at both ends
+    body = np.ones(J, dtype=bool)
+    body[rig.ancestors] = False        # written at rest: where the take was shot, not the pose
+    jumps = frame_jumps(np.concatenate([start_pos[-1:, body], positions[:, body]]))
+    if target is not None:
+        end_rot, end_trans = rig.solve_root(end_row)
+        tgt = forward_kinematics(db.skeleton, end_rot, end_trans)[0] if not place_end else \
+            forward_kinematics(db.skeleton, target.rotations[:1], target.translations[:1])[0]
+        end_error = float(np.linalg.norm(positions[-1, body] - tgt[body], axis=-1).max())
+        to_label = target.label or "target pose"
+    else:
+        kp = db.key_poses[end_kp]
+        # the key pose is reached wherever the walk ends on the floor: compare after the 2D alignment
+        ref = db.positions(kp.clip)[kp.frame]
+        _, th, x0, z0 = posture_distance(positions[-1, body], ref[body], np.ones(int(body.sum())), up=db.up)
+        end_error = float(np.linalg.norm(positions[-1, body] - apply_floor_transform(ref[body], th, x0, z0,
+                                                                                     up=db.up), axis=-1).max())
+        to_label = kp.label or kp.type
+    seg_report = []
+    for sg in segs:
+        item = {"clip": db.clips[sg.clip].name, "start": sg.start, "end": sg.end, "transition": sg.is_transition}
+        if sg.is_transition:
+            item.update(to_clip=db.clips[sg.to_clip].name, to_start=sg.to_start, to_end=sg.to_end)
+        seg_report.append(item)
+    passed = []
+    for sg in segs:
+        passed += idx.key_poses_in_rows(sg.clip, sg.start, sg.end)
+    passed_types = [db.key_poses[i].type for i in passed]
+    report = {
+        "from": start.label or "start pose",
+        "to": to_label,
+        "via": [],
+        "frames": int(n),
+        "gap_frames": int(n - 1),
+        "fps": fps,
+        "segments": seg_report,
+        "key_poses_passed": [{"index": int(i), "label": db.key_poses[i].label or db.key_poses[i].type,
+                              "type": t} for i, t in zip(passed, passed_types)],
+        "unspecified_types": sorted({t for t in passed_types if types and t not in types}),
+        "transitions": int(sum(1 for sg in segs if sg.is_transition)),
+        "avoid_unspecified": bool(avoid_unspecified),
+        "entry": {"clip": db.clips[e.clip].name, "frame": int(e.row), "distance": e.cost},
+        "exit": {"clip": db.clips[cand.tail[0]].name, "frame": int(cand.tail[2] - 1),
+                 "distance": float(exit_cost[offsets[cand.tail[0]] + cand.tail[2] - 1])},
+        "natural_frames": int(natural),
+        "time_scale": float((natural - 1) / max(n - 1, 1)),
+        "start_jump_m": float(jumps[0]),
+        "end_error_m": end_error,
+        "requested_types": sorted(types),
+    }
+    report.update(motion_quality(db, positions, blend_mask, fps))
+    report["max_joint_jump_m"] = float(max(report["max_joint_jump_m"], jumps[0]))
+    report.setdefault("source_jump_p99_m", source_stats(db)["source_jump_p99_m"])
+    return Motion(rotations=rotations, translations=translations, fps=fps, report=report,
+                  transition_frames=blend_mask, key_pose_frames=[n - 1] if end_kp is not None else [])

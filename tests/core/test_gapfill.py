@@ -1,0 +1,157 @@
+"""Continuing from a pose outside the graph and filling a gap between two
+poses: continuity at the start, exact length, the end pose, no pops; on a
+small hand-built graph and on the real fight set (left-out clip)."""
+import numpy as np
+import pytest
+
+from keypose_addon.core.alignment import apply_floor_transform, posture_distance
+from keypose_addon.core.database import Clip, KeyPose, MotionDatabase, forward_kinematics
+from keypose_addon.core.gapfill import PoseFrames, clip_pose, fill_gap, window_row
+from keypose_addon.core.graph import build_motion_graph
+from keypose_addon.core.quality import frame_jumps, source_stats
+from keypose_addon.core.search import PathError
+from keypose_addon.core.windowed import windowed_distance_reference
+
+from tests.core.test_synthesis import skeleton, walking_clip
+
+
+@pytest.fixture(scope="module")
+def small():
+    clips = [walking_clip("walk_a", 80, 0.0, 0.0, 0.01),
+             walking_clip("walk_b", 70, 1.3, 2.0, -0.02, root_loc=(-1.0, 0, 2.0)),
+             walking_clip("walk_c", 60, 2.5, -1.0, 0.015, root_rot_deg=-60.0)]
+    kps = [KeyPose(0, 5, "stance", "stance"), KeyPose(1, 50, "punch", "punch"), KeyPose(2, 40, "kick", "kick")]
+    db = MotionDatabase(skeleton(), clips, kps)
+    g = build_motion_graph(db)           # blend-checked transitions, as users get them
+    # a take the graph has never seen: other phase, heading and turn
+    other = walking_clip("other", 90, 0.7, 0.5, -0.012, speed=0.028)
+    return db, g, other
+
+
+def body(db, positions):
+    return positions[..., db.root:, :]
+
+
+def fk(db, rot, trans):
+    return body(db, forward_kinematics(db.skeleton, rot, trans))
+
+
+def check_fill(db, motion, start: PoseFrames, n_frames, end_positions=None, slack=1.0):
+    """The behaviour a user sees: frame count, continuity, no pop, end pose.
+    ``slack``: allowed factor on the source's largest step (the synthetic
+    walks move at a constant speed, so their largest step is their usual one
+    and a fill's correction of a centimetre per frame goes above it)."""
+    assert motion.n_frames == n_frames
+    pos = fk(db, motion.rotations, motion.translations)
+    start_pos = fk(db, start.rotations[-1:], start.translations[-1:])
+    stats = source_stats(db)
+    steps = frame_jumps(np.concatenate([start_pos, pos]))
+    assert steps[0] < stats["source_jump_p99_m"], "the first frame jumps away from the start pose"
+    assert steps.max() <= slack * stats["source_jump_max_m"] + 1e-9, "a step larger than any in the source"
+    if end_positions is not None:
+        assert np.linalg.norm(pos[-1] - end_positions, axis=-1).max() < 1e-3
+    return pos
+
+
+def test_window_row_matches_the_per_pair_reference(small):
+    db, g, other = small
+    k = 6
+    ctx = forward_kinematics(db.skeleton, other.rotations[30:36], other.translations[30:36])
+    row = window_row(db, ctx, k)
+    off = db.clip_offsets
+    w = db.joint_weights
+    for c in range(len(db.clips)):
+        ref = windowed_distance_reference(ctx, db.positions(c), w, k, up=db.up)[0] / (k * w.sum())
+        got = row[off[c]:off[c + 1]]
+        assert np.allclose(got[:len(ref)], ref, rtol=1e-6, atol=1e-9)
+        assert np.all(np.isinf(got[len(ref):]))
+
+
+def test_gap_between_two_poses_of_an_unseen_take(small):
+    db, g, other = small
+    start = PoseFrames(other.rotations[10:20], other.translations[10:20], "start")
+    for n in (5, 20, 30, 45):
+        end = PoseFrames(other.rotations[19 + n + 1:19 + n + 2], other.translations[19 + n + 1:19 + n + 2], "end")
+        m = fill_gap(db, g, start, end, frames=n)
+        target = fk(db, end.rotations, end.translations)[0]
+        check_fill(db, m, start, n + 1, target, slack=1.15)
+        assert m.report["gap_frames"] == n
+        assert m.report["end_error_m"] < 1e-3
+        assert m.rotations.shape == (n + 1, db.skeleton.n_joints, 4)
+        # the joints above the root are written at rest, as the synthesis does
+        assert np.allclose(m.rotations[:, 0], [0, 0, 0, 1]) and np.allclose(m.translations[:, 0], 0)
+
+
+def test_continue_to_a_key_pose_reaches_its_posture(small):
+    db, g, other = small
+    start = PoseFrames(other.rotations[40:50], other.translations[40:50], "playhead")
+    k = next(i for i in range(len(db.key_poses)) if g.key_pose_edge[i] >= 0)
+    kp = db.key_poses[k]
+    ref = body(db, db.positions(kp.clip))[kp.frame]
+    for frames in (None, 40):
+        m = fill_gap(db, g, start, kp.label, frames=frames)
+        pos = check_fill(db, m, start, m.n_frames, slack=1.15)
+        if frames is not None:
+            assert m.n_frames == frames + 1
+        # wherever it arrives on the floor, the last frame is the key pose
+        w = np.ones(len(ref))
+        _, th, x0, z0 = posture_distance(pos[-1], ref, w, up=db.up)
+        assert np.linalg.norm(pos[-1] - apply_floor_transform(ref, th, x0, z0, up=db.up), axis=-1).max() < 1e-3
+        assert m.key_pose_frames == [m.n_frames - 1]
+
+
+def test_end_pose_of_another_take_is_reached_wherever_the_motion_arrives(small):
+    db, g, other = small
+    start = PoseFrames(other.rotations[10:20], other.translations[10:20])
+    far = clip_pose(db, 2, 33)                # a frame of another take, metres away on the floor
+    m = fill_gap(db, g, start, far, frames=30, place_end=False)
+    pos = check_fill(db, m, start, 31, slack=1.15)
+    ref = fk(db, far.rotations, far.translations)[0]
+    _, th, x0, z0 = posture_distance(pos[-1], ref, np.ones(len(ref)), up=db.up)
+    assert np.linalg.norm(pos[-1] - apply_floor_transform(ref, th, x0, z0, up=db.up), axis=-1).max() < 1e-3
+
+
+def test_requests_that_cannot_be_answered_say_why(small):
+    db, g, other = small
+    start = PoseFrames(other.rotations[10:20], other.translations[10:20])
+    with pytest.raises(PathError, match="frames"):
+        fill_gap(db, g, start, "punch", frames=0)
+    with pytest.raises(PathError, match="unknown end key pose"):
+        fill_gap(db, g, start, "uppercut")
+    with pytest.raises(PathError, match="joints"):
+        fill_gap(db, g, PoseFrames(other.rotations[:5, :4], other.translations[:5, :4]), "punch")
+    with pytest.raises(PathError, match="quaternions"):
+        PoseFrames(np.zeros((2, db.skeleton.n_joints, 4)))
+
+
+# ---------------------------------------------------------------------------
+# real data: the graph of the fight set without one clip, windows of that clip
+@pytest.fixture(scope="module")
+def fight_left_out(fight_db):
+    db = fight_db
+    leave = next(c for c, clip in enumerate(db.clips) if "walk-back_active" in clip.name)
+    keep = [c for c in range(len(db.clips)) if c != leave]
+    remap = {c: i for i, c in enumerate(keep)}
+    sub = MotionDatabase(db.skeleton, [db.clips[c] for c in keep],
+                         [KeyPose(remap[kp.clip], kp.frame, kp.type, kp.label) for kp in db.key_poses
+                          if kp.clip in remap], up_axis=db.up_axis, root=db.root, joint_weights=db.joint_weights)
+    return sub, build_motion_graph(sub), db.clips[leave]
+
+
+@pytest.mark.parametrize("n", [5, 15, 30, 45])
+def test_fight_gaps_of_a_left_out_clip(fight_left_out, n):
+    sub, g, clip = fight_left_out
+    for s in range(10, clip.n_frames - n - 1, 40):
+        start = PoseFrames(clip.rotations[s - 10:s], clip.translations[s - 10:s])
+        end = PoseFrames(clip.rotations[s + n:s + n + 1], clip.translations[s + n:s + n + 1])
+        m = fill_gap(sub, g, start, end, frames=n)
+        check_fill(sub, m, start, n + 1, fk(sub, end.rotations, end.translations)[0])
+
+
+def test_fight_continue_from_any_frame_to_a_punch(fight_left_out):
+    sub, g, clip = fight_left_out
+    start = PoseFrames(clip.rotations[60:70], clip.translations[60:70], "playhead")
+    m = fill_gap(sub, g, start, "punch")
+    check_fill(sub, m, start, m.n_frames)
+    assert m.report["to"] == "punch" and m.report["unspecified_types"] == []
+    assert m.report["end_error_m"] < 1e-3
