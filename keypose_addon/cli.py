@@ -8,7 +8,9 @@ Commands:
   build       read the armature's actions + markers, build the motion graph and latent map
   generate    --from KEY --to KEY [--via KEY ...] [--frames N] [--shortest]; or --all-pairs
               (one motion per ordered pair of key-pose types).  KEY: a marker name, or a type
-              (its first marker; with --all-pairs its first key pose the graph kept)
+              (its first marker; with --all-pairs its first key pose the graph kept).
+              --from-frame ACTION:FRAME / --to-frame ACTION:FRAME start or end on the pose of
+              any action's frame (a later frame of the same action: fill the gap between)
   demo        sample_blends/fighter.blend -> out/demo.blend, latent_map.png, motion_graph.png,
               demo_contact_sheet.png, demo.bvh, report.json (stance > punch > kick > guard)
 
@@ -95,6 +97,11 @@ def _parser():
     sp.add_argument("--to", dest="to_key", help="end key pose (marker name or type)")
     sp.add_argument("--via", action="append", default=[], help="key pose visited on the way (repeatable)")
     sp.add_argument("--all-pairs", action="store_true", help="one motion per ordered pair of types")
+    sp.add_argument("--from-frame", metavar="ACTION:FRAME",
+                    help="start at the pose of this frame of any action (its 10 frames before lead in)")
+    sp.add_argument("--to-frame", metavar="ACTION:FRAME",
+                    help="end on the pose of this frame of any action (a later frame of the --from-frame "
+                         "action: fill the frames between, --frames defaults to all of them)")
     gen_opts(sp)
     common(sp)
 
@@ -263,8 +270,8 @@ def _generate(args, obj, entry, report):
     mode = (args.output_mode or ("nla" if args.all_pairs else "active")).upper()
     motions = report.setdefault("motions", [])
     if args.all_pairs:
-        if args.from_key or args.to_key or args.via:
-            raise CLIError("--all-pairs takes no --from/--to/--via")
+        if args.from_key or args.to_key or args.via or args.from_frame or args.to_frame:
+            raise CLIError("--all-pairs takes no --from/--to/--via/--from-frame/--to-frame")
         types = entry.db.types
         if len(types) < 2:
             raise CLIError(f"--all-pairs needs at least two key-pose types, found {types}")
@@ -272,6 +279,20 @@ def _generate(args, obj, entry, report):
             raise CLIError("--bvh must be a folder with --all-pairs")
         requests = [([_first_reachable(entry, a), _first_reachable(entry, b)], f"{a}_to_{b}")
                     for a in types for b in types if a != b]
+    elif args.from_frame or args.to_frame:
+        if args.via:
+            raise CLIError("--via does not combine with --from-frame/--to-frame")
+        from . import gapfill_ops
+        try:
+            action, rep = gapfill_ops.generate_cli(scene, obj, from_frame=args.from_frame, to_frame=args.to_frame,
+                                                   from_key=args.from_key, to_key=args.to_key,
+                                                   frames=args.frames, mode=mode)
+        except ValueError as exc:
+            raise CLIError(str(exc).splitlines()[0]) from None
+        motions.append(_motion_entry(rep))
+        if args.bvh:
+            _export_bvh(obj, action, args.bvh, report.get("_bvh_scale", 1.0))
+        return action, []
     else:
         if not (args.from_key and args.to_key):
             raise CLIError("generate needs --from and --to (or --all-pairs)")

@@ -14,6 +14,8 @@ def _modules():
     # UI (issue 7): after the operators, which the panels call
     from . import selection, gui, picker
     mods += [selection, gui, picker]
+    from . import gapfill_ops   # Continue and Fill: a sub-panel of the main panel, so after gui
+    mods += [gapfill_ops]
     return mods
 
 

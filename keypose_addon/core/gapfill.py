@@ -69,6 +69,8 @@ ENTRY_WINDOW = 0
 # detail re-score: m^2 per weighted point per m^2 of mean joint deviation from the straight blend
 DETAIL_COST = 1.0
 DETAIL_CANDIDATES = 4
+# shares of the played motion tried, largest first, when a fill would pop (the rest: the straight blend)
+SHARES = (0.75, 0.5, 0.25, 0.0)
 # the foreign key-pose count weighs more than any exit distance (lexicographic)
 FOREIGN = 1e6
 # windows compared per matrix product
@@ -527,10 +529,23 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
             pops = frame_jumps(np.concatenate([start_pos[-1:, body], cloud[:, body]])).max() > src_max
             if best is None or (pops, sc) < best[0]:
                 best = ((pops, sc), cd, got)
-        _, cand, (segs, natural, run, blend_mask, end_row) = best
+        (pops, _), cand, (segs, natural, run, blend_mask, end_row) = best
     else:
         segs, natural, run, blend_mask, end_row = realise(cand)
+        pops = False
     n = len(run)
+    share = 1.0
+    if pops:
+        # Every candidate steps further somewhere than the source ever does
+        # (a poor match corrected over few frames): mix in the straight blend
+        # of the two poses, as little as keeps every step within the source's.
+        lin = _interpolated(start_row, end_row, n)
+        for share in SHARES:
+            mixed = _blend(lin, run, np.full(n, 1.0 - share))   # alpha weighs the straight blend
+            cloud = _root_local_cloud(rig, mixed)
+            if frame_jumps(np.concatenate([start_pos[-1:, body], cloud[:, body]])).max() <= src_max:
+                break
+        run = mixed
     e = cand.entry
     rotations, translations = rig.solve_root(run)
     rotations = _continuous(rotations)
@@ -582,6 +597,7 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
         "exit": {"clip": db.clips[cand.tail[0]].name, "frame": int(cand.tail[2] - 1),
                  "distance": float(exit_cost[offsets[cand.tail[0]] + cand.tail[2] - 1])},
         "natural_frames": int(natural),
+        "graph_share": float(share),
         "time_scale": float((natural - 1) / max(n - 1, 1)),
         "start_jump_m": float(jumps[0]),
         "end_error_m": end_error,
