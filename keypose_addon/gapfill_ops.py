@@ -259,6 +259,17 @@ def _armature(context):
     return s.armature if s is not None else None
 
 
+def _run(op, work, message):
+    """Run an operator's work; every failure becomes one reported line."""
+    from . import operators
+    try:
+        action, report = work()
+    except Exception as exc:  # noqa: BLE001 - every failure becomes a report
+        return operators._fail(op, exc)
+    op.report({'INFO'}, message(action, report))
+    return {'FINISHED'}
+
+
 def _gap(scene):
     cs = scene.keypose_continue
     if cs.use_preview_range and scene.use_preview_range:
@@ -281,17 +292,12 @@ class KEYPOSE_OT_generate_from_playhead(bpy.types.Operator):
         return operators._poll_armature(cls, context)
 
     def execute(self, context):
-        from . import operators
         scene = context.scene
         cs = scene.keypose_continue
         frames = cs.frames if self.frames < 0 else self.frames
-        try:
-            action, report = continue_from_playhead(scene, _armature(context), frames=frames, mode=cs.output)
-        except Exception as exc:  # noqa: BLE001 - every failure becomes a report
-            return operators._fail(self, exc)
-        self.report({'INFO'}, f"{action.name!r}: {report['frames']} frames from frame {report['start_frame']}, "
-                              f"{report['transitions']} transitions")
-        return {'FINISHED'}
+        return _run(self, lambda: continue_from_playhead(scene, _armature(context), frames=frames, mode=cs.output),
+                    lambda action, r: f"{action.name!r}: {r['frames']} frames from frame {r['start_frame']}, "
+                                      f"{r['transitions']} transitions")
 
 
 class KEYPOSE_OT_fill_gap(bpy.types.Operator):
@@ -309,18 +315,13 @@ class KEYPOSE_OT_fill_gap(bpy.types.Operator):
         return operators._poll_armature(cls, context)
 
     def execute(self, context):
-        from . import operators
         scene = context.scene
         a, b = _gap(scene)
         a = a if self.start < 0 else self.start
         b = b if self.end < 0 else self.end
-        try:
-            action, report = fill_frames(scene, _armature(context), a, b, mode=scene.keypose_continue.output)
-        except Exception as exc:  # noqa: BLE001 - every failure becomes a report
-            return operators._fail(self, exc)
-        self.report({'INFO'}, f"{action.name!r}: frames {a + 1}..{b - 1} filled "
-                              f"({report['transitions']} transitions)")
-        return {'FINISHED'}
+        return _run(self, lambda: fill_frames(scene, _armature(context), a, b, mode=scene.keypose_continue.output),
+                    lambda action, r: f"{action.name!r}: frames {a + 1}..{b - 1} filled "
+                                      f"({r['transitions']} transitions)")
 
 
 class KEYPOSE_PT_continue(bpy.types.Panel):

@@ -51,7 +51,8 @@ from .database import forward_kinematics
 from .graph import TRANSITION_EDGE
 from .quality import frame_jumps, motion_quality, source_stats
 from .search import (MAX_TIMING_CELLS, UNREACHED, PathError, Segment, _index, _resolve, _unspecified_mask,
-                     edge_segments, length_table, merge_segments, walk_back)
+                     checked_transition_cost, edge_segments, length_table, merge_segments, walk_back,
+                     whole_frames)
 from .synthesis import Motion, _blend, _continuous, _Frames, _Placement, _retime, _Rig, blend_weights
 from .windowed import window_alignment
 
@@ -395,22 +396,8 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
         end_kp = _resolve(db, end, "end key pose")
         if len(graph.key_pose_edge) != len(db.key_poses):
             raise PathError("the motion graph was built for different key poses; rebuild the graph")
-    total = None
-    if frames is not None:
-        try:
-            n_gap = int(frames)
-        except (TypeError, ValueError):
-            raise PathError(f"frames must be a whole number of frames, not {frames!r}") from None
-        if n_gap != frames or n_gap < 1:
-            raise PathError(f"frames must be a whole number >= 1 (the frames between the two poses), "
-                            f"not {frames!r}")
-        total = n_gap + 1
-    try:
-        cost_tr = float(transition_cost)
-    except (TypeError, ValueError):
-        raise PathError(f"the transition cost must be a number of frames, not {transition_cost!r}") from None
-    if not np.isfinite(cost_tr) or cost_tr < 0:
-        raise PathError(f"the transition cost must be 0 or more frames, not {transition_cost!r}")
+    total = None if frames is None else whole_frames(frames, 1, "the frames between the two poses") + 1
+    cost_tr = checked_transition_cost(transition_cost)
     if graph.n_nodes == 0:
         raise PathError("the motion graph is empty; rebuild it with a higher threshold")
 

@@ -632,6 +632,28 @@ def _walk_types(q, edges):
     return {t for t, p in zip(q.idx.type_names, present) if p and q.mask_type(t)}
 
 
+def whole_frames(frames, least: int, meaning: str) -> int:
+    """``frames`` as an int >= ``least``; PathError (saying ``meaning``) otherwise."""
+    try:
+        n = int(frames)
+    except (TypeError, ValueError):
+        raise PathError(f"frames must be a whole number of frames, not {frames!r}") from None
+    if n != frames or n < least:
+        raise PathError(f"frames must be a whole number >= {least} ({meaning}), not {frames!r}")
+    return n
+
+
+def checked_transition_cost(value) -> float:
+    """The transition cost as a float >= 0; PathError otherwise."""
+    try:
+        cost = float(value)
+    except (TypeError, ValueError):
+        raise PathError(f"the transition cost must be a number of frames, not {value!r}") from None
+    if not np.isfinite(cost) or cost < 0:
+        raise PathError(f"the transition cost must be 0 or more frames, not {value!r}")
+    return cost
+
+
 def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None,
               transition_cost: float = 0.0) -> PathResult:
     """Path from key pose ``start`` to key pose ``end`` (indices into
@@ -642,21 +664,9 @@ def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None,
         raise PathError("the motion graph was built for different key poses; rebuild the graph")
     a = _resolve(db, start, "start key pose")
     b = _resolve(db, end, "end key pose")
-    target = None
-    if frames is not None:
-        try:
-            target = int(frames)
-        except (TypeError, ValueError):
-            raise PathError(f"frames must be a whole number of frames, not {frames!r}") from None
-        if target != frames or target < 2:
-            raise PathError(f"frames must be a whole number >= 2 (the first frame is the start key "
-                            f"pose, the last the end key pose), not {frames!r}")
-    try:
-        cost = float(transition_cost)
-    except (TypeError, ValueError):
-        raise PathError(f"the transition cost must be a number of frames, not {transition_cost!r}") from None
-    if not np.isfinite(cost) or cost < 0:
-        raise PathError(f"the transition cost must be 0 or more frames, not {transition_cost!r}")
+    target = None if frames is None else whole_frames(
+        frames, 2, "the first frame is the start key pose, the last the end key pose")
+    cost = checked_transition_cost(transition_cost)
     q = _Query(graph, db, a, b, bool(avoid_unspecified), cost)
     walk, allowed_types = _best_walk(q)
     ends = q.ends_length()

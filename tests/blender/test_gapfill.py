@@ -155,3 +155,21 @@ def test_fill_gap_errors_are_reported(mods, fight_blend):
     cs.end_kind, cs.end_key = 'KEY_POSE', "uppercut"
     with pytest.raises(RuntimeError, match="uppercut"):
         bpy.ops.keypose.generate_from_playhead()
+
+
+def test_cli_fills_between_two_frames_of_an_action(tmp_path):
+    from test_cli import ROOT as CLI_ROOT, error_lines, run_cli
+    blend = CLI_ROOT / "sample_blends" / "fighter.blend"
+    report = tmp_path / "r.json"
+    proc = run_cli("generate", "--blend", blend, "--from-frame", "Fighter_take02:50",
+                   "--to-frame", "Fighter_take02:81", "--report", report, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    motion = json.loads(report.read_text())["motions"][0]
+    assert motion["frames"] == 31 and motion["from"] == "Fighter_take02:50"   # the 30 between + the end pose
+    proc = run_cli("generate", "--blend", blend, "--from-frame", "Fighter_take02:50", "--to", "punch",
+                   "--frames", "24", "--report", report, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(report.read_text())["motions"][0]["frames"] == 25
+    proc = run_cli("generate", "--blend", blend, "--from-frame", "Nope:5", "--to", "punch")
+    assert proc.returncode == 2 and error_lines(proc) == ["keypose: error: no action named 'Nope' (actions: "
+                                                         + ", ".join(f"Fighter_take0{i}" for i in range(1, 8)) + ")"]
