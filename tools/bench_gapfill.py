@@ -25,8 +25,9 @@ Measures, as in Harvey et al. 2020 (LaFAN1 benchmark):
 
 And for the graph fills: the largest joint step (the step from the last
 context frame into the fill and from the fill into the target included)
-against the graph's source clips' own largest step, and the distance of the
-last frame from the target pose.
+against the source's own largest step (the graph's clips and the left-out
+clip itself: the set's only kick moves faster than any other clip), and the
+distance of the last frame from the target pose.
 
 ``python tools/bench_gapfill.py`` prints the table; ``run()`` returns it for
 ``tools/bench.py`` (section ``gapfill``, in ``out/bench.json``).
@@ -159,9 +160,11 @@ def run(lengths=LENGTHS, clips=None, progress=None) -> dict:
         t0 = time.perf_counter()
         graph = build_motion_graph(sub)
         build_s.append(time.perf_counter() - t0)
-        src_max = source_stats(sub)["source_jump_max_m"]
         clip = db.clips[leave]
         pos, rot = _world(db, clip.rotations, clip.translations)
+        # the source of a fill: the graph's clips and the clip being filled (whose
+        # own steps can be faster than any other clip's: the only kick)
+        src_max = max(source_stats(sub)["source_jump_max_m"], float(frame_jumps(pos).max()))
         quat = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat().reshape(rot.shape[:2] + (4,))
         for n in lengths:
             for s in range(CONTEXT, clip.n_frames - n, STRIDE):

@@ -480,9 +480,12 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
     start_row = _row(start_run, len(start) - 1)
     end_row = _row(end_run, 0) if end_run is not None else None
 
-    src_max = source_stats(db)["source_jump_max_m"]
     body = np.ones(J, dtype=bool)
     body[rig.ancestors] = False        # written at rest: where the take was shot, not the pose
+    # the largest step of the source: the graph's clips and the frames given before the start
+    src_max = source_stats(db)["source_jump_max_m"]
+    if len(start_pos) > 1:
+        src_max = max(src_max, float(frame_jumps(start_pos[:, body]).max()))
 
     def realise(cd):
         """Play a candidate and blend it onto the start (and end) pose."""

@@ -173,3 +173,24 @@ def test_cli_fills_between_two_frames_of_an_action(tmp_path):
     proc = run_cli("generate", "--blend", blend, "--from-frame", "Nope:5", "--to", "punch")
     assert proc.returncode == 2 and error_lines(proc) == ["keypose: error: no action named 'Nope' (actions: "
                                                          + ", ".join(f"Fighter_take0{i}" for i in range(1, 8)) + ")"]
+
+
+def test_continue_panel_hangs_under_the_main_panel_and_offers_both_buttons(clean_scene, mods):
+    import types as _types
+
+    from test_gui import Recorder, labels
+    ops = mods["gapfill_ops"]
+    registered = getattr(bpy.types, "KEYPOSE_PT_continue")
+    assert registered.bl_parent_id == "KEYPOSE_PT_main" and registered.bl_category == "KeyPose"
+    for cls in (ops.KEYPOSE_OT_generate_from_playhead, ops.KEYPOSE_OT_fill_gap):
+        assert {'REGISTER', 'UNDO'} <= cls.bl_options and (cls.__doc__ or "").strip()
+    scene = bpy.context.scene
+    scene.keypose_continue.use_preview_range = False
+    scene.keypose_continue.gap_start, scene.keypose_continue.gap_end = 10, 41
+    log = []
+    ops.KEYPOSE_PT_continue.draw(_types.SimpleNamespace(layout=Recorder(log, [])), bpy.context)
+    assert "keypose.generate_from_playhead" in [e[1] for e in log if e[0] == "operator"]
+    assert "keypose.fill_gap" in [e[1] for e in log if e[0] == "operator"]
+    assert "Fills frames 11..40 (30 frames)" in labels(log)
+    # without an armature the operators say what to do instead of running
+    assert not bpy.ops.keypose.fill_gap.poll()
