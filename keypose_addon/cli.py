@@ -8,7 +8,9 @@ Commands:
   build       read the armature's actions + markers, build the motion graph and latent map
   generate    --from KEY --to KEY [--via KEY ...] [--frames N] [--shortest]; or --all-pairs
               (one motion per ordered pair of key-pose types).  KEY: a marker name, or a type
-              (its first marker; with --all-pairs its first key pose the graph kept)
+              (its first marker; with --all-pairs its first key pose the graph kept).
+              --from-frame ACTION:FRAME / --to-frame ACTION:FRAME start or end on the pose of
+              any action's frame (a later frame of the same action: fill the gap between)
   suggest     --out FILE.json [--min-confidence X]: key poses proposed at the extremes of the motion,
               typed from the marked ones, as a key-pose JSON (+ confidence) to review and feed back
   demo        sample_blends/fighter.blend -> out/demo.blend, latent_map.png, motion_graph.png,
@@ -38,13 +40,13 @@ if __package__ in (None, ""):
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import dependencies  # noqa: E402
+from . import cli_report, dependencies  # noqa: E402
 from . import register as register_addon  # noqa: E402
 
 # The rest of the add-on imports scipy / scikit-learn: only once they pass the
 # check, so that run() can report a broken stack as one line.
 if dependencies.problem() is None:
-    from . import bvh_import, compat, pipeline, scene_read, suggest_ops  # noqa: E402
+    from . import bvh_import, compat, gapfill_ops, pipeline, scene_read, suggest_ops  # noqa: E402
     from .core import pictures  # noqa: E402
     from .core.search import DEFAULT_TRANSITION_COST  # noqa: E402
     from .core.synthesis import BLEND_MODES, DEFAULT_BLEND_MODE  # noqa: E402
@@ -119,6 +121,11 @@ def _parser():
     sp.add_argument("--to", dest="to_key", help="end key pose (marker name or type)")
     sp.add_argument("--via", action="append", default=[], help="key pose visited on the way (repeatable)")
     sp.add_argument("--all-pairs", action="store_true", help="one motion per ordered pair of types")
+    sp.add_argument("--from-frame", metavar="ACTION:FRAME",
+                    help="start at the pose of this frame of any action (its 10 frames before lead in)")
+    sp.add_argument("--to-frame", metavar="ACTION:FRAME",
+                    help="end on the pose of this frame of any action (a later frame of the --from-frame "
+                         "action: fill the frames between, --frames defaults to all of them)")
     gen_opts(sp)
     common(sp)
 
@@ -250,26 +257,6 @@ def _build(obj, report):
     return entry
 
 
-def _motion_entry(report):
-    keys = ("from", "to", "via", "frames", "segments", "key_poses_passed", "unspecified_types", "transitions",
-            "max_joint_jump_m", "foot_skate_m_s", "foot_lock", "blend_mode", "quality_vs_source")
-    out = {k: report.get(k) for k in keys}
-    out["segments"] = [{"clip": s["clip"], "start": int(s["start"]), "end": int(s["end"]),
-                        **({"transition": True} if s.get("transition") else {})} for s in report.get("segments", [])]
-    out["key_poses_passed"] = [p["label"] if isinstance(p, dict) else p for p in report.get("key_poses_passed", [])]
-    for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m", "transition_cost",
-              "foot_lock_warning"):
-        if k in report:
-            out[k] = report[k]
-    return out
-
-
-def _add_timings(report, timings):
-    t = report.setdefault("timings_s", {})
-    for k in ("search", "synthesis", "write"):
-        t[k] = round(t.get(k, 0.0) + float(timings.get(k, 0.0)), 4)
-
-
 def _export_bvh(obj, action, path, bvh_scale):
     """Export the frames of ``action`` (as it plays on ``obj``) with Blender's exporter."""
     scene = bpy.context.scene
@@ -298,8 +285,8 @@ def _generate(args, obj, entry, report):
     mode = (args.output_mode or ("nla" if args.all_pairs else "active")).upper()
     motions = report.setdefault("motions", [])
     if args.all_pairs:
-        if args.from_key or args.to_key or args.via:
-            raise CLIError("--all-pairs takes no --from/--to/--via")
+        if args.from_key or args.to_key or args.via or args.from_frame or args.to_frame:
+            raise CLIError("--all-pairs takes no --from/--to/--via/--from-frame/--to-frame")
         types = entry.db.types
         if len(types) < 2:
             raise CLIError(f"--all-pairs needs at least two key-pose types, found {types}")
@@ -307,6 +294,19 @@ def _generate(args, obj, entry, report):
             raise CLIError("--bvh must be a folder with --all-pairs")
         requests = [([_first_reachable(entry, a), _first_reachable(entry, b)], f"{a}_to_{b}")
                     for a in types for b in types if a != b]
+    elif args.from_frame or args.to_frame:
+        if args.via:
+            raise CLIError("--via does not combine with --from-frame/--to-frame")
+        try:
+            action, rep = gapfill_ops.generate_cli(scene, obj, from_frame=args.from_frame, to_frame=args.to_frame,
+                                                   from_key=args.from_key, to_key=args.to_key,
+                                                   frames=args.frames, mode=mode)
+        except ValueError as exc:
+            raise CLIError(str(exc).splitlines()[0]) from None
+        motions.append(cli_report.motion_entry(rep))
+        if args.bvh:
+            _export_bvh(obj, action, args.bvh, report.get("_bvh_scale", 1.0))
+        return action, []
     else:
         if not (args.from_key and args.to_key):
             raise CLIError("generate needs --from and --to (or --all-pairs)")
@@ -326,8 +326,8 @@ def _generate(args, obj, entry, report):
             failures.append(f"{' > '.join(keys)}: {exc}")
             motions.append({"from": keys[0], "to": keys[-1], "via": keys[1:-1], "error": str(exc)})
             continue
-        _add_timings(report, rep.get("timings_s", {}))
-        motions.append(_motion_entry(rep))
+        cli_report.add_timings(report, rep.get("timings_s", {}))
+        motions.append(cli_report.motion_entry(rep))
         last_action = action
         if args.all_pairs:
             start = int(action.frame_range[1]) + 10   # results one after another on the results track
@@ -356,8 +356,8 @@ def _demo(args, report):
             foot_lock=args.foot_lock, blend_mode=args.blend_mode)
     except ValueError as exc:
         raise CLIError(str(exc).splitlines()[0]) from None
-    _add_timings(report, rep.get("timings_s", {}))
-    report["motions"] = [_motion_entry(rep)]
+    cli_report.add_timings(report, rep.get("timings_s", {}))
+    report["motions"] = [cli_report.motion_entry(rep)]
     files = {}
     files["latent_map"] = os.path.join(out, "latent_map.png")
     img = pictures.render_map(entry.maps[None], entry.db, size=512,
@@ -379,39 +379,6 @@ def _demo(args, report):
     if not args.report:
         args.report = files["report"]
     return action
-
-
-def _summary(report, command):
-    lines = []
-    g = report.get("graph")
-    if g:
-        lines.append(f"graph: {g['frames']} frames ({g['frames_kept']} kept), {g['nodes']} nodes, "
-                     f"{g['transitions']} transitions, key poses {g['key_poses_reachable']}/{g['key_poses']} "
-                     f"reachable, threshold {g['threshold']:.4g}, window {g['window']}")
-    m = report.get("map")
-    if m:
-        lines.append(f"map: {m['points']} points, stress {m['stress']:.3f}")
-    sg = report.get("suggest")
-    if sg:
-        lines.append(f"suggest: {sg['suggestions']} suggestions from {sg['marked']} marked key poses "
-                     f"({sg['unknown']} unknown, {sg['new_types']} possible new types), {sg['written']} written")
-    for mo in report.get("motions", [])[:10]:
-        if "error" in mo:
-            lines.append(f"  {mo['from']} > {mo['to']}: FAILED {mo['error']}")
-            continue
-        via = "".join(f" > {v}" for v in mo["via"] or [])
-        extra = f", passes unrequested {', '.join(mo['unspecified_types'])}" if mo["unspecified_types"] else ""
-        lines.append(f"  {mo['from']}{via} > {mo['to']}: {mo['frames']} frames, {mo['transitions']} transitions, "
-                     f"max joint jump {mo['max_joint_jump_m']:.3f} m, foot skate {mo['foot_skate_m_s']:.3f} m/s"
-                     f"{extra}  [{mo.get('action', '')}]")
-    if len(report.get("motions", [])) > 10:
-        lines.append(f"  ... {len(report['motions']) - 10} more motions")
-    t = report.get("timings_s", {})
-    if t:
-        lines.append("timings: " + ", ".join(f"{k} {v:.2f}s" for k, v in t.items()))
-    for k, v in report.get("files", {}).items():
-        lines.append(f"{k}: {v}")
-    return "\n".join(lines)
 
 
 def run(argv) -> int:
@@ -450,22 +417,14 @@ def run(argv) -> int:
     if args.report:
         os.makedirs(os.path.dirname(os.path.abspath(args.report)) or ".", exist_ok=True)
         with open(args.report, "w", encoding="utf-8") as fh:
-            json.dump(report, fh, indent=1, default=_json_default)
+            json.dump(report, fh, indent=1, default=cli_report.json_default)
     if not args.quiet:
-        print(_summary(report, args.command))
+        print(cli_report.summary(report, args.command))
     if failures:
         print(f"keypose: {len(failures)} of {len(report['motions'])} motions failed; first: {failures[0]}",
               file=sys.stderr)
         return 1
     return 0
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 def main(argv=None) -> int:

@@ -24,6 +24,9 @@ Sections (``--only a,b``; ``--quick`` for a fast smoke run):
              through Blender's importer in the same run; the hour set through ours
   suggest    suggested key poses: leave one clip out and 3 labelled per type on the
              fight set, suggesting for 12 min of locomotion (tools/bench_suggest.py)
+  gapfill    fight set, leave one clip out: gaps of 5/15/30/45 frames filled by
+             the graph vs interpolation and zero velocity, L2P / L2Q
+             (tools/bench_gapfill.py)
 
 Real data comes from ../shared/mocap (or $KEYPOSE_MOCAP); sections that need
 it are skipped with a message when it is absent.  BLAS environment variables
@@ -53,7 +56,7 @@ import numpy as np  # noqa: E402
 MOCAP = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "mocap"))
 FIGHT = MOCAP / "bandai_fight"
 LOCOMOTION = MOCAP / "bandai_locomotion"
-SECTIONS = ("graph", "reference", "query", "write", "map", "read", "import", "suggest", "quality")
+SECTIONS = ("graph", "reference", "query", "write", "map", "read", "import", "suggest", "quality", "gapfill")
 SIZES_MIN = (1, 2, 4, 8, 12)
 FPS = 30
 
@@ -95,6 +98,10 @@ TARGETS = [
      "<=", 0.35),
     ("frames_over_shortest", "mean frames at the default cost / shortest", ("quality", "default_cost",
                                                                             "frames_over_shortest"), "<=", 1.10),
+    ("gapfill_gain_30", "gap fill L2P gain vs interpolation, 30 f", ("gapfill", "by_length", "30", "gain"), ">=", 0.2),
+    ("gapfill_gain_45", "gap fill L2P gain vs interpolation, 45 f", ("gapfill", "by_length", "45", "gain"), ">=", 0.2),
+    ("gapfill_steps", "gap fill largest step / source max", ("gapfill", "max_step_over_source_max"), "<=", 1.0),
+    ("gapfill_end", "gap fill end error (mm)", ("gapfill", "max_end_error_mm"), "<=", 1.0),
 ]
 
 
@@ -794,6 +801,9 @@ def print_tables(report):
     if report.get("suggest"):
         import bench_suggest
         bench_suggest.print_report(report)
+    if report.get("gapfill"):
+        import bench_gapfill
+        bench_gapfill.print_table(report["gapfill"])
     print("\nTargets")
     for t in report.get("targets", []):
         v = t["value"]
@@ -894,6 +904,10 @@ def main(argv=None):
     if "query" in only or "read" in only:
         step("blender (import/read/generate)",
              lambda: _quiet(blender_log, lambda: section_blender(report, reps, "query" in only, "read" in only)))
+
+    if "gapfill" in only:
+        import bench_gapfill
+        step("gapfill", lambda: bench_gapfill.section(report))
 
     check_targets(report)
     report["runtime_s"] = time.perf_counter() - t_start

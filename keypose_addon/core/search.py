@@ -119,7 +119,6 @@ def _lost_error(graph, db, k, role):
 def _segments_for(graph, q: Query, walk_edges, direct):
     """Played pieces (Segment list) and the edge list for a solved query."""
     segs = []
-    k = int(graph.window)
     if direct:
         c, s, e = q.direct[0]
         cover = np.flatnonzero((graph.edge_kind == CLIP_EDGE) & (graph.edge_clip == c)
@@ -129,7 +128,17 @@ def _segments_for(graph, q: Query, walk_edges, direct):
     c, s, e = q.head
     if e > s:
         segs.append(Segment("clip", c, s, e, edge=q.ea))
-    for ed in walk_edges:
+    segs.extend(edge_segments(graph, walk_edges))
+    c, s, e = q.tail
+    segs.append(Segment("clip", c, s, e, edge=q.eb))
+    return merge_segments(segs), [q.ea] + list(walk_edges) + [q.eb]
+
+
+def edge_segments(graph, edges) -> list:
+    """The played pieces (Segment list) of a walk's edges, in order."""
+    k = int(graph.window)
+    segs = []
+    for ed in edges:
         if int(graph.edge_kind[ed]) == CLIP_EDGE:
             segs.append(Segment("clip", int(graph.edge_clip[ed]), int(graph.edge_start[ed]),
                                 int(graph.edge_end[ed]), edge=ed))
@@ -139,9 +148,11 @@ def _segments_for(graph, q: Query, walk_edges, direct):
                                 int(graph.edge_start[ed]) + k, edge=ed,
                                 to_clip=int(graph.edge_to_clip[ed]), to_start=j - k + 1, to_end=j + 1,
                                 align=tuple(float(x) for x in graph.edge_align[ed])))
-    c, s, e = q.tail
-    segs.append(Segment("clip", c, s, e, edge=q.eb))
-    # merge consecutive pieces of the same clip (node boundaries are invisible)
+    return segs
+
+
+def merge_segments(segs) -> list:
+    """Consecutive clip pieces of the same clip joined (node boundaries are invisible)."""
     merged = []
     for sg in segs:
         if (merged and sg.kind == "clip" and merged[-1].kind == "clip"
@@ -149,7 +160,7 @@ def _segments_for(graph, q: Query, walk_edges, direct):
             last = merged.pop()
             sg = Segment("clip", sg.clip, last.start, sg.end, edge=last.edge)
         merged.append(sg)
-    return merged, [q.ea] + list(walk_edges) + [q.eb]
+    return merged
 
 
 def _passed(idx: EdgeIndex, segments):
@@ -193,6 +204,28 @@ def _make_result(graph, db, q: Query, walk_edges, direct, target):
 # Most walk searches one query may spend on the set of unspecified types.
 
 
+def whole_frames(frames, least: int, meaning: str) -> int:
+    """``frames`` as an int >= ``least``; PathError (saying ``meaning``) otherwise."""
+    try:
+        n = int(frames)
+    except (TypeError, ValueError):
+        raise PathError(f"frames must be a whole number of frames, not {frames!r}") from None
+    if n != frames or n < least:
+        raise PathError(f"frames must be a whole number >= {least} ({meaning}), not {frames!r}")
+    return n
+
+
+def checked_transition_cost(value) -> float:
+    """The transition cost as a float >= 0; PathError otherwise."""
+    try:
+        cost = float(value)
+    except (TypeError, ValueError):
+        raise PathError(f"the transition cost must be a number of frames, not {value!r}") from None
+    if not np.isfinite(cost) or cost < 0:
+        raise PathError(f"the transition cost must be 0 or more frames, not {value!r}")
+    return cost
+
+
 def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None,
               transition_cost: float = None) -> PathResult:
     """Path from key pose ``start`` to key pose ``end`` (indices into
@@ -203,21 +236,9 @@ def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None,
         raise PathError("the motion graph was built for different key poses; rebuild the graph")
     a = _resolve(db, start, "start key pose")
     b = _resolve(db, end, "end key pose")
-    target = None
-    if frames is not None:
-        try:
-            target = int(frames)
-        except (TypeError, ValueError):
-            raise PathError(f"frames must be a whole number of frames, not {frames!r}") from None
-        if target != frames or target < 2:
-            raise PathError(f"frames must be a whole number >= 2 (the first frame is the start key "
-                            f"pose, the last the end key pose), not {frames!r}")
-    try:
-        cost = float(DEFAULT_TRANSITION_COST if transition_cost is None else transition_cost)
-    except (TypeError, ValueError):
-        raise PathError(f"the transition cost must be a number of frames, not {transition_cost!r}") from None
-    if not np.isfinite(cost) or cost < 0:
-        raise PathError(f"the transition cost must be 0 or more frames, not {transition_cost!r}")
+    target = None if frames is None else whole_frames(
+        frames, 2, "the first frame is the start key pose, the last the end key pose")
+    cost = checked_transition_cost(DEFAULT_TRANSITION_COST if transition_cost is None else transition_cost)
     q = Query(graph, db, a, b, bool(avoid_unspecified), cost)
     walk, allowed_types = best_walk(q)
     ends = q.ends_length()

@@ -17,8 +17,8 @@ LAYERS = (
     ("pipeline", ("cache", "pipeline")),
     ("view/state", ("state", "posing", "sequence", "drawing")),
     ("panels/picker/operators", ("properties", "operators", "selection", "ui_lists", "gui", "picker", "ghosts",
-                                 "dependency_panel", "suggest_ops")),
-    ("cli/registration", ("registration", "cli", "__init__")),
+                                 "dependency_panel", "suggest_ops", "gapfill_ops")),
+    ("cli/registration", ("registration", "cli", "cli_report", "__init__")),
 )
 
 

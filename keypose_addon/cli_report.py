@@ -1,0 +1,70 @@
+"""The CLI's report: what each generated motion contributes to the JSON
+report, timings summed over motions, the summary printed on stdout, and
+JSON conversion of numpy values.  Plain dicts in and out (no bpy)."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def motion_entry(report):
+    keys = ("from", "to", "via", "frames", "segments", "key_poses_passed", "unspecified_types", "transitions",
+            "max_joint_jump_m", "foot_skate_m_s", "foot_lock", "blend_mode", "quality_vs_source")
+    out = {k: report.get(k) for k in keys}
+    out["segments"] = [{"clip": s["clip"], "start": int(s["start"]), "end": int(s["end"]),
+                        **({"transition": True} if s.get("transition") else {})} for s in report.get("segments", [])]
+    out["key_poses_passed"] = [p["label"] if isinstance(p, dict) else p for p in report.get("key_poses_passed", [])]
+    for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m", "transition_cost",
+              "foot_lock_warning"):
+        if k in report:
+            out[k] = report[k]
+    return out
+
+
+
+def add_timings(report, timings):
+    t = report.setdefault("timings_s", {})
+    for k in ("search", "synthesis", "write"):
+        t[k] = round(t.get(k, 0.0) + float(timings.get(k, 0.0)), 4)
+
+
+
+def summary(report, command):
+    lines = []
+    g = report.get("graph")
+    if g:
+        lines.append(f"graph: {g['frames']} frames ({g['frames_kept']} kept), {g['nodes']} nodes, "
+                     f"{g['transitions']} transitions, key poses {g['key_poses_reachable']}/{g['key_poses']} "
+                     f"reachable, threshold {g['threshold']:.4g}, window {g['window']}")
+    m = report.get("map")
+    if m:
+        lines.append(f"map: {m['points']} points, stress {m['stress']:.3f}")
+    sg = report.get("suggest")
+    if sg:
+        lines.append(f"suggest: {sg['suggestions']} suggestions from {sg['marked']} marked key poses "
+                     f"({sg['unknown']} unknown, {sg['new_types']} possible new types), {sg['written']} written")
+    for mo in report.get("motions", [])[:10]:
+        if "error" in mo:
+            lines.append(f"  {mo['from']} > {mo['to']}: FAILED {mo['error']}")
+            continue
+        via = "".join(f" > {v}" for v in mo["via"] or [])
+        extra = f", passes unrequested {', '.join(mo['unspecified_types'])}" if mo["unspecified_types"] else ""
+        lines.append(f"  {mo['from']}{via} > {mo['to']}: {mo['frames']} frames, {mo['transitions']} transitions, "
+                     f"max joint jump {mo['max_joint_jump_m']:.3f} m, foot skate {mo['foot_skate_m_s']:.3f} m/s"
+                     f"{extra}  [{mo.get('action', '')}]")
+    if len(report.get("motions", [])) > 10:
+        lines.append(f"  ... {len(report['motions']) - 10} more motions")
+    t = report.get("timings_s", {})
+    if t:
+        lines.append("timings: " + ", ".join(f"{k} {v:.2f}s" for k, v in t.items()))
+    for k, v in report.get("files", {}).items():
+        lines.append(f"{k}: {v}")
+    return "\n".join(lines)
+
+
+
+def json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
