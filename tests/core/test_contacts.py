@@ -69,7 +69,7 @@ def test_no_legs_says_so_and_generates_without_locking():
     sk = Skeleton(names=["Root", "Hips", "Arm_L", "Hand_L", "Arm_R", "Hand_R"], parents=[-1, 0, 1, 2, 1, 4],
                   offsets=[[0, 0, 0], [0, 0, 1], [0.3, 0, 0], [0.3, 0, 0], [-0.3, 0, 0], [-0.3, 0, 0]])
     n = 40
-    rot = Rotation.from_euler("z", np.linspace(0, 90, n), degrees=True).as_quat()
+    rot = Rotation.from_euler("z", np.linspace(0, 90, n)[:, None], degrees=True).as_quat()
     rots = np.tile([0, 0, 0, 1.0], (n, 6, 1))
     rots[:, 2] = rot
     db = MotionDatabase(sk, [Clip("wave", rots)], [KeyPose(0, 0, "a", "a"), KeyPose(0, 39, "b", "b")])
