@@ -23,7 +23,7 @@ Measures, as in Harvey et al. 2020 (LaFAN1 benchmark):
        frames of every clip, each expressed relative to the floor position
        and facing of its last context frame).
 
-And for the graph fills: the largest joint step (the step from the last
+And for the graph fills: the largest joint step of the body (the step from the last
 context frame into the fill and from the fill into the target included)
 against the source's own largest step (the graph's clips and the left-out
 clip itself: the set's only kick moves faster than any other clip), and the
@@ -153,6 +153,13 @@ def run(lengths=LENGTHS, clips=None, progress=None) -> dict:
     acc = {n: {m: {"l2p": [], "l2q": []} for m in METHODS} for n in lengths}
     checks = {n: {"step_ratio": [], "end_error_m": [], "start_jump_m": [], "failed": 0, "seconds": []}
               for n in lengths}
+    # steps are measured on the body: the joints above the pelvis (a static joint_Root,
+    # where the take was shot) are written at rest by every fill
+    body = np.ones(db.skeleton.n_joints, dtype=bool)
+    j = int(db.skeleton.parents[db.root])
+    while j >= 0:
+        body[j] = False
+        j = int(db.skeleton.parents[j])
     folds = range(len(db.clips)) if clips is None else clips
     build_s = []
     for leave in folds:
@@ -164,7 +171,7 @@ def run(lengths=LENGTHS, clips=None, progress=None) -> dict:
         pos, rot = _world(db, clip.rotations, clip.translations)
         # the source of a fill: the graph's clips and the clip being filled (whose
         # own steps can be faster than any other clip's: the only kick)
-        src_max = max(source_stats(sub)["source_jump_max_m"], float(frame_jumps(pos).max()))
+        src_max = max(source_stats(sub)["source_jump_max_m"], float(frame_jumps(pos[:, body]).max()))
         quat = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat().reshape(rot.shape[:2] + (4,))
         for n in lengths:
             for s in range(CONTEXT, clip.n_frames - n, STRIDE):
@@ -192,7 +199,7 @@ def run(lengths=LENGTHS, clips=None, progress=None) -> dict:
                 acc[n]["graph"]["l2p"].append(l2p)
                 acc[n]["graph"]["l2q"].append(l2q)
                 fpos, _ = _world(db, motion.rotations, motion.translations)
-                steps = frame_jumps(np.concatenate([pos[s - 1:s], fpos]))
+                steps = frame_jumps(np.concatenate([pos[s - 1:s], fpos])[:, body])
                 checks[n]["step_ratio"].append(float(steps.max() / src_max))
                 checks[n]["end_error_m"].append(motion.report["end_error_m"])
                 checks[n]["start_jump_m"].append(motion.report["start_jump_m"])
