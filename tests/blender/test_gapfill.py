@@ -9,12 +9,24 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from test_integration import fight_blend, open_fight, source_checksum  # noqa: E402,F401
+import test_integration  # noqa: E402
+from test_integration import open_fight, source_checksum  # noqa: E402
 
 MM = 1e-3
 # scene frames of the imported fight set whose poses become the hand keys
 SOURCE_FRAMES = (40, 300, 620, 900)
 KEY_FRAMES = (1, 9, 17, 48)
+
+
+@pytest.fixture(scope="module")
+def fight_blend(tmp_path_factory, addon_module, fight_dir):
+    """The fight set imported once and saved (a fixture of this module: bpy 4.2
+    crashes at exit when test modules share a module-scoped fixture object)."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    test_integration.import_fight(fight_dir)
+    saved = tmp_path_factory.mktemp("fight_gapfill") / "fight.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(saved), copy=True)
+    return saved
 
 
 @pytest.fixture
