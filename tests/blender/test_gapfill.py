@@ -9,7 +9,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from test_integration import fight_blend, open_fight, source_checksum  # noqa: E402,F401
+import test_integration  # noqa: E402
+from test_integration import open_fight, source_checksum  # noqa: E402
 
 MM = 1e-3
 # scene frames of the imported fight set whose poses become the hand keys
@@ -17,11 +18,22 @@ SOURCE_FRAMES = (40, 300, 620, 900)
 KEY_FRAMES = (1, 9, 17, 48)
 
 
+@pytest.fixture(scope="module")
+def fight_blend(tmp_path_factory, addon_module, fight_dir):
+    """The fight set imported once and saved (a fixture of this module: bpy 4.2
+    crashes at exit when test modules share a module-scoped fixture object)."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    test_integration.import_fight(fight_dir)
+    saved = tmp_path_factory.mktemp("fight_gapfill") / "fight.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(saved), copy=True)
+    return saved
+
+
 @pytest.fixture
 def mods(addon_module):
     base = addon_module.__name__
     return {m: importlib.import_module(f"{base}.{m}")
-            for m in ("compat", "scene_read", "cache", "gapfill_ops", "core.quality", "core.alignment")}
+            for m in ("compat", "scene_read", "cache", "pipeline", "gapfill_ops", "core.quality", "core.alignment")}
 
 
 def hand_key(scene, obj, mods):
@@ -106,7 +118,7 @@ def test_from_playhead_of_a_hand_keyed_action_to_a_key_pose(mods, fight_blend):
     assert jump < p99, f"the strip's first frame jumps {jump:.3f} m from the playhead pose (p99 {p99:.3f})"
     # it ends on the punch key pose (wherever that lands on the floor)
     last = action_heads(scene, obj, names, strip.action, int(round(strip.frame_end)), mods)
-    k = mods["cache"].resolve_key(entry, "punch")
+    k = mods["pipeline"].resolve_key(entry, "punch")
     kp = entry.db.key_poses[k]
     want = entry.db.positions(kp.clip)[kp.row][body]
     al = mods["core.alignment"]
