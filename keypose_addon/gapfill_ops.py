@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
 
-from . import operators, pipeline, scene_read, scene_write
+from . import gui, operators, pipeline, scene_read, scene_write
 from .core.gapfill import PoseFrames, clip_pose, fill_gap
 from .core.synthesis import Motion
 
@@ -318,12 +318,9 @@ class KEYPOSE_OT_fill_gap(bpy.types.Operator):
                                       f"({r['transitions']} transitions)")
 
 
-class KEYPOSE_PT_continue(bpy.types.Panel):
+class KEYPOSE_PT_continue(gui.Sidebar, bpy.types.Panel):
     bl_idname = "KEYPOSE_PT_continue"
     bl_label = "Continue and Fill"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "KeyPose"
     bl_parent_id = "KEYPOSE_PT_main"
     bl_options = {'DEFAULT_CLOSED'}
 

@@ -47,13 +47,14 @@ def _icon_scale(context, aspect=1.0):
 # ---------------------------------------------------------------------------
 # panels
 # ---------------------------------------------------------------------------
-class _Sidebar:
+class Sidebar:
+    """Where every KeyPose panel sits (the feature modules' sub-panels too)."""
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
     bl_category = CATEGORY
 
 
-class KEYPOSE_PT_main(_Sidebar, bpy.types.Panel):
+class KEYPOSE_PT_main(Sidebar, bpy.types.Panel):
     bl_idname = "KEYPOSE_PT_main"
     bl_label = "KeyPose Motion Graph"
 
@@ -76,7 +77,7 @@ class KEYPOSE_PT_main(_Sidebar, bpy.types.Panel):
                       icon='CHECKMARK')
 
 
-class KEYPOSE_PT_source(_Sidebar, bpy.types.Panel):
+class KEYPOSE_PT_source(Sidebar, bpy.types.Panel):
     bl_idname = "KEYPOSE_PT_source"
     bl_label = "Source"
     bl_parent_id = "KEYPOSE_PT_main"
@@ -142,7 +143,7 @@ class KEYPOSE_PT_source(_Sidebar, bpy.types.Panel):
             r.label(text=f"Key poses reachable: {reach} of {kp}", icon='CHECKMARK')
 
 
-class KEYPOSE_PT_source_actions(_Sidebar, bpy.types.Panel):
+class KEYPOSE_PT_source_actions(Sidebar, bpy.types.Panel):
     bl_idname = "KEYPOSE_PT_source_actions"
     bl_label = "Source Actions"
     bl_parent_id = "KEYPOSE_PT_source"
@@ -161,7 +162,7 @@ class KEYPOSE_PT_source_actions(_Sidebar, bpy.types.Panel):
         row.column().operator("keypose.sync_actions", text="", icon='FILE_REFRESH')
 
 
-class KEYPOSE_PT_source_settings(_Sidebar, bpy.types.Panel):
+class KEYPOSE_PT_source_settings(Sidebar, bpy.types.Panel):
     bl_idname = "KEYPOSE_PT_source_settings"
     bl_label = "Graph Settings"
     bl_parent_id = "KEYPOSE_PT_source"
@@ -180,7 +181,7 @@ class KEYPOSE_PT_source_settings(_Sidebar, bpy.types.Panel):
         layout.prop(s, "map_size")
 
 
-class KEYPOSE_PT_latent(_Sidebar, bpy.types.Panel):
+class KEYPOSE_PT_latent(Sidebar, bpy.types.Panel):
     bl_idname = "KEYPOSE_PT_latent"
     bl_label = "Latent Space"
     bl_parent_id = "KEYPOSE_PT_main"
@@ -251,7 +252,7 @@ class KEYPOSE_PT_latent(_Sidebar, bpy.types.Panel):
             layout.operator("keypose.select_key_pose", text=f"Show {name}", icon='HIDE_OFF').marker = name
 
 
-class KEYPOSE_PT_detail(_Sidebar, bpy.types.Panel):
+class KEYPOSE_PT_detail(Sidebar, bpy.types.Panel):
     bl_idname = "KEYPOSE_PT_detail"
     bl_label = "Detail"
     bl_parent_id = "KEYPOSE_PT_main"
@@ -288,7 +289,7 @@ class KEYPOSE_PT_detail(_Sidebar, bpy.types.Panel):
             row.operator("keypose.detail_clear", text="", icon='X')
 
 
-class KEYPOSE_PT_generate(_Sidebar, bpy.types.Panel):
+class KEYPOSE_PT_generate(Sidebar, bpy.types.Panel):
     bl_idname = "KEYPOSE_PT_generate"
     bl_label = "Generate"
     bl_parent_id = "KEYPOSE_PT_main"
@@ -373,7 +374,7 @@ def _draw_report(layout, text):
                 grid.label(text=f"{label}: {rep[key]}")
 
 
-class KEYPOSE_PT_graph(_Sidebar, bpy.types.Panel):
+class KEYPOSE_PT_graph(Sidebar, bpy.types.Panel):
     bl_idname = "KEYPOSE_PT_graph"
     bl_label = "Graph"
     bl_parent_id = "KEYPOSE_PT_main"

@@ -18,10 +18,9 @@ import os
 import bpy
 from bpy.props import BoolProperty, CollectionProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
-from . import compat, nla, scene_read, state
+from . import compat, gui, nla, scene_read, state
 from .core import suggest as core_suggest
 
-CATEGORY = "KeyPose"
 
 
 class KEYPOSE_PG_suggestion(bpy.types.PropertyGroup):
@@ -352,12 +351,9 @@ class KEYPOSE_UL_suggestions(bpy.types.UIList):
         op.index = index
 
 
-class KEYPOSE_PT_suggestions(bpy.types.Panel):
+class KEYPOSE_PT_suggestions(gui.Sidebar, bpy.types.Panel):
     bl_idname = "KEYPOSE_PT_suggestions"
     bl_label = "Suggested Key Poses"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = CATEGORY
     bl_parent_id = "KEYPOSE_PT_main"
     bl_options = {'DEFAULT_CLOSED'}
 
