@@ -53,11 +53,11 @@ APT_PACKAGES=(blender xvfb xdotool python3-scipy python3-sklearn python3-numpy p
 find_python() {  # X.Y -> path of a working CPython X.Y, or nothing
   local want="$1" candidate
   local -a candidates=("python$want" python3)
-  local root="${PYENV_ROOT:-$HOME/.pyenv}"
+  local root="${PYENV_ROOT:-${HOME:-/root}/.pyenv}"
   command -v pyenv >/dev/null 2>&1 && root="$(pyenv root 2>/dev/null || echo "$root")"
   candidates+=("$root"/versions/"$want"*/bin/"python$want" /usr/local/bin/"python$want" /usr/bin/"python$want")
   for candidate in "${candidates[@]}"; do
-    if "$candidate" -c "import sys, venv; sys.exit(sys.version_info[:2] != tuple(map(int, '$want'.split('.'))))" \
+    if "$candidate" -c "import sys, venv, ensurepip; sys.exit(sys.version_info[:2] != tuple(map(int, '$want'.split('.'))))" \
          >/dev/null 2>&1; then
       "$candidate" -c 'import sys; print(sys.executable)'; return 0
     fi
