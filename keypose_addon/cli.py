@@ -50,8 +50,6 @@ if dependencies.problem() is None:
     from .core import pictures  # noqa: E402
     from .core.search import DEFAULT_TRANSITION_COST  # noqa: E402
     from .core.synthesis import BLEND_MODES, DEFAULT_BLEND_MODE  # noqa: E402
-else:   # the parser's help still names the defaults; nothing of the core runs
-    DEFAULT_TRANSITION_COST, BLEND_MODES, DEFAULT_BLEND_MODE = 20.0, ("crossfade", "inertialize"), "inertialize"
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEMO_SEQUENCE = ("stance", "punch", "kick", "guard")
@@ -382,12 +380,13 @@ def _demo(args, report):
 
 
 def run(argv) -> int:
+    # first: the parser names the core's defaults, which a broken stack cannot import
+    _check_dependencies()
     parser = _parser()
     args = parser.parse_args(argv)
     if not args.command:
         parser.print_help()
         return 2
-    _check_dependencies()
     report: dict = {"command": args.command, "blender": bpy.app.version_string}
     t0 = time.perf_counter()
     failures = []
