@@ -38,7 +38,7 @@ from scipy import sparse
 
 from .minima import scan_minima
 from .pruning import prune
-from .threshold import auto_threshold, ceiling_of, round_up, smallest_working_threshold
+from .threshold import auto_threshold, ceiling_of, graph_use, round_up, smallest_working_threshold
 from .transitions import best_first, cap, cap_clean_blends
 from .windowed import WindowedDistance, window_alignment
 
@@ -239,7 +239,11 @@ class _Candidates:
     blend_ok: np.ndarray   # not rejected by the blend check
     n_checked: int
     checked_align: np.ndarray | None
-    seconds_blends: float
+    blends: object = None  # transitions.BlendChecker (check_blends), for bridges chosen later
+
+    @property
+    def seconds_blends(self):
+        return 0.0 if self.blends is None else self.blends.seconds
 
 
 def _rank_candidates(db, options, layout, engine, ga, gb, dmin, raw) -> _Candidates:
@@ -252,13 +256,13 @@ def _rank_candidates(db, options, layout, engine, ga, gb, dmin, raw) -> _Candida
     caps = dict(segment=layout.segment, max_per_segment=options.max_per_segment,
                 max_per_pair=options.max_per_pair)
     if options.check_blends:
-        uncapped, blend_ok, n_checked, checked_align, t_blends = cap_clean_blends(
+        uncapped, blend_ok, n_checked, checked_align, blends = cap_clean_blends(
             db, layout.window, ca, ti, cb, ts, frame_weights=options.frame_weights, **caps)
     else:
         uncapped = cap(ca, ti, cb, **caps)
         blend_ok, n_checked = np.ones(len(ca), dtype=bool), 0
-        checked_align, t_blends = None, 0.0
-    return _Candidates((ca, ti, cb, ts), dmin, uncapped, blend_ok, n_checked, checked_align, t_blends)
+        checked_align, blends = None, None
+    return _Candidates((ca, ti, cb, ts), dmin, uncapped, blend_ok, n_checked, checked_align, blends)
 
 
 def _build(db, options, progress, failed_threshold):
@@ -287,7 +291,7 @@ def _build(db, options, progress, failed_threshold):
     auto_ceiling = None
     if threshold is None and failed_threshold is None and len(dmin):
         # the automatic threshold never exceeds this; drop what lies above before sorting
-        auto_ceiling = ceiling_of(dmin, options.max_percentile)
+        auto_ceiling = ceiling_of(dmin, options.max_percentile, dropped=n_dropped)
         keep = dmin <= auto_ceiling
         ga, gb, dmin, raw = ga[keep], gb[keep], dmin[keep], raw[keep]
     found = _rank_candidates(db, options, lay, engine, ga, gb, dmin, raw)
@@ -299,11 +303,11 @@ def _build(db, options, progress, failed_threshold):
         threshold = failed_threshold
     elif threshold is None:
         threshold, auto_info = auto_threshold(db, window, found.distance, found.uncapped, found.rows,
-                                              ceiling=auto_ceiling, **rule_options)
+                                              ceiling=auto_ceiling, segment=lay.segment, **rule_options)
         rule = auto_info.pop("threshold_rule")
     threshold = float(threshold)
     below = found.distance <= threshold
-    use = below & found.uncapped
+    use = _with_clean_bridges(db, options, lay, found, below)
     pruned = prune(db, window, found.rows, use)
     if pruned is None and options.check_blends:
         # no loop of clean transitions: a graph of rough ones beats no graph
@@ -330,7 +334,7 @@ def _build(db, options, progress, failed_threshold):
         "capped": int(np.sum(below & found.blend_ok & ~found.uncapped)), "stride": lay.stride,
         "segment": lay.segment, "max_per_segment": options.max_per_segment,
         "max_per_pair": options.max_per_pair, "smallest_minimum": smallest,
-        "transitions_before_pruning": int(use.sum()), "check_blends": bool(options.check_blends),
+        "transitions_before_pruning": int(use.sum()), "bridges": int(np.sum(use & ~found.uncapped)), "check_blends": bool(options.check_blends),
         "blends_checked": int(found.n_checked), "blends_rejected": int(np.sum(below & ~found.blend_ok)),
         **auto_info,
         "seconds_prepare": t_prep - t_start, "seconds_distance": t_scan - t_prep,
@@ -340,6 +344,30 @@ def _build(db, options, progress, failed_threshold):
     if progress is not None:
         progress(1.0)
     return graph
+
+
+def _with_clean_bridges(db, options, lay, found, below):
+    """The candidates the graph uses (``threshold.graph_use``), with the
+    bridges and anchors blend-checked like the capped ones: a rough one is
+    dropped and the choice made again without it (once; a second rough
+    choice is dropped without replacement)."""
+    use = graph_use(db, lay.window, found.rows, below, found.uncapped, lay.segment)
+    if not options.check_blends:
+        return use
+    for attempt in range(2):
+        extra = np.flatnonzero(use & ~found.uncapped & np.isnan(found.checked_align[:, 0]))
+        if len(extra) == 0:
+            break
+        ca, ti, cb, ts = (c[extra] for c in found.rows)
+        clean, found.checked_align[extra] = found.blends(ca, ti, cb, ts)
+        found.blend_ok[extra] = clean
+        found.n_checked += len(extra)
+        if clean.all():
+            break
+        below = below & found.blend_ok
+        use = graph_use(db, lay.window, found.rows, below, found.uncapped, lay.segment) if attempt == 0 \
+            else use & found.blend_ok
+    return use & found.blend_ok
 
 
 def _no_loop_error(db, window, found, threshold, smallest, rule_options) -> GraphError:

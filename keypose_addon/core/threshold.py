@@ -13,6 +13,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
+from .bridges import with_bridges
 from .pruning import coverage as graph_coverage
 from .pruning import key_poses_on_clip_edges, prune
 
@@ -107,18 +108,35 @@ def structurally_reachable(db, window: int) -> np.ndarray:
 REPEAT = 1e-6
 
 
-def ceiling_of(minima, percentile):
+def ceiling_of(minima, percentile, dropped: int = 0):
     """The ``percentile`` of the local-minimum distances, repeats left out
-    (a looped take would otherwise pull it to zero)."""
+    (a looped take would otherwise pull it to zero).  ``dropped``: how many
+    larger minima the scan did not keep (its memory bound); they count in
+    the rank, so on a large library the percentile is that of all minima,
+    or the largest kept one when it lies beyond them, not a percentile of
+    the best few only (an hour of takes keeps a tenth of its minima, whose
+    median is too strict to join walks with runs)."""
     minima = np.asarray(minima, dtype=np.float64)
     basis = minima[minima > REPEAT]
     if len(basis) == 0:
         return float(minima.max()) if len(minima) else np.inf
+    if dropped:
+        rank = int(percentile / 100.0 * (len(basis) + int(dropped)))
+        return float(basis.max() if rank >= len(basis) else np.partition(basis, rank)[rank])
     return float(np.percentile(basis, percentile))
 
 
+def graph_use(db, window, cands, below, uncapped, segment):
+    """The candidates a graph at one threshold uses: the capped ones under
+    it, plus the bridges and anchors among all under it
+    (``bridges.with_bridges``); ``segment=None``: the capped ones only."""
+    if segment is None:
+        return below & uncapped
+    return with_bridges(db, window, cands, below, below & uncapped, segment=segment)
+
+
 def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_coverage=0.99,
-                   max_percentile=50.0, ceiling=None):
+                   max_percentile=50.0, ceiling=None, segment=None):
     """The automatic threshold (m^2 per weighted point).
 
     Candidate values ``t`` are 64 quantiles of the local-minimum distances up
@@ -137,8 +155,9 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
       (``type_connectivity``): the path search avoids unrequested types only
       if such walks exist.
 
-    Both counts grow with ``t`` (more transitions only add walks), so the
-    smallest such ``t`` is found by bisection (about 7 graph assemblies).
+    ``segment``: see ``graph_use``.  Both counts grow with ``t`` (more
+    transitions only add walks), so the smallest such ``t`` is found by
+    bisection (about 7 graph assemblies).
     Returns ``(threshold, info)``; ``info`` goes into ``graph.stats``."""
     minima = np.asarray(minima, dtype=np.float64)
     if len(minima) == 0:
@@ -161,7 +180,7 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
 
     def score(idx):
         if idx not in cache:
-            pruned = prune(db, window, cands, (minima <= steps[idx]) & uncapped)
+            pruned = prune(db, window, cands, graph_use(db, window, cands, minima <= steps[idx], uncapped, segment))
             kp, frames = graph_coverage(db, window, pruned)
             yes, asked = type_connectivity(db, window, pruned, cands)
             cache[idx] = (kp if db.key_poses else frames, yes, asked)

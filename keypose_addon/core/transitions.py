@@ -79,39 +79,23 @@ def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
     or above the limit), so the unchecked rejected ones need no test.  The
     work stays about the size of the capped list, linear in the data.
     Returns ``(uncapped mask, clean mask (False = checked and dropped),
-    number checked, alignment, seconds)``: ``alignment`` (n, 4) holds the exact
+    number checked, alignment, checker)``: ``alignment`` (n, 4) holds the exact
     float64 (distance, theta, x0, z0) of every checked candidate (NaN for
-    the others), which the graph reuses for the kept ones; ``seconds``: time
-    spent aligning and blending.  ``tolerance`` (m): a blend must stay that much under
+    the others), which the graph reuses for the kept ones; ``checker``: the
+    ``BlendChecker`` (its ``seconds``: time spent aligning and blending), for
+    candidates chosen later.  ``tolerance`` (m): a blend must stay that much under
     the bound, so rounding cannot put a kept transition a hair above it."""
 
-    p99 = source_stats(db)["source_jump_p99_m"]
-    window = int(window)
     n = len(ca)
     clean = np.ones(n, dtype=bool)
     checked = np.zeros(n, dtype=bool)
     alignment = np.full((n, 4), np.nan)
-    frames_all = np.concatenate([db.positions(c) for c in range(len(db.clips))], axis=0)
-    starts = np.concatenate([[0], np.cumsum([c.n_frames for c in db.clips])])
-    tables = None
     seg_key = ca * (int(ti.max()) // segment + 1) + ti // segment if n else ca
-
-    spent = 0.0
+    blends = BlendChecker(db, window, frame_weights=frame_weights, tolerance=tolerance)
 
     def check(todo):
-        nonlocal tables, spent
-        t0 = time.perf_counter()
-        dd, th, x0, z0 = window_alignment(frames_all, frames_all, starts[ca[todo]] + ti[todo],
-                                          starts[cb[todo]] + ts[todo], db.joint_weights, window, up=db.up,
-                                          frame_weights=frame_weights)
-        alignment[todo] = np.stack([dd, th, x0, z0], axis=1)
-        if tables is None:
-            tables = BlendTables(db)
-        steps, _ = transition_blend_steps(db, ca[todo], ti[todo], cb[todo], ts[todo],
-                                          np.stack([th, x0, z0], axis=1), window, tables=tables)
-        clean[todo] = (steps <= p99 - tolerance).all(axis=1)
+        clean[todo], alignment[todo] = blends(ca[todo], ti[todo], cb[todo], ts[todo])
         checked[todo] = True
-        spent += time.perf_counter() - t0
         return todo[~clean[todo]]
 
     while True:
@@ -131,7 +115,37 @@ def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
                 check(more)
     uncapped = np.zeros(n, dtype=bool)
     uncapped[idx[kept]] = True
-    return uncapped, clean, int(checked.sum()), alignment, spent
+    return uncapped, clean, int(checked.sum()), alignment, blends
+
+
+class BlendChecker:
+    """Blends candidates exactly as ``synthesis.synthesize`` will and says
+    which are clean: at no step of the blend does a joint move more than
+    the source set's 99th percentile of per-frame displacement (less
+    ``tolerance`` metres).  Calling it returns ``(clean, alignment)`` for
+    the given candidates, ``alignment`` (n, 4) the exact float64 (distance,
+    theta, x0, z0); ``seconds`` adds up the time spent."""
+
+    def __init__(self, db, window, *, frame_weights=None, tolerance: float = 1e-6):
+        self.db, self.window = db, int(window)
+        self.frame_weights, self.tolerance = frame_weights, tolerance
+        self.p99 = source_stats(db)["source_jump_p99_m"]
+        self.frames = np.concatenate([db.positions(c) for c in range(len(db.clips))], axis=0)
+        self.starts = np.concatenate([[0], np.cumsum([c.n_frames for c in db.clips])])
+        self.tables = None
+        self.seconds = 0.0
+
+    def __call__(self, ca, ti, cb, ts):
+        t0 = time.perf_counter()
+        dd, th, x0, z0 = window_alignment(self.frames, self.frames, self.starts[ca] + ti, self.starts[cb] + ts,
+                                          self.db.joint_weights, self.window, up=self.db.up,
+                                          frame_weights=self.frame_weights)
+        if self.tables is None:
+            self.tables = BlendTables(self.db)
+        steps, _ = transition_blend_steps(self.db, ca, ti, cb, ts, np.stack([th, x0, z0], axis=1), self.window,
+                                          tables=self.tables)
+        self.seconds += time.perf_counter() - t0
+        return (steps <= self.p99 - self.tolerance).all(axis=1), np.stack([dd, th, x0, z0], axis=1)
 
 
 def rank_within(keys):

@@ -1,0 +1,128 @@
+"""Bridges: the transitions that join families of motion the caps keep apart.
+
+The caps (``transitions.cap``) keep, per run of source frames, the best few
+transitions.  On a library of many short takes of different motions (an hour
+of walks, runs, waves and raises) the best few of a wave's frames always go
+to other waves: every family becomes a strongly connected island, and
+pruning to the largest one keeps a single family (the hour set: 279 of 1,851
+key poses).  A bridge is a candidate under the threshold that the caps
+dropped and that leaves one island for another; ``with_bridges`` adds the
+best ``per_pair`` of them per ordered pair of islands (one per run of source
+frames, so they spread along the takes), recomputes the islands, and repeats
+until no bridge joins two of them.  A data set whose families already meet
+gets no bridge at all (the fight set: the caps' graph is one island).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
+
+from .pruning import assemble, key_poses_on_clip_edges, prune
+from .transitions import rank_within
+
+
+def island_of(db, window, cands, use, subset):
+    """For the candidates ``subset`` (indices): the island (strongly connected component holding
+    a transition, of the graph of the candidates ``use``) that reaches its
+    leaving point and the one its arriving point reaches, -1 where none.
+    Along a take the motion only plays forward, so a leaving point is
+    reached from the island of the last node before it on its clip (any
+    node, the clip edges run on from there), and an arriving point reaches
+    the island of the first node after it."""
+    ca, ti, cb, ts = cands
+    rows = np.flatnonzero(use)
+    node_clip, node_frame, clip_src, clip_dst, t_src, t_dst = assemble(
+        db, window, ca[rows], ti[rows], cb[rows], ts[rows])
+    n = len(node_clip)
+    adj = sparse.csr_matrix((np.ones(len(clip_src) + len(t_src)),
+                             (np.r_[clip_src, t_src], np.r_[clip_dst, t_dst])), shape=(n, n))
+    _, labels = csgraph.connected_components(adj, directed=True, connection="strong")
+    sizes = np.bincount(labels)
+    island = np.where(sizes[labels] > 1, labels, -1)
+    # dense tables over every (clip, frame): the island of the last island
+    # node at or before it on its clip, and of the first at or after it
+    lengths = np.array([c.n_frames for c in db.clips], dtype=np.int64)
+    offset = np.r_[0, np.cumsum(lengths + 1)]
+    spot = offset[node_clip] + node_frame
+    on = island >= 0
+    last = np.full(offset[-1], -1, dtype=np.int64)
+    last[spot[on]] = spot[on]
+    last = np.maximum.accumulate(last)
+    first = np.full(offset[-1], offset[-1], dtype=np.int64)
+    first[spot[on]] = spot[on]
+    first = np.minimum.accumulate(first[::-1])[::-1]
+    label_at = np.full(offset[-1] + 1, -1, dtype=np.int64)
+    label_at[spot[on]] = island[on]
+    clip_of = np.repeat(np.arange(len(lengths)), lengths + 1)
+
+    def reached_from(clip, frame):
+        g = last[offset[clip] + frame]
+        return np.where((g >= 0) & (clip_of[np.clip(g, 0, None)] == clip), label_at[g], -1)
+
+    def reaching(clip, frame):
+        g = first[offset[clip] + frame]
+        return np.where(clip_of[np.minimum(g, offset[-1] - 1)] == clip, label_at[g], -1)
+
+    main = labels[np.argmax(sizes[labels])] if n else -1        # the largest component (by nodes)
+    return (reached_from(ca[subset], ti[subset]), reaching(cb[subset], ts[subset] + int(window)),
+            labels, main)
+
+
+def with_bridges(db, window, cands, below, base, *, segment, per_pair: int = 8, rounds: int = 6):
+    """``base`` plus the bridges and anchors among ``below`` (candidates
+    sorted best first; ``base`` the capped ones under the threshold).
+    Returns the mask of candidates to use."""
+    use = base.copy()
+    if len(db.clips) < 2 or not below.any() or not use.any():
+        return use
+    ca, ti, cb, ts = cands
+    seg = ca * (int(ti.max()) // max(1, int(segment)) + 1) + ti // max(1, int(segment))
+    for _ in range(rounds):
+        idx = np.flatnonzero(below & ~use)
+        la, lb, labels, _ = island_of(db, window, cands, use, idx)
+        ok = (la >= 0) & (lb >= 0) & (la != lb)
+        idx, la, lb = idx[ok], la[ok], lb[ok]
+        if len(idx) == 0:
+            break
+        n_lab = int(labels.max()) + 1
+        first = rank_within(seg[idx] * n_lab + lb) == 0        # one per run of frames and island
+        idx, la, lb = idx[first], la[first], lb[first]
+        use[idx[rank_within(la.astype(np.int64) * n_lab + lb) < per_pair]] = True
+    _anchor_key_poses(db, window, cands, below, use)
+    return use
+
+
+def _anchor_key_poses(db, window, cands, below, use):
+    """For each key pose off the main island: the best candidate arriving
+    on its clip at or before it from the island and the best leaving after
+    it back to the island (both, or neither).  On short takes (a raise of
+    the hand peaking 11 frames into a 37-frame clip) the caps' transitions
+    arrive after the key pose; these two put it on the graph."""
+    if not db.key_poses:
+        return
+    ca, ti, cb, ts = cands
+    window = int(window)
+    pruned = prune(db, window, cands, use)
+    held = key_poses_on_clip_edges(db, pruned) if pruned is not None else np.full(len(db.key_poses), -1)
+    lost_clip = np.zeros(len(db.clips), dtype=bool)
+    lost_clip[[db.key_poses[q].clip for q in np.flatnonzero(held < 0)]] = True
+    if not lost_clip.any():
+        return
+    idx = np.flatnonzero(below & ~use & (lost_clip[ca] | lost_clip[cb]))
+    la, lb, _, main = island_of(db, window, cands, use, idx)
+    arrive = idx[(la == main) & lost_clip[cb[idx]]]       # best first, like ``idx``
+    leave = idx[(lb == main) & lost_clip[ca[idx]]]
+    arrive = arrive[np.argsort(cb[arrive], kind="stable")]
+    leave = leave[np.argsort(ca[leave], kind="stable")]
+    a_bounds = np.searchsorted(cb[arrive], np.arange(len(db.clips) + 1))
+    l_bounds = np.searchsorted(ca[leave], np.arange(len(db.clips) + 1))
+    for q in np.flatnonzero(held < 0):      # lost key poses are few; each is one masked pick
+        kp = db.key_poses[q]
+        a = arrive[a_bounds[kp.clip]:a_bounds[kp.clip + 1]]
+        a = a[ts[a] + window <= kp.row]
+        d = leave[l_bounds[kp.clip]:l_bounds[kp.clip + 1]]
+        d = d[ti[d] > kp.row]
+        if len(a) and len(d):
+            use[a.min()] = True          # the smallest index is the best candidate
+            use[d.min()] = True
