@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from . import scene_read
 from .core.graph import build_motion_graph
 from .core.latent import build_latent_map
+from .core.lost import coverage_warnings
 
 
 @dataclass
@@ -38,7 +39,8 @@ class Entry:
 
     @property
     def warnings(self):
-        return self.data.warnings
+        """The scene's reading warnings, then the graph's lost key poses."""
+        return list(self.data.warnings) + coverage_warnings(self.db, self.graph)
 
 
 _ENTRIES: dict = {}      # armature name -> Entry

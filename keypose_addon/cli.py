@@ -248,6 +248,9 @@ def _build(obj, report):
                                  "key_poses_reachable", "threshold", "window")}
     report["graph"]["types"] = entry.db.types
     report["graph"]["lost_key_poses"] = [entry.db.key_poses[k].label for k in entry.graph.lost_key_poses]
+    report["graph"]["lost"] = [{k: e[k] for k in ("label", "reason", "window", "threshold")}
+                               for e in st.get("lost", [])]
+    report["graph"]["coverage_goal_met"] = bool(st.get("coverage_goal_met", True))
     lm = entry.maps[None]
     report["map"] = {"points": int(len(lm)), "stress": float(lm.stress)}
     report["warnings"] = list(entry.warnings)

@@ -35,6 +35,14 @@ def summary(report, command):
         lines.append(f"graph: {g['frames']} frames ({g['frames_kept']} kept), {g['nodes']} nodes, "
                      f"{g['transitions']} transitions, key poses {g['key_poses_reachable']}/{g['key_poses']} "
                      f"reachable, threshold {g['threshold']:.4g}, window {g['window']}")
+        if not g.get("coverage_goal_met", True):
+            lines.append(f"WARNING: {len(g.get('lost', []))} key poses are off the graph, more than the "
+                         f"automatic threshold's goal allows (each with a fix in the report's warnings)")
+    warnings = report.get("warnings", [])
+    for w in warnings[:5]:
+        lines.append(f"warning: {w}")
+    if len(warnings) > 5:
+        lines.append(f"  ... {len(warnings) - 5} more warnings in the report")
     m = report.get("map")
     if m:
         lines.append(f"map: {m['points']} points, stress {m['stress']:.3f}")
@@ -47,7 +55,8 @@ def summary(report, command):
             lines.append(f"  {mo['from']} > {mo['to']}: FAILED {mo['error']}")
             continue
         via = "".join(f" > {v}" for v in mo["via"] or [])
-        extra = f", passes unrequested {', '.join(mo['unspecified_types'])}" if mo["unspecified_types"] else ""
+        extra = (f", passes unrequested {', '.join(mo['unspecified_types'])} (no path avoids it)"
+                 if mo["unspecified_types"] else "")
         lines.append(f"  {mo['from']}{via} > {mo['to']}: {mo['frames']} frames, {mo['transitions']} transitions, "
                      f"max joint jump {mo['max_joint_jump_m']:.3f} m, foot skate {mo['foot_skate_m_s']:.3f} m/s"
                      f"{extra}  [{mo.get('action', '')}]")

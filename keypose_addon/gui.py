@@ -351,7 +351,7 @@ def _draw_report(layout, text):
     r = col.row()
     if uns:
         r.alert = True
-        r.label(text="Unrequested: " + ", ".join(map(str, uns)), icon='ERROR')
+        r.label(text="Unrequested: " + ", ".join(map(str, uns)) + " (no path avoids it)", icon='ERROR')
     elif uns is not None:
         r.label(text="No unrequested motion", icon='CHECKMARK')
     grid = col.grid_flow(row_major=True, columns=2, even_columns=True, align=True)

@@ -188,7 +188,7 @@ class KEYPOSE_OT_generate(bpy.types.Operator):
             self.report({'WARNING'}, report["foot_lock_warning"])
         extra = ""
         if report.get("unspecified_types"):
-            extra = f"; passes unrequested {', '.join(report['unspecified_types'])}"
+            extra = f"; passes unrequested {', '.join(report['unspecified_types'])} (no path avoids it)"
         self.report({'INFO'}, f"{action.name}: {report['frames']} frames, {report['transitions']} transitions{extra}")
         state.refresh_images(context.scene)
         return {'FINISHED'}

@@ -69,6 +69,39 @@ def island_of(db, window, cands, use, subset):
             labels, main)
 
 
+def graph_use(db, window, cands, below, uncapped, segment):
+    """The candidates a graph at one threshold uses: the capped ones under
+    it, plus the bridges and anchors among all under it
+    (``bridges.with_bridges``); ``segment=None``: the capped ones only."""
+    if segment is None:
+        return below & uncapped
+    return with_bridges(db, window, cands, below, below & uncapped, segment=segment)
+
+
+def checked_graph_use(db, window, cands, below, uncapped, segment, found=None, attempts: int = 4):
+    """``graph_use`` with the bridges and anchors blend-checked like the
+    capped ones (``found``: the graph's candidates, with their
+    ``BlendChecker``; None: no check): rough ones are dropped and the choice
+    made again without them (a few times; rough ones of the last choice are
+    dropped without replacement)."""
+    use = graph_use(db, window, cands, below, uncapped, segment)
+    if found is None:
+        return use
+    for attempt in range(attempts):
+        extra = np.flatnonzero(use & ~uncapped & np.isnan(found.checked_align[:, 0]))
+        if len(extra) == 0:
+            break
+        ca, ti, cb, ts = (c[extra] for c in cands)
+        clean, found.checked_align[extra] = found.blends(ca, ti, cb, ts)
+        found.blend_ok[extra] = clean
+        found.n_checked += len(extra)
+        if clean.all() or attempt == attempts - 1:
+            break
+        below = below & found.blend_ok
+        use = graph_use(db, window, cands, below, uncapped, segment)
+    return use & found.blend_ok
+
+
 def with_bridges(db, window, cands, below, base, *, segment, per_pair: int = 8, rounds: int = 6):
     """``base`` plus the bridges and anchors among ``below`` (candidates
     sorted best first; ``base`` the capped ones under the threshold).

@@ -36,9 +36,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy import sparse
 
+from .lost import explain_lost
 from .minima import scan_minima
 from .pruning import prune
-from .threshold import auto_threshold, ceiling_of, graph_use, round_up, smallest_working_threshold
+from .bridges import checked_graph_use
+from .threshold import auto_threshold, ceiling_of, round_up, smallest_working_threshold
 from .transitions import best_first, cap, cap_clean_blends
 from .windowed import WindowedDistance, window_alignment
 
@@ -133,9 +135,11 @@ class GraphOptions:
       (default 2k) are dropped: they are the clip itself, slightly shifted
       (trivial transitions that skip or repeat a few frames).
     * ``segment`` (frames, default k // 2) / ``max_per_segment`` (2) /
-      ``max_per_pair`` (64): caps, best distances first (see ``transitions.cap``): per
-      run of ``segment`` source frames one transition per destination clip
-      and ``max_per_segment`` in all; ``max_per_pair`` per ordered clip pair.
+      ``max_per_pair`` (64) / ``part`` (600 frames, 20 s at 30 fps): caps,
+      best distances first (see ``transitions.cap``): per run of ``segment``
+      source frames one transition per destination part (a clip, or each
+      ``part`` frames of a longer one) and ``max_per_segment`` in all;
+      ``max_per_pair`` per ordered pair of parts.
       They keep the graph linear in the data whatever the threshold;
       ``stats['capped']`` counts the candidates they removed.
     * ``coverage`` / ``type_coverage`` / ``max_percentile``: the automatic
@@ -175,6 +179,7 @@ class GraphOptions:
     segment: int | None = None
     max_per_segment: int = 2
     max_per_pair: int = 64
+    part: int = 600
     stride: int | None = None
     coverage: float = 0.95
     type_coverage: float = 0.99
@@ -254,12 +259,12 @@ def _rank_candidates(db, options, layout, engine, ga, gb, dmin, raw) -> _Candida
     ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
     ti, ts = engine.frame_of_window[ga], engine.frame_of_window[gb]
     caps = dict(segment=layout.segment, max_per_segment=options.max_per_segment,
-                max_per_pair=options.max_per_pair)
+                max_per_pair=options.max_per_pair, part=options.part)
     if options.check_blends:
         uncapped, blend_ok, n_checked, checked_align, blends = cap_clean_blends(
             db, layout.window, ca, ti, cb, ts, frame_weights=options.frame_weights, **caps)
     else:
-        uncapped = cap(ca, ti, cb, **caps)
+        uncapped = cap(ca, ti, cb, ts, **caps)
         blend_ok, n_checked = np.ones(len(ca), dtype=bool), 0
         checked_align, blends = None, None
     return _Candidates((ca, ti, cb, ts), dmin, uncapped, blend_ok, n_checked, checked_align, blends)
@@ -307,7 +312,8 @@ def _build(db, options, progress, failed_threshold):
         rule = auto_info.pop("threshold_rule")
     threshold = float(threshold)
     below = found.distance <= threshold
-    use = _with_clean_bridges(db, options, lay, found, below)
+    use = checked_graph_use(db, lay.window, found.rows, below, found.uncapped, lay.segment,
+                            found if options.check_blends else None)
     pruned = prune(db, window, found.rows, use)
     if pruned is None and options.check_blends:
         # no loop of clean transitions: a graph of rough ones beats no graph
@@ -320,54 +326,67 @@ def _build(db, options, progress, failed_threshold):
             return _build(db, replace(options, threshold=None), None, failed_threshold=threshold)
         raise _no_loop_error(db, window, found, threshold, smallest, rule_options)
     graph = _graph_of(db, options, lay, positions, total, found, pruned, threshold)
+    if (failed_threshold is None and options.threshold is not None and np.isfinite(ceiling)
+            and _misses_goal(db, options, graph)):
+        # the scan kept only minima under the given threshold: look at all of
+        # them, so the report can name larger thresholds that keep the lost ones
+        return _build(db, replace(options, threshold=None), progress, failed_threshold=threshold)
     t_end = time.perf_counter()
+    graph.stats = _stats(db, options, lay, graph, found, below, use, threshold, rule, auto_info,
+                         n_minima=n_minima, n_dropped=n_dropped, smallest=smallest,
+                         times=(t_start, t_prep, t_scan, t_end))
+    graph.stats.update(_lost_report(db, options, lay, found, graph, threshold,
+                                    given=options.threshold is not None or failed_threshold is not None))
+    if progress is not None:
+        progress(1.0)
+    return graph
+
+
+def _stats(db, options, lay, graph, found, below, use, threshold, rule, auto_info, *, n_minima, n_dropped,
+           smallest, times) -> dict:
+    """``graph.stats``: counts, the options as resolved, timings."""
+    t_start, t_prep, t_scan, t_end = times
     n_trans = int(np.sum(graph.edge_kind == TRANSITION_EDGE))
-    graph.stats = {
+    return {
         "frames": int(db.n_frames),
         "frames_kept": int(graph.edge_length[graph.edge_kind == CLIP_EDGE].sum()),
         "nodes": graph.n_nodes, "edges": graph.n_edges, "transitions": n_trans,
         "key_poses": len(db.key_poses),
         "key_poses_reachable": int(np.sum(graph.key_pose_edge >= 0)),
         "threshold": threshold, "threshold_units": "m^2 per weighted point", "threshold_rule": rule,
-        "window": window, "radius": lay.radius, "lattice_radius": lay.lattice_radius, "gap": lay.gap,
+        "window": lay.window, "radius": lay.radius, "lattice_radius": lay.lattice_radius, "gap": lay.gap,
         "local_minima": n_minima, "minima_dropped": n_dropped, "candidates": int(below.sum()),
         "capped": int(np.sum(below & found.blend_ok & ~found.uncapped)), "stride": lay.stride,
         "segment": lay.segment, "max_per_segment": options.max_per_segment,
         "max_per_pair": options.max_per_pair, "smallest_minimum": smallest,
-        "transitions_before_pruning": int(use.sum()), "bridges": int(np.sum(use & ~found.uncapped)), "check_blends": bool(options.check_blends),
+        "transitions_before_pruning": int(use.sum()), "bridges": int(np.sum(use & ~found.uncapped)),
+        "check_blends": bool(options.check_blends),
         "blends_checked": int(found.n_checked), "blends_rejected": int(np.sum(below & ~found.blend_ok)),
         **auto_info,
         "seconds_prepare": t_prep - t_start, "seconds_distance": t_scan - t_prep,
         "seconds_graph": t_end - t_scan, "seconds_blend_check": found.seconds_blends,
         "seconds": t_end - t_start,
     }
-    if progress is not None:
-        progress(1.0)
-    return graph
 
 
-def _with_clean_bridges(db, options, lay, found, below):
-    """The candidates the graph uses (``threshold.graph_use``), with the
-    bridges and anchors blend-checked like the capped ones: a rough one is
-    dropped and the choice made again without it (once; a second rough
-    choice is dropped without replacement)."""
-    use = graph_use(db, lay.window, found.rows, below, found.uncapped, lay.segment)
-    if not options.check_blends:
-        return use
-    for attempt in range(2):
-        extra = np.flatnonzero(use & ~found.uncapped & np.isnan(found.checked_align[:, 0]))
-        if len(extra) == 0:
-            break
-        ca, ti, cb, ts = (c[extra] for c in found.rows)
-        clean, found.checked_align[extra] = found.blends(ca, ti, cb, ts)
-        found.blend_ok[extra] = clean
-        found.n_checked += len(extra)
-        if clean.all():
-            break
-        below = below & found.blend_ok
-        use = graph_use(db, lay.window, found.rows, below, found.uncapped, lay.segment) if attempt == 0 \
-            else use & found.blend_ok
-    return use & found.blend_ok
+def _misses_goal(db, options, graph) -> bool:
+    """The graph holds fewer than ``coverage`` of the key poses."""
+    return len(db.key_poses) - len(graph.lost_key_poses) < int(np.ceil(options.coverage * len(db.key_poses)))
+
+
+def _lost_report(db, options, lay, found, graph, threshold, given) -> dict:
+    """``lost``: why each key pose off the graph is off it (``lost.explain_lost``);
+    ``coverage_goal_met``: whether the graph holds ``coverage`` of the key
+    poses; the larger thresholds that would keep them are only searched for
+    when it does not (or when the threshold was given)."""
+    if not db.key_poses:
+        return {"lost": [], "coverage_goal_met": True}
+    met = not _misses_goal(db, options, graph)
+    lost = explain_lost(db, lay.window, found.rows, found.distance, found.uncapped, found.blend_ok, threshold,
+                        segment=lay.segment, lost=graph.lost_key_poses, ladder=not met or given,
+                        stride_of=lambda w: _layout(replace(options, window=w)).stride)
+    return {"lost": lost, "coverage_goal_met": bool(met),
+            "coverage_goal": int(np.ceil(options.coverage * len(db.key_poses)))}
 
 
 def _no_loop_error(db, window, found, threshold, smallest, rule_options) -> GraphError:

@@ -13,7 +13,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from .bridges import with_bridges
+from .bridges import graph_use
 from .pruning import coverage as graph_coverage
 from .pruning import key_poses_on_clip_edges, prune
 
@@ -124,15 +124,6 @@ def ceiling_of(minima, percentile, dropped: int = 0):
         rank = int(percentile / 100.0 * (len(basis) + int(dropped)))
         return float(basis.max() if rank >= len(basis) else np.partition(basis, rank)[rank])
     return float(np.percentile(basis, percentile))
-
-
-def graph_use(db, window, cands, below, uncapped, segment):
-    """The candidates a graph at one threshold uses: the capped ones under
-    it, plus the bridges and anchors among all under it
-    (``bridges.with_bridges``); ``segment=None``: the capped ones only."""
-    if segment is None:
-        return below & uncapped
-    return with_bridges(db, window, cands, below, below & uncapped, segment=segment)
 
 
 def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_coverage=0.99,

@@ -17,25 +17,31 @@ from .quality import source_stats
 from .windowed import window_alignment
 
 
-def cap(ca, ti, cb, *, segment, max_per_segment, max_per_pair):
+def cap(ca, ti, cb, ts, *, segment, max_per_segment, max_per_pair, part=600):
     """Caps, for candidates sorted best first (returns a keep mask).
 
     The frames of each source clip are cut into segments of ``segment``
-    windows.  Per segment, at most one transition goes to any one destination
-    clip (its best), and at most ``max_per_segment`` leave in total (the best
-    ones, so several destinations are kept).  Per ordered clip pair at most
-    ``max_per_pair``.  Transitions are thus at most
-    ``max_per_segment * frames / segment``: linear in the data, whatever the
-    threshold, and spread along every clip instead of piling up where the
-    matches happen to be best.  Each rank only depends on better candidates,
-    so capping the whole list then thresholding equals thresholding then
-    capping (the automatic threshold relies on it)."""
+    windows.  Per segment, at most one transition goes to any one
+    destination part (its best), and at most ``max_per_segment`` leave in
+    total (the best ones, so several destinations are kept).  Per ordered
+    pair of parts at most ``max_per_pair``.  A part is a run of ``part``
+    frames of a clip (a whole clip when shorter): a single long take is
+    several destinations, not one, so it gets transitions within itself as
+    a library of short takes gets them between takes.  Transitions are thus
+    at most ``max_per_segment * frames / segment``: linear in the data,
+    whatever the threshold, and spread along every clip instead of piling
+    up where the matches happen to be best.  Each rank only depends on
+    better candidates, so capping the whole list then thresholding equals
+    thresholding then capping (the automatic threshold relies on it)."""
     keep = np.ones(len(ca), dtype=bool)
     if len(ca) == 0:
         return keep
-    n_clips = int(max(ca.max(), cb.max())) + 1
+    part = max(1, int(part))
+    per_clip = int(max(ti.max(), ts.max())) // part + 1
+    pa, pb = ca * per_clip + ti // part, cb * per_clip + ts // part
+    n_parts = int(max(pa.max(), pb.max())) + 1
     seg = ca * (int(ti.max()) // segment + 1) + ti // segment
-    for key, limit in ((seg * n_clips + cb, 1), (seg, max_per_segment), (ca * n_clips + cb, max_per_pair)):
+    for key, limit in ((seg * n_parts + pb, 1), (seg, max_per_segment), (pa * n_parts + pb, max_per_pair)):
         idx = np.flatnonzero(keep)
         keep[idx[rank_within(key[idx]) >= limit]] = False
     return keep
@@ -66,7 +72,7 @@ def best_first(d, key):
 
 
 def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
-                      max_per_pair, frame_weights=None, tolerance: float = 1e-6):
+                      max_per_pair, part=600, frame_weights=None, tolerance: float = 1e-6):
     """``cap`` over the candidates whose blend is clean (see
     ``build_motion_graph(check_blends=...)``), checking lazily.
 
@@ -100,8 +106,8 @@ def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
 
     while True:
         idx = np.flatnonzero(clean)
-        kept = cap(ca[idx], ti[idx], cb[idx], segment=segment, max_per_segment=max_per_segment,
-                    max_per_pair=max_per_pair)
+        kept = cap(ca[idx], ti[idx], cb[idx], ts[idx], segment=segment, max_per_segment=max_per_segment,
+                    max_per_pair=max_per_pair, part=part)
         todo = idx[kept & ~checked[idx]]
         if len(todo) == 0:
             break

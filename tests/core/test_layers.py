@@ -17,7 +17,7 @@ LAYERS = (
     ("pipeline", ("cache", "pipeline")),
     ("view/state", ("state", "posing", "sequence", "drawing")),
     ("panels/picker/operators", ("properties", "operators", "selection", "ui_lists", "gui", "picker", "ghosts",
-                                 "dependency_panel", "suggest_ops", "gapfill_ops")),
+                                 "dependency_panel", "suggest_ops", "gapfill_ops", "coverage_ops")),
     ("cli/registration", ("registration", "cli", "cli_report", "__init__")),
 )
 
