@@ -45,13 +45,10 @@ def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
     ca, ti, cb, tsr = (c[pruned["rows"]] for c in cands)
     src = new_id[np.r_[cs, ts_]]
     dst = new_id[np.r_[cd, td_]]
-    mask = np.zeros(len(src), dtype=np.int64)
     e_clip, e_start, e_end = nc[cs], nf[cs], nf[cd]
-    for q in range(len(kp_c)):       # key poses are few; every test is vectorised over edges
-        on_clip = (e_clip == kp_c[q]) & (e_start <= kp_f[q]) & (kp_f[q] < e_end)
-        on_tr = (((ca == kp_c[q]) & (ti <= kp_f[q]) & (kp_f[q] < ti + window))
-                 | ((cb == kp_c[q]) & (tsr <= kp_f[q]) & (kp_f[q] < tsr + window)))
-        mask[np.r_[on_clip, on_tr]] |= kp_b[q]
+    mask = np.r_[_types_within(db, kp_c, kp_f, kp_t, bit, types, e_clip, e_start, e_end),
+                 _types_within(db, kp_c, kp_f, kp_t, bit, types, ca, ti, ti + window)
+                 | _types_within(db, kp_c, kp_f, kp_t, bit, types, cb, tsr, tsr + window)]
     holder = key_poses_on_clip_edges(db, pruned)
     head = np.zeros(len(kp_c), dtype=np.int64)   # types passed from the key pose to its edge's end
     tail = np.zeros(len(kp_c), dtype=np.int64)   # ... from its edge's start to the key pose
@@ -92,6 +89,24 @@ def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
                     hit[q] = not (np.bitwise_or.reduce(kp_b[between], initial=0) & ~allowed)
                 yes += int(hit.sum())
     return yes, asked
+
+
+def _types_within(db, kp_c, kp_f, kp_t, bit, types, clip, start, end):
+    """Bit mask of the key-pose types with a key pose in rows ``start ..
+    end-1`` of ``clip`` (arrays, one entry per span): per type, a running
+    count over every (clip, row), differenced at the span's ends."""
+    lengths = np.array([c.n_frames for c in db.clips], dtype=np.int64)
+    offset = np.r_[0, np.cumsum(lengths + 1)]
+    at = offset[kp_c] + kp_f
+    lo = offset[clip] + np.clip(start, 0, lengths[clip])
+    hi = offset[clip] + np.clip(end, 0, lengths[clip])
+    mask = np.zeros(len(clip), dtype=np.int64)
+    for t in np.unique(kp_t):              # types are few; each is one pass over the spans
+        count = np.zeros(offset[-1] + 1, dtype=np.int64)
+        np.add.at(count, at[kp_t == t] + 1, 1)
+        count = np.cumsum(count)
+        mask[count[hi] > count[lo]] |= bit[types[t]]
+    return mask
 
 
 def structurally_reachable(db, window: int) -> np.ndarray:

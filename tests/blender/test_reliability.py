@@ -609,3 +609,24 @@ def test_generate_errors_do_not_touch_the_scene(scene, compat, mods):
     op_error(compat, bpy.ops.keypose.generate, match=r"Pick a start and an end key pose first")
     assert len(bpy.data.actions) == n
     assert obj.animation_data.action is None
+
+
+def test_key_pose_near_a_take_start_is_named_and_one_click_keeps_it(scene, compat, mods):
+    """A marker 4 frames into a take, where a 6-frame transition window can
+    never arrive before it: Build names it with the window that keeps it,
+    the Lost Key Poses panel's button applies that window and rebuilds, and
+    the key pose is then on the graph."""
+    obj, _, _ = walker(compat, markers=guard.DEFAULT_MARKERS + ((1, 4, "guard.040"),))
+    scene.keypose.window = 6
+    op_ok(compat, bpy.ops.keypose.build_graph)
+    entry = entry_of(mods, obj)
+    q = entry.db.key_pose_index("guard.040", types=False)
+    assert entry.graph.key_pose_edge[q] < 0
+    line = [w for w in entry.warnings if "guard.040" in w]
+    assert line and "too close to the start or end of its take" in line[0] and "window of 4 frames" in line[0]
+    assert bpy.ops.keypose.keep_lost_key_poses.poll()
+    op_ok(compat, bpy.ops.keypose.keep_lost_key_poses)
+    assert scene.keypose.window == 4
+    entry = entry_of(mods, obj)
+    assert entry.graph.key_pose_edge[entry.db.key_pose_index("guard.040", types=False)] >= 0
+    assert not [w for w in entry.warnings if "guard.040" in w]
