@@ -308,7 +308,8 @@ def _build(db, options, progress, failed_threshold):
         threshold = failed_threshold
     elif threshold is None:
         threshold, auto_info = auto_threshold(db, window, found.distance, found.uncapped, found.rows,
-                                              ceiling=auto_ceiling, segment=lay.segment, **rule_options)
+                                              ceiling=auto_ceiling, segment=lay.segment,
+                                              checked=found if options.check_blends else None, **rule_options)
         rule = auto_info.pop("threshold_rule")
     threshold = float(threshold)
     below = found.distance <= threshold

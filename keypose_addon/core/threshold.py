@@ -13,7 +13,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from .bridges import graph_use
+from .bridges import checked_graph_use
 from .pruning import coverage as graph_coverage
 from .pruning import key_poses_on_clip_edges, prune
 
@@ -142,7 +142,7 @@ def ceiling_of(minima, percentile, dropped: int = 0):
 
 
 def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_coverage=0.99,
-                   max_percentile=50.0, ceiling=None, segment=None):
+                   max_percentile=50.0, ceiling=None, segment=None, checked=None):
     """The automatic threshold (m^2 per weighted point).
 
     Candidate values ``t`` are 64 quantiles of the local-minimum distances up
@@ -161,10 +161,9 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
       (``type_connectivity``): the path search avoids unrequested types only
       if such walks exist.
 
-    ``segment``: see ``graph_use``.  Both counts grow with ``t`` (more
-    transitions only add walks), so the smallest such ``t`` is found by
-    bisection (about 7 graph assemblies).
-    Returns ``(threshold, info)``; ``info`` goes into ``graph.stats``."""
+    ``segment`` / ``checked``: see ``bridges.checked_graph_use``.  Both
+    counts grow with ``t`` (more transitions only add walks), so the smallest
+    such ``t`` is found by bisection (about 7 graph assemblies).  Returns ``(threshold, info)``; ``info`` goes into ``graph.stats``."""
     minima = np.asarray(minima, dtype=np.float64)
     if len(minima) == 0:
         return np.inf, {"threshold_rule": "auto: no local minima"}
@@ -186,7 +185,8 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
 
     def score(idx):
         if idx not in cache:
-            pruned = prune(db, window, cands, graph_use(db, window, cands, minima <= steps[idx], uncapped, segment))
+            use = checked_graph_use(db, window, cands, minima <= steps[idx], uncapped, segment, checked)
+            pruned = prune(db, window, cands, use)
             kp, frames = graph_coverage(db, window, pruned)
             yes, asked = type_connectivity(db, window, pruned, cands)
             cache[idx] = (kp if db.key_poses else frames, yes, asked)
