@@ -12,12 +12,14 @@ entries; the panel reads them through ``view.py``.
 """
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 
 from . import scene_read
 from .core.graph import build_motion_graph
 from .core.latent import build_latent_map
+from .core.progress import drain, scaled, stage
 
 
 @dataclass
@@ -43,6 +45,13 @@ class Entry:
 
 _ENTRIES: dict = {}      # armature name -> Entry
 _STALE_MEMO: dict = {}   # armature name -> (time, fingerprint) to keep panel redraws cheap
+_THREADS: list = []      # worker threads of threaded builds still running
+_BUILDING: list = []     # armature names of the stepped builds under way
+
+
+def building() -> bool:
+    """True while a stepped (modal) build is under way."""
+    return bool(_BUILDING)
 
 
 def graph_settings(settings) -> dict:
@@ -88,8 +97,10 @@ def is_stale(scene, max_age: float = 1.0) -> bool:
         return False
     now = time.monotonic()
     memo = _STALE_MEMO.get(obj.name)
-    if memo is not None and now - memo[0] < max_age:
+    if memo is not None and (now - memo[0] < max_age or building()):
         return memo[1] != entry.key
+    if building():            # a build reads the scene in steps: no full pass between them
+        return False
     try:
         fp = fingerprint(scene, obj, settings)
     except (ValueError, ReferenceError, KeyError, AttributeError):
@@ -101,40 +112,120 @@ def is_stale(scene, max_age: float = 1.0) -> bool:
 def build(scene, obj, settings=None, *, progress=None, force=False, actions=None) -> Entry:
     """Read the scene and build the motion graph and the full latent map
     (or return the cached entry when nothing changed).  ``progress(f)``
-    gets fractions 0..1.  Raises ValueError with a user-facing message."""
+    gets fractions 0..1 (a ``core.progress.Progress`` also the stages read,
+    distance, graph, map).  Raises ValueError with a user-facing message."""
+    return drain(build_steps(scene, obj, settings, progress=progress, force=force, actions=actions))
+
+
+def build_steps(scene, obj, settings=None, *, progress=None, force=False, actions=None, threaded=False):
+    """``build`` as a generator of main-thread steps (for a modal operator):
+    the scene is read in steps between redraws; with ``threaded`` the
+    bpy-free graph and map are built in a worker thread while the steps
+    yield ``None`` ("waiting").  Returns the Entry.  Nothing is stored until
+    the end, so closing the generator (or ``Cancelled`` raised by
+    ``progress``) leaves the cache as it was."""
     if obj is None or obj.type != 'ARMATURE':
         raise ValueError("Choose an armature first (KeyPose panel > Armature)")
+    if not threaded:
+        return (yield from _build_steps(scene, obj, settings, progress, force, actions, threaded))
+    _BUILDING.append(obj.name)
+    try:
+        return (yield from _build_steps(scene, obj, settings, progress, force, actions, threaded))
+    finally:
+        _BUILDING.remove(obj.name)
+
+
+def _build_steps(scene, obj, settings, progress, force, actions, threaded):
+    report = progress or (lambda f: None)
+    stage(report, "read")
+    t = time.perf_counter()
     gs = graph_settings(settings)
     if actions is None:
-        actions = scene_read.included_actions(settings, obj)
-    key = scene_read.scene_fingerprint(scene, obj, settings, actions=actions, extra=_extra(gs))
+        actions = yield from _scaled_steps(scene_read.included_actions_steps(settings, obj), report, 0.0, 0.01)
+    key = yield from _scaled_steps(scene_read.scene_fingerprint_steps(scene, obj, settings, actions=actions,
+                                                                      extra=_extra(gs)), report, 0.01, 0.04)
     entry = _ENTRIES.get(obj.name)
     if entry is not None and entry.key == key and not force:
         return entry
-    report = progress or (lambda f: None)
-    timings = {}
-    t = time.perf_counter()
-    data = scene_read.read_scene(scene, obj, settings, actions=actions)
-    timings["read"] = time.perf_counter() - t
+    data = yield from _scaled_steps(scene_read.read_scene_steps(scene, obj, settings, actions=actions),
+                                    report, 0.04, 0.1)
+    timings = {"read": time.perf_counter() - t}
     report(0.1)
     if not data.db.key_poses:
         raise ValueError("No key poses: mark poses with timeline markers named by type "
                          "(punch, kick.001, ...) or pose markers in the source actions")
-    t = time.perf_counter()
-    graph = build_motion_graph(data.db, window=gs["window"], threshold=gs["threshold"],
-                               progress=lambda f: report(0.1 + 0.75 * f))
-    total = time.perf_counter() - t
-    stats = graph.stats
-    timings["distance"] = float(stats.get("seconds_distance", 0.0))
-    timings["graph"] = total - timings["distance"]
-    t = time.perf_counter()
+    if threaded:
+        graph, lm = yield from _in_thread(lambda: _compute(data.db, gs, report, timings))
+    else:
+        graph, lm = _compute(data.db, gs, report, timings)
     entry = Entry(key=key, armature=obj.name, data=data, graph=graph, settings=gs, timings=timings)
-    entry.maps[None] = build_latent_map(data.db)
-    timings["map"] = time.perf_counter() - t
+    entry.maps[None] = lm
     report(1.0)
     _ENTRIES[obj.name] = entry
     _STALE_MEMO.pop(obj.name, None)
     return entry
+
+
+def _scaled_steps(steps, report, lo, hi):
+    """Drive ``steps``, reporting its fractions onto ``lo..hi``; returns its result."""
+    while True:
+        try:
+            f = next(steps)
+        except StopIteration as stop:
+            return stop.value
+        report(lo + (hi - lo) * f)
+        yield f
+
+
+def _compute(db, gs, report, timings):
+    """The bpy-free part: motion graph and full latent map (thread-safe)."""
+    t = time.perf_counter()
+    graph = build_motion_graph(db, window=gs["window"], threshold=gs["threshold"], progress=scaled(report, 0.1, 0.9))
+    total = time.perf_counter() - t
+    timings["distance"] = float(graph.stats.get("seconds_distance", 0.0))
+    timings["graph"] = total - timings["distance"]
+    stage(report, "map")
+    t = time.perf_counter()
+    lm = build_latent_map(db)
+    timings["map"] = time.perf_counter() - t
+    report(1.0)
+    end = getattr(report, "end", None)
+    if end is not None:
+        end()
+    return graph, lm
+
+
+def _in_thread(work):
+    """Run ``work()`` in a worker thread; yields None (waiting) until it ends,
+    then returns its result or raises its exception."""
+    box = {}
+
+    def run():
+        try:
+            box["value"] = work()
+        except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=run, name="KeyPose build", daemon=True)
+    thread.start()
+    _THREADS.append(thread)
+    while thread.is_alive():
+        yield None
+    thread.join()
+    _THREADS.remove(thread)
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+def wait_for_workers(timeout=None):
+    """Join the worker threads still running (a cancelled build's thread stops
+    at its next block); True when none is left."""
+    for thread in list(_THREADS):
+        thread.join(timeout)
+    alive = [t for t in _THREADS if t.is_alive()]
+    _THREADS[:] = alive
+    return not alive
 
 
 def latent_map(entry, types=None):

@@ -48,6 +48,7 @@ from . import register as register_addon  # noqa: E402
 if dependencies.problem() is None:
     from . import bvh_import, compat, gapfill_ops, pipeline, scene_read, suggest_ops  # noqa: E402
     from .core import pictures  # noqa: E402
+    from .core.progress import Progress  # noqa: E402
     from .core.search import DEFAULT_TRANSITION_COST  # noqa: E402
     from .core.synthesis import BLEND_MODES, DEFAULT_BLEND_MODE  # noqa: E402
 
@@ -84,7 +85,7 @@ def _parser():
         o = sp.add_argument_group("output")
         o.add_argument("--out", help="save the .blend here")
         o.add_argument("--report", help="write the JSON report here")
-        o.add_argument("--quiet", action="store_true", help="no summary on stdout")
+        o.add_argument("--quiet", action="store_true", help="no summary on stdout, no progress on stderr")
         if graph:
             o.add_argument("--map", help="write the latent map PNG here")
             gg = sp.add_argument_group("motion graph")
@@ -192,6 +193,9 @@ def _load_inputs(args, report):
         result = bvh_import.import_bvh(scene, [args.bvh_dir] if args.bvh_dir else files,
                                        scale=_scale(args.scale), keyposes=args.keyposes,
                                        importer=args.importer.upper())
+        if not args.quiet:
+            cli_report.progress_line("import", time.perf_counter() - t, f"{len(result.actions)} actions, "
+                                     f"{len(result.markers)} markers ({result.importer})")
         settings.armature = result.armature
         settings.actions.clear()
         scene_read.sync_actions(settings, result.armature)
@@ -240,8 +244,10 @@ def _op_message(exc) -> str:
     return text[len("Error: "):] if text.startswith("Error: ") else text
 
 
-def _build(obj, report):
-    entry = pipeline.build_for_scene(bpy.context.scene, obj)
+def _build(obj, report, quiet=False):
+    progress = Progress(on_stage=None if quiet else cli_report.progress_line)
+    entry = pipeline.build_for_scene(bpy.context.scene, obj, progress=progress)
+    progress.end()
     st = entry.graph.stats
     report["graph"] = {k: (float(st[k]) if k == "threshold" else int(st[k]))
                        for k in ("frames", "frames_kept", "nodes", "edges", "transitions", "key_poses",
@@ -344,7 +350,7 @@ def _demo(args, report):
     if not args.blend and not args.bvh_dir:
         args.blend = os.path.join(ROOT, "sample_blends", "fighter.blend")
     obj = _load_inputs(args, report)
-    entry = _build(obj, report)
+    entry = _build(obj, report, args.quiet)
     scene = bpy.context.scene
     seq = list(args.sequence)
     try:
@@ -399,7 +405,7 @@ def run(argv) -> int:
         if args.command == "suggest":
             suggest_ops.cli_suggest(args, obj, report)
         if args.command in ("build", "generate"):
-            entry = _build(obj, report)
+            entry = _build(obj, report, args.quiet)
             if args.command == "generate":
                 _action, failures = _generate(args, obj, entry, report)
             if args.map:

@@ -1,9 +1,20 @@
 """The CLI's report: what each generated motion contributes to the JSON
 report, timings summed over motions, the summary printed on stdout, and
-JSON conversion of numpy values.  Plain dicts in and out (no bpy)."""
+JSON conversion of numpy values, and the progress lines on stderr.  Plain
+dicts in and out (no bpy)."""
 from __future__ import annotations
 
+import sys
+
 import numpy as np
+
+PROGRESS_PREFIX = "keypose progress:"   # not "keypose:", the prefix of the one error line
+
+
+def progress_line(stage, seconds, detail="", *, stream=None):
+    """One line on stderr when a stage of the command ends: its time (and what it did)."""
+    print(f"{PROGRESS_PREFIX} {stage:<9} {seconds:8.2f} s" + (f"  {detail}" if detail else ""),
+          file=stream or sys.stderr, flush=True)
 
 
 def motion_entry(report):

@@ -22,7 +22,7 @@ import json
 
 import bpy
 
-from . import sequence, state, ui_lists
+from . import build_job, sequence, state, ui_lists
 from .core.database import key_pose_type
 
 CATEGORY = "KeyPose"
@@ -118,6 +118,9 @@ class KEYPOSE_PT_source(Sidebar, bpy.types.Panel):
             row.alert = True
         text = "Rebuild Motion Graph" if view is not None else "Build Motion Graph"
         row.operator("keypose.build_graph", text=text, icon='NODETREE')
+        job = build_job.current()
+        if job is not None:
+            box.label(text=f"{job.status()} ({job.seconds:.0f} s), Esc cancels", icon='SORTTIME')
         if view is None:
             box.label(text="Not built yet", icon='INFO')
             return

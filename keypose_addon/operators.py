@@ -19,14 +19,17 @@ import traceback
 import bpy
 from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from . import bvh_import, cache, pipeline, scene_read, state
+from . import build_job, bvh_import, cache, pipeline, scene_read, state
 from .core.database import key_pose_type
+from .core.progress import Progress
 
 
-class _Progress:
-    """window_manager progress over 0..1 fractions (a no-op without a window manager)."""
+class _Progress(Progress):
+    """window_manager progress over 0..1 fractions (a no-op without a window
+    manager); a core ``Progress``, so stages are timed.  Main thread only."""
 
     def __init__(self, context):
+        super().__init__()
         self.wm = getattr(context, "window_manager", None)
 
     def __enter__(self):
@@ -35,6 +38,7 @@ class _Progress:
         return self
 
     def __call__(self, fraction):
+        super().__call__(fraction)
         if self.wm is not None:
             self.wm.progress_update(int(max(0.0, min(1.0, fraction)) * 100))
 
@@ -109,7 +113,8 @@ class KEYPOSE_OT_sync_actions(bpy.types.Operator):
 
 
 class KEYPOSE_OT_build_graph(bpy.types.Operator):
-    """Read the included actions and key-pose markers and build the motion graph and the latent map"""
+    """Read the included actions and key-pose markers and build the motion graph and the latent map
+(in the panel: in the background with progress; Esc cancels)"""
     bl_idname = "keypose.build_graph"
     bl_label = "Build Motion Graph"
     bl_options = {'REGISTER', 'UNDO'}
@@ -117,20 +122,93 @@ class KEYPOSE_OT_build_graph(bpy.types.Operator):
     force: BoolProperty(name="Rebuild", default=False, options={'SKIP_SAVE'},
                         description="Rebuild even when nothing changed")
 
+    STEP_SECONDS = 0.1     # main-thread work per timer tick (reading the actions)
+
     @classmethod
     def poll(cls, context):
+        if build_job.current() is not None:
+            if hasattr(cls, "poll_message_set"):
+                cls.poll_message_set("A build is under way (Esc cancels it)")
+            return False
         return _poll_armature(cls, context)
 
     def execute(self, context):
+        """Synchronous (scripts, background mode, the CLI)."""
         try:
             with _Progress(context) as progress:
+                build_job.remember(progress)
                 entry = pipeline.build_for_scene(context.scene, progress=progress, force=self.force)
+                progress.end()
         except Exception as exc:
             return _fail(self, exc)
+        return self._built(context, entry, progress)
+
+    def invoke(self, context, event):
+        """From the panel: modal, the graph built in a worker thread."""
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        try:
+            self._job = build_job.start(context.scene, force=self.force)
+        except ValueError as exc:
+            return _fail(self, exc)
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.02, window=context.window)
+        wm.modal_handler_add(self)
+        wm.progress_begin(0, 100)
+        self._status(context, "KeyPose: starting the build (Esc: cancel)")
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == 'ESC' and event.value == 'PRESS':
+            job.cancel()
+            self._end(context)
+            self.report({'INFO'}, f"Build cancelled after {job.seconds:.1f} s; nothing changed")
+            return {'CANCELLED'}
+        if event.type != 'TIMER' or event.timer is not getattr(self, "_timer", None):
+            return {'PASS_THROUGH'}
+        try:
+            done = job.advance(self.STEP_SECONDS)
+        except Exception as exc:
+            self._end(context)
+            return _fail(self, exc)
+        if done:
+            self._end(context)
+            return self._built(context, job.entry, job.progress)
+        context.window_manager.progress_update(int(100 * job.progress.fraction))
+        self._status(context, f"KeyPose: {job.status()}  (Esc: cancel)")
+        state.tag_redraw(context)
+        return {'RUNNING_MODAL'}
+
+    def cancel(self, context):
+        """Blender ends the operator (file loaded, window closed): stop the build."""
+        job = getattr(self, "_job", None)
+        if job is not None:
+            job.cancel()
+        self._end(context)
+
+    def _status(self, context, text):
+        workspace = getattr(context, "workspace", None)
+        if workspace is not None:
+            workspace.status_text_set(text)
+
+    def _end(self, context):
+        wm = context.window_manager
+        timer = getattr(self, "_timer", None)
+        if timer is not None:
+            wm.event_timer_remove(timer)
+            self._timer = None
+        wm.progress_end()
+        self._status(context, None)
+        state.tag_redraw(context)
+
+    def _built(self, context, entry, progress):
         _report_warnings(self, entry.warnings)
         st = entry.graph.stats
+        times = ", ".join(f"{name} {seconds:.1f} s" for name, seconds in progress.seconds().items())
         self.report({'INFO'}, f"Motion graph: {st['nodes']} nodes, {st['transitions']} transitions, "
-                              f"{st['key_poses_reachable']}/{st['key_poses']} key poses reachable")
+                              f"{st['key_poses_reachable']}/{st['key_poses']} key poses reachable"
+                              + (f" ({times})" if times else ""))
         state.refresh_images(context.scene)
         return {'FINISHED'}
 

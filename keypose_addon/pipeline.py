@@ -26,6 +26,20 @@ MAX_SEGMENT_FRAMES = 20000   # about 11 minutes at 30 fps
 
 def build_for_scene(scene, obj=None, *, progress=None, force=False):
     """Sync the action list if needed and build (or fetch) the graph."""
+    settings, obj = _source(scene, obj)
+    return cache.build(scene, obj, settings, progress=progress, force=force)
+
+
+def build_for_scene_steps(scene, obj=None, *, progress=None, force=False):
+    """``build_for_scene`` as main-thread steps with the graph and map built
+    in a worker thread (``cache.build_steps``; ``progress`` must not touch
+    bpy: it is called from that thread too).  A generator: yields fractions
+    (None while waiting for the thread), returns the entry."""
+    settings, obj = _source(scene, obj)
+    return (yield from cache.build_steps(scene, obj, settings, progress=progress, force=force, threaded=True))
+
+
+def _source(scene, obj):
     settings = scene.keypose
     obj = obj or settings.armature
     if obj is None:
@@ -34,7 +48,7 @@ def build_for_scene(scene, obj=None, *, progress=None, force=False):
         settings.armature = obj
     if not len(settings.actions):
         scene_read.sync_actions(settings, obj)
-    return cache.build(scene, obj, settings, progress=progress, force=force)
+    return settings, obj
 
 
 def resolve_key(entry, key) -> int:

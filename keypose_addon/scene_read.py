@@ -30,6 +30,7 @@ from scipy.spatial.transform import Rotation
 
 from . import compat, nla
 from .core.database import Clip, KeyPose, MotionDatabase, Skeleton, estimate_database_bytes, key_pose_type
+from .core.progress import drain
 
 REPORT_PROP = "keypose_report"          # custom property on generated actions
 REPLACED_PROP = "keypose_replaced_action"  # source action a generated one replaced as active
@@ -114,14 +115,24 @@ def included_actions(settings, obj, *, sync=True):
     """The actions to read: the toggled ones of ``settings.actions`` (synced
     first when the list is empty; with ``sync=False``, e.g. while drawing,
     where data must not change, all the armature's actions instead)."""
+    return drain(included_actions_steps(settings, obj, sync=sync))
+
+
+def included_actions_steps(settings, obj, *, sync=True):
+    """``included_actions`` in steps: yields fractions, returns the list."""
     if settings is None:
         return armature_actions(obj)
     if not len(settings.actions) or (settings.armature is not None and settings.armature != obj):
         if not sync or settings.armature != obj:
             return armature_actions(obj)
         sync_actions(settings, obj)
-    return [it.action for it in settings.actions
-            if it.include and it.action is not None and not is_generated(it.action) and bone_curves(it.action, obj)]
+    items = [it.action for it in settings.actions if it.include and it.action is not None]
+    out = []
+    for i, action in enumerate(items):
+        if not is_generated(action) and bone_curves(action, obj):
+            out.append(action)
+        yield (i + 1) / len(items)
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -331,6 +342,13 @@ def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
 
     ``actions`` overrides the include list.  Raises ValueError with a
     user-facing message when there is nothing to read."""
+    return drain(read_scene_steps(scene, obj, settings, actions=actions))
+
+
+def read_scene_steps(scene, obj, settings=None, *, actions=None):
+    """``read_scene`` in steps (a generator: yields fractions 0..1 after
+    every action and every few hundred markers, returns the SceneData), so
+    the panel can read on the main thread between redraws."""
     if obj is None or obj.type != 'ARMATURE':
         raise ValueError("Choose an armature first (KeyPose panel > Armature)")
     if not len(obj.data.bones):
@@ -348,11 +366,15 @@ def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
     for action in actions:
         rot, trans, first = read_action(action, obj, skeleton.names)
         clips.append(Clip(name=action.name, rotations=rot, translations=trans, fps=fps, first_frame=first))
+        yield 0.8 * len(clips) / len(actions)
     clip_of = {a.name: i for i, a in enumerate(actions)}
     usable = set(actions)
 
     raw = []  # (clip, row, type, name, source, where)
-    for marker in sorted(scene.timeline_markers, key=lambda m: (m.frame, m.name)):
+    markers = sorted(scene.timeline_markers, key=lambda m: (m.frame, m.name))
+    for m, marker in enumerate(markers):
+        if m % 200 == 199:
+            yield 0.8 + 0.2 * m / len(markers)
         kind = key_pose_type(marker.name)
         if not kind:
             warnings.append(f"Marker {marker.name!r} at frame {marker.frame} has no key-pose type "
@@ -411,6 +433,12 @@ def scene_fingerprint(scene, obj, settings, actions=None, extra=()) -> str:
     """Hash of everything ``read_scene`` and the graph depend on: included
     actions' keys, rotation modes, rest pose, object transform, NLA layout,
     markers, and the graph settings in ``extra``."""
+    return drain(scene_fingerprint_steps(scene, obj, settings, actions=actions, extra=extra))
+
+
+def scene_fingerprint_steps(scene, obj, settings, actions=None, extra=()):
+    """``scene_fingerprint`` in steps: yields fractions after every action,
+    returns the hash."""
     h = hashlib.sha1()
 
     def put(*items):
@@ -423,7 +451,7 @@ def scene_fingerprint(scene, obj, settings, actions=None, extra=()) -> str:
     for bone in obj.data.bones:
         put(bone.name, bone.parent.name if bone.parent else "", bone.use_connect,
             tuple(map(tuple, bone.matrix_local)), obj.pose.bones[bone.name].rotation_mode)
-    for action in actions:
+    for i, action in enumerate(actions):
         put(action.name, tuple(action.frame_range))
         for fc in compat.action_fcurves(action, obj):
             n = len(fc.keyframe_points)
@@ -432,6 +460,7 @@ def scene_fingerprint(scene, obj, settings, actions=None, extra=()) -> str:
             put(fc.data_path, fc.array_index, fc.mute, len(fc.modifiers), n)
             h.update(co.tobytes())
         put(sorted((m.name, m.frame) for m in action.pose_markers))
+        yield 0.9 * (i + 1) / len(actions)
     put(sorted((m.name, m.frame) for m in scene.timeline_markers))
     ad = obj.animation_data
     if ad is not None:

@@ -37,6 +37,7 @@ import numpy as np
 from scipy import sparse
 
 from .minima import scan_minima
+from .progress import check, scaled, stage
 from .pruning import prune
 from .threshold import auto_threshold, ceiling_of, round_up, smallest_working_threshold
 from .transitions import best_first, cap, cap_clean_blends
@@ -192,7 +193,10 @@ def build_motion_graph(db, options: GraphOptions | None = None, *, progress=None
 
     ``options``: a ``GraphOptions`` (default: all defaults); keyword
     arguments replace single options (``build_motion_graph(db, window=4)``).
-    ``progress(fraction)``: called after every block of rows (0..1).
+    ``progress(fraction)``: called after every block of rows of the distance
+    scan (0..0.9) and every step of the automatic threshold (..1.0); a
+    ``core.progress.Progress`` also hears the stages "distance" and "graph",
+    and its ``cancel()`` stops the build there with ``Cancelled``.
 
     Raises ``GraphError`` when no transition survives, naming a threshold
     that keeps one and the automatic one.  ``graph.stats`` holds the counts
@@ -201,6 +205,7 @@ def build_motion_graph(db, options: GraphOptions | None = None, *, progress=None
     capped, ...) and timings (seconds_prepare / _distance / _graph).
     """
     options = replace(options or GraphOptions(), **changes)
+    stage(progress, "distance")
     return _build(db, options, progress, failed_threshold=None)
 
 
@@ -242,9 +247,9 @@ class _Candidates:
     seconds_blends: float
 
 
-def _rank_candidates(db, options, layout, engine, ga, gb, dmin, raw) -> _Candidates:
+def _rank_candidates(db, options, layout, engine, ga, gb, dmin, raw, progress) -> _Candidates:
     """Order the minima best first and apply the caps (over clean blends
-    when ``check_blends``)."""
+    when ``check_blends``); then ``progress(0.9)``."""
     order = best_first(raw, ga * engine.n_windows + gb)
     ga, gb, dmin = ga[order], gb[order], dmin[order]
     ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
@@ -258,6 +263,7 @@ def _rank_candidates(db, options, layout, engine, ga, gb, dmin, raw) -> _Candida
         uncapped = cap(ca, ti, cb, **caps)
         blend_ok, n_checked = np.ones(len(ca), dtype=bool), 0
         checked_align, t_blends = None, 0.0
+    check(progress, 0.9)
     return _Candidates((ca, ti, cb, ts), dmin, uncapped, blend_ok, n_checked, checked_align, t_blends)
 
 
@@ -280,6 +286,7 @@ def _build(db, options, progress, failed_threshold):
                                                      col_tile=options.col_tile, progress=progress,
                                                      workers=options.workers)
     t_scan = time.perf_counter()
+    stage(progress, "graph")
     raw = dmin                       # exact float32 values (for the ordering)
     dmin = dmin / total
     smallest = smallest / total
@@ -290,7 +297,7 @@ def _build(db, options, progress, failed_threshold):
         auto_ceiling = ceiling_of(dmin, options.max_percentile)
         keep = dmin <= auto_ceiling
         ga, gb, dmin, raw = ga[keep], gb[keep], dmin[keep], raw[keep]
-    found = _rank_candidates(db, options, lay, engine, ga, gb, dmin, raw)
+    found = _rank_candidates(db, options, lay, engine, ga, gb, dmin, raw, progress)
     rule_options = dict(coverage=options.coverage, type_coverage=options.type_coverage,
                         max_percentile=options.max_percentile)
     auto_info = {}
@@ -299,7 +306,7 @@ def _build(db, options, progress, failed_threshold):
         threshold = failed_threshold
     elif threshold is None:
         threshold, auto_info = auto_threshold(db, window, found.distance, found.uncapped, found.rows,
-                                              ceiling=auto_ceiling, **rule_options)
+                                              ceiling=auto_ceiling, progress=scaled(progress, 0.9, 0.99), **rule_options)
         rule = auto_info.pop("threshold_rule")
     threshold = float(threshold)
     below = found.distance <= threshold
@@ -313,7 +320,7 @@ def _build(db, options, progress, failed_threshold):
         return g
     if pruned is None:
         if np.isfinite(ceiling):     # only minima under the threshold were kept: look at all of them
-            return _build(db, replace(options, threshold=None), None, failed_threshold=threshold)
+            return _build(db, replace(options, threshold=None), progress, failed_threshold=threshold)
         raise _no_loop_error(db, window, found, threshold, smallest, rule_options)
     graph = _graph_of(db, options, lay, positions, total, found, pruned, threshold)
     t_end = time.perf_counter()

@@ -13,6 +13,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
+from .progress import check
 from .pruning import coverage as graph_coverage
 from .pruning import key_poses_on_clip_edges, prune
 
@@ -118,7 +119,7 @@ def ceiling_of(minima, percentile):
 
 
 def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_coverage=0.99,
-                   max_percentile=50.0, ceiling=None):
+                   max_percentile=50.0, ceiling=None, progress=None):
     """The automatic threshold (m^2 per weighted point).
 
     Candidate values ``t`` are 64 quantiles of the local-minimum distances up
@@ -138,7 +139,7 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
       if such walks exist.
 
     Both counts grow with ``t`` (more transitions only add walks), so the
-    smallest such ``t`` is found by bisection (about 7 graph assemblies).
+    smallest such ``t`` is found by bisection (about 7 graph assemblies; ``progress(fraction)`` after each).
     Returns ``(threshold, info)``; ``info`` goes into ``graph.stats``."""
     minima = np.asarray(minima, dtype=np.float64)
     if len(minima) == 0:
@@ -165,6 +166,7 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
             kp, frames = graph_coverage(db, window, pruned)
             yes, asked = type_connectivity(db, window, pruned, cands)
             cache[idx] = (kp if db.key_poses else frames, yes, asked)
+            check(progress, min(1.0, len(cache) / (2 + math.log2(len(steps)))))
         return cache[idx]
 
     top = len(steps) - 1
