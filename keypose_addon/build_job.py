@@ -11,14 +11,18 @@ block (``core.progress.Cancelled``), nothing was stored, and an action list
 the build filled is emptied again -- the scene and the cache are as before.
 
 One job at a time (``current()``); ``last_progress()`` keeps the progress of
-the last build, synchronous ones included, for the panel and the tests.
+the last build, synchronous ones included, for the panel and the tests.  An
+undo, redo or file load while a job runs cancels it first: the job holds
+references to the scene's data that those replace.
 """
 from __future__ import annotations
 
 import time
 
+import bpy
+
 from . import cache, pipeline
-from .core.progress import Progress
+from .core.progress import Progress, advance
 
 STAGE_LABELS = {"read": "Reading the actions", "distance": "Comparing windows",
                 "graph": "Choosing transitions", "map": "Laying out the map"}
@@ -51,20 +55,15 @@ class BuildJob:
         """Run steps for about ``budget`` seconds; True once the build is done
         (``self.entry``).  Errors of the build (ValueError with the user's
         message) propagate; the job is then over."""
-        end = time.perf_counter() + budget
-        while True:
-            try:
-                value = next(self._steps)
-            except StopIteration as stop:
-                self.entry = stop.value
-                self.finished = True
-                self.progress.end()
-                return True
-            except BaseException:
-                self.finished = True
-                raise
-            if value is None or time.perf_counter() >= end:
-                return False
+        try:
+            done, entry = advance(self._steps, budget)
+        except BaseException:
+            self.finished = True
+            raise
+        if done:
+            self.entry, self.finished = entry, True
+            self.progress.end()
+        return done
 
     def cancel(self):
         """Stop the build and leave the scene and the cache as they were."""
@@ -88,12 +87,19 @@ class BuildJob:
         return time.perf_counter() - self.started
 
 
+_HANDLERS = ("undo_pre", "redo_pre", "load_pre")
+
+
 def start(scene, *, force=False, on_stage=None) -> BuildJob:
     """Start the one job (ValueError when another one is under way)."""
     if current() is not None:
         raise ValueError("A motion-graph build is already under way (Esc cancels it)")
     job = BuildJob(scene, force=force, on_stage=on_stage)
     _CURRENT.append(job)
+    for name in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if _stop_handler not in handlers:
+            handlers.append(_stop_handler)
     return job
 
 
@@ -101,15 +107,25 @@ def current():
     """The job under way, or None."""
     while _CURRENT and _CURRENT[0].finished:
         _CURRENT.pop(0)
+    if not _CURRENT:
+        for name in _HANDLERS:
+            handlers = getattr(bpy.app.handlers, name)
+            if _stop_handler in handlers:
+                handlers.remove(_stop_handler)
     return _CURRENT[0] if _CURRENT else None
 
 
 def stop_all():
-    """Cancel the job under way (add-on disabled, file loaded)."""
+    """Cancel the job under way (undo, redo, file load, add-on disabled)."""
     job = current()
     if job is not None:
         job.cancel()
     _CURRENT.clear()
+    current()
+
+
+def _stop_handler(*_args):
+    stop_all()
 
 
 def last_progress():

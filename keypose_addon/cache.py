@@ -16,10 +16,12 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+import bpy
+
 from . import scene_read
 from .core.graph import build_motion_graph
 from .core.latent import build_latent_map
-from .core.progress import drain, scaled, stage
+from .core.progress import advance, drain, scaled, stage
 
 
 @dataclass
@@ -44,9 +46,10 @@ class Entry:
 
 
 _ENTRIES: dict = {}      # armature name -> Entry
-_STALE_MEMO: dict = {}   # armature name -> (time, fingerprint) to keep panel redraws cheap
+_STALE_MEMO: dict = {}   # armature name -> (time, fingerprint, seconds it cost): cheap panel redraws
 _THREADS: list = []      # worker threads of threaded builds still running
 _BUILDING: list = []     # armature names of the stepped builds under way
+_STALE_STEPS: dict = {}  # armature name -> the panel's stale fingerprint, computed in timer steps
 
 
 def building() -> bool:
@@ -83,13 +86,23 @@ def get(armature):
 def clear(armature=None):
     if armature is None:
         _ENTRIES.clear()
+        for handlers in (bpy.app.handlers.undo_pre, bpy.app.handlers.redo_pre, bpy.app.handlers.load_pre):
+            if _drop_stale_steps in handlers:
+                handlers.remove(_drop_stale_steps)
     else:
         _ENTRIES.pop(armature if isinstance(armature, str) else armature.name, None)
     _STALE_MEMO.clear()
+    _STALE_STEPS.clear()
 
 
-def is_stale(scene, max_age: float = 1.0) -> bool:
-    """True when the scene armature's inputs changed since its build."""
+def is_stale(scene, max_age: float = 1.0, *, stepped=False, on_change=None) -> bool:
+    """True when the scene armature's inputs changed since its build.
+
+    ``stepped`` (the panel's redraws): an old answer is renewed by a
+    fingerprint computed a few actions per timer tick, the last answer (or
+    False) is returned meanwhile and ``on_change()`` is called when the new
+    one is in; an answer then holds for ``max_age`` or five times what it
+    cost, so an hour of capture is not re-hashed on every redraw."""
     settings = scene.keypose
     obj = settings.armature
     entry = get(obj)
@@ -97,16 +110,63 @@ def is_stale(scene, max_age: float = 1.0) -> bool:
         return False
     now = time.monotonic()
     memo = _STALE_MEMO.get(obj.name)
-    if memo is not None and (now - memo[0] < max_age or building()):
+    if memo is not None and (now - memo[0] < max(max_age, 5 * memo[2]) or building()):
         return memo[1] != entry.key
     if building():            # a build reads the scene in steps: no full pass between them
         return False
+    if stepped:
+        _renew_in_steps(scene, obj, settings, on_change)
+        return memo is not None and memo[1] != entry.key
     try:
         fp = fingerprint(scene, obj, settings)
     except (ValueError, ReferenceError, KeyError, AttributeError):
         return True
-    _STALE_MEMO[obj.name] = (now, fp)
+    _STALE_MEMO[obj.name] = (now, fp, time.monotonic() - now)
     return fp != entry.key
+
+
+def _fingerprint_steps(scene, obj, settings):
+    actions = yield from scene_read.included_actions_steps(settings, obj, sync=False)
+    gs = graph_settings(settings)
+    return (yield from scene_read.scene_fingerprint_steps(scene, obj, settings, actions=actions, extra=_extra(gs)))
+
+
+def _renew_in_steps(scene, obj, settings, on_change):
+    """The stale fingerprint of ``obj`` in timer steps (one run at a time;
+    an undo, redo or file load drops it, as its references die)."""
+    name = obj.name
+    if name in _STALE_STEPS:
+        return
+    steps = _fingerprint_steps(scene, obj, settings)
+    _STALE_STEPS[name] = steps
+    spent = [0.0]
+    for handlers in (bpy.app.handlers.undo_pre, bpy.app.handlers.redo_pre, bpy.app.handlers.load_pre):
+        if _drop_stale_steps not in handlers:
+            handlers.append(_drop_stale_steps)
+
+    def tick():
+        if _STALE_STEPS.get(name) is not steps:
+            return None
+        t = time.monotonic()
+        try:
+            done, fp = advance(steps, 0.02)
+        except (ValueError, ReferenceError, KeyError, AttributeError):
+            _STALE_STEPS.pop(name, None)
+            return None
+        spent[0] += time.monotonic() - t
+        if not done:
+            return 0.05
+        _STALE_STEPS.pop(name, None)
+        _STALE_MEMO[name] = (time.monotonic(), fp, spent[0])
+        if on_change is not None:
+            on_change()
+        return None
+
+    bpy.app.timers.register(tick, first_interval=0.0)
+
+
+def _drop_stale_steps(*_args):
+    _STALE_STEPS.clear()
 
 
 def build(scene, obj, settings=None, *, progress=None, force=False, actions=None) -> Entry:

@@ -165,8 +165,12 @@ class KEYPOSE_OT_build_graph(bpy.types.Operator):
             self._end(context)
             self.report({'INFO'}, f"Build cancelled after {job.seconds:.1f} s; nothing changed")
             return {'CANCELLED'}
-        if event.type != 'TIMER' or event.timer is not getattr(self, "_timer", None):
+        if event.type != 'TIMER':
             return {'PASS_THROUGH'}
+        if job.finished and job.entry is None:      # stopped by an undo or a file load
+            self._end(context)
+            self.report({'INFO'}, "Build cancelled (undo or file load); nothing changed")
+            return {'CANCELLED'}
         try:
             done = job.advance(self.STEP_SECONDS)
         except Exception as exc:
@@ -178,7 +182,7 @@ class KEYPOSE_OT_build_graph(bpy.types.Operator):
         context.window_manager.progress_update(int(100 * job.progress.fraction))
         self._status(context, f"KeyPose: {job.status()}  (Esc: cancel)")
         state.tag_redraw(context)
-        return {'RUNNING_MODAL'}
+        return {'PASS_THROUGH'}      # other handlers' timers too
 
     def cancel(self, context):
         """Blender ends the operator (file loaded, window closed): stop the build."""
@@ -391,5 +395,6 @@ def register():
 
 def unregister():
     bpy.types.TOPBAR_MT_file_import.remove(menu_import)
+    build_job.stop_all()
     cache.clear()
     _unregister()

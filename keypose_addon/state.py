@@ -84,9 +84,17 @@ def is_stale(scene):
     """True when the armature's actions, markers or settings changed since
     the build (the graph on screen no longer matches the scene)."""
     try:
-        return bool(cache.is_stale(scene))
+        return bool(cache.is_stale(scene, stepped=not bpy.app.background, on_change=_redraw_all))
     except AttributeError:
         return False
+
+
+def _redraw_all():
+    wm = bpy.context.window_manager
+    for window in (wm.windows if wm is not None else ()):
+        for area in window.screen.areas:
+            if area.type == 'VIEW_3D':
+                area.tag_redraw()
 
 
 # ---------------------------------------------------------------------------

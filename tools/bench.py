@@ -27,6 +27,9 @@ Sections (``--only a,b``; ``--quick`` for a fast smoke run):
   gapfill    fight set, leave one clip out: gaps of 5/15/30/45 frames filled by
              the graph vs interpolation and zero velocity, L2P / L2Q
              (tools/bench_gapfill.py)
+  hour       an hour of capture (bandai_hour): import, read, distance, graph, map
+             (MDS on 1,851 key poses), the 90 type pairs, each with seconds and
+             peak memory; CLI `build` end to end (tools/bench_hour.py)
 
 Real data comes from ../shared/mocap (or $KEYPOSE_MOCAP); sections that need
 it are skipped with a message when it is absent.  BLAS environment variables
@@ -56,7 +59,7 @@ import numpy as np  # noqa: E402
 MOCAP = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "mocap"))
 FIGHT = MOCAP / "bandai_fight"
 LOCOMOTION = MOCAP / "bandai_locomotion"
-SECTIONS = ("graph", "reference", "query", "write", "map", "read", "import", "suggest", "quality", "gapfill")
+SECTIONS = ("graph", "reference", "query", "write", "map", "read", "import", "suggest", "quality", "gapfill", "hour")
 SIZES_MIN = (1, 2, 4, 8, 12)
 FPS = 30
 
@@ -102,6 +105,13 @@ TARGETS = [
     ("gapfill_gain_45", "gap fill L2P gain vs interpolation, 45 f", ("gapfill", "by_length", "45", "gain"), ">=", 0.2),
     ("gapfill_steps", "gap fill largest step / source max", ("gapfill", "max_step_over_source_max"), "<=", 1.0),
     ("gapfill_end", "gap fill end error (mm)", ("gapfill", "max_end_error_mm"), "<=", 1.0),
+    ("hour_cli_build_s", "hour: CLI build end to end (s)", ("hour", "cli_build", "wall_s"), "<", 60.0),
+    ("hour_cli_peak_gb", "hour: CLI build peak RSS (GB)", ("hour", "cli_build", "peak_rss_gb"), "<", 3.0),
+    ("hour_key_poses", "hour: key poses kept by the graph", ("hour", "graph", "key_pose_share"), ">=", 0.95),
+    ("hour_frames", "hour: frames kept by the graph", ("hour", "graph", "frame_share"), ">=", 0.5),
+    ("hour_unrequested", "hour: unrequested types, 90 pairs", ("hour", "all_pairs", "mean_unrequested_types"),
+     "<=", 0.1),
+    ("hour_map_s", "hour: MDS map of 1,851 key poses (s)", ("hour", "stages", "map", "seconds"), "<", 5.0),
 ]
 
 
@@ -804,6 +814,9 @@ def print_tables(report):
     if report.get("gapfill"):
         import bench_gapfill
         bench_gapfill.print_table(report["gapfill"])
+    if report.get("hour"):
+        import bench_hour
+        bench_hour.print_table(report["hour"])
     print("\nTargets")
     for t in report.get("targets", []):
         v = t["value"]
@@ -908,6 +921,9 @@ def main(argv=None):
     if "gapfill" in only:
         import bench_gapfill
         step("gapfill", lambda: bench_gapfill.section(report))
+    if "hour" in only:
+        import bench_hour
+        step("hour", lambda: bench_hour.run(report))
 
     check_targets(report)
     report["runtime_s"] = time.perf_counter() - t_start

@@ -10,7 +10,8 @@ plain callable still works where a job takes ``progress``; ``stage(progress,
 name)`` names a new stage only when the callable has stages.
 
 ``drain(steps)`` runs a generator of steps (one that yields fractions and
-returns its result, like ``scene_read.read_scene_steps``) to the end.
+returns its result, like ``scene_read.read_scene_steps``) to the end;
+``advance(steps, budget)`` runs it for a time slice (a modal operator's tick).
 """
 from __future__ import annotations
 
@@ -109,6 +110,20 @@ def check(progress, fraction):
     """``progress(fraction)`` when there is a progress callable (may raise ``Cancelled``)."""
     if progress is not None:
         progress(fraction)
+
+
+def advance(steps, budget):
+    """Run a generator of steps for about ``budget`` seconds, or until it
+    yields None ("waiting on other work").  Returns ``(True, result)`` once
+    it has ended, else ``(False, None)``."""
+    end = time.perf_counter() + budget
+    while True:
+        try:
+            value = next(steps)
+        except StopIteration as stop:
+            return True, stop.value
+        if value is None or time.perf_counter() >= end:
+            return False, None
 
 
 def drain(steps):

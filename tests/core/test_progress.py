@@ -64,6 +64,19 @@ def test_build_reports_its_stages(fight_db):
     assert g.stats["key_poses_reachable"] > 0
 
 
+class CancelIn(Progress):
+    """A user pressing Esc once stage ``name`` passes ``above``."""
+
+    def __init__(self, name, above):
+        super().__init__()
+        self.when = (name, above)
+
+    def __call__(self, fraction):
+        if self.name == self.when[0] and fraction > self.when[1]:
+            self.cancel()
+        super().__call__(fraction)
+
+
 def test_cancel_in_the_distance_scan_stops_the_pending_blocks(fight_db, monkeypatch):
     """Esc during the scan: the blocks not started yet are never computed."""
     ran = []
@@ -75,13 +88,7 @@ def test_cancel_in_the_distance_scan_stops_the_pending_blocks(fight_db, monkeypa
 
     monkeypatch.setattr(minima, "minima_in_block", counted)
 
-    class CancelAtFirstBlock(Progress):
-        def __call__(self, fraction):
-            if self.name == "distance" and fraction > 0:
-                self.cancel()
-            super().__call__(fraction)
-
-    p = CancelAtFirstBlock()
+    p = CancelIn("distance", 0.0)
     n_frames = sum(c.n_frames for c in fight_db.clips)
     with pytest.raises(Cancelled):
         build_motion_graph(fight_db, progress=p, workers=2, block=16)
@@ -92,13 +99,7 @@ def test_cancel_in_the_distance_scan_stops_the_pending_blocks(fight_db, monkeypa
 
 
 def test_cancel_in_the_threshold_bisection(fight_db):
-    class CancelInThreshold(Progress):
-        def __call__(self, fraction):
-            if self.name == "graph" and fraction > 0.9:
-                self.cancel()
-            super().__call__(fraction)
-
-    p = CancelInThreshold()
+    p = CancelIn("graph", 0.9)
     with pytest.raises(Cancelled):
         build_motion_graph(fight_db, progress=p)
     assert p.name == "graph" and [n for n, _ in p.stages] == ["distance"]

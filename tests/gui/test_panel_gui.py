@@ -19,7 +19,10 @@ Checked from Blender's state:
   the frame;
 * Generate writes a new action whose first and last frames are postures A
   and B (nearest key pose by the posture distance);
-* the detail query draws its ghosts.
+* the detail query draws its ghosts;
+* a build on a large set started as the panel starts it (modal) keeps the
+  window handling events, and a real Esc cancels it: the graph built before
+  stays, the scene is as it was (gui_build_cancel.py).
 Screenshots: out/panel.png, out/picker.png, out/detail.png (cropped copies
 go to --docs when given).  Result: out/result.json; exit code 0 = passed.
 """
@@ -450,6 +453,12 @@ def scenario():
     RESULT["crops"]["generated"] = rect_on_screen(win, ui.x, ui.y, ui.width, ui.height)
 
     check("no draw errors at the end", not STATE["draw_errors"], "\n".join(STATE["draw_errors"][:2]))
+
+    # a large build from the panel, cancelled with Esc ------------------------------
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+    import types
+    import gui_build_cancel
+    yield from gui_build_cancel.scenario(types.SimpleNamespace(**globals()))
 
 
 def runner(gen):

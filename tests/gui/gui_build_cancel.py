@@ -1,0 +1,87 @@
+"""Part of the real-window test (tests/gui/test_panel_gui.py): a build on a
+large set started from the panel runs in steps, the window keeps handling
+events, and a real Esc key press (xdotool) cancels it -- the graph built
+before stays, and the scene is as it was.
+
+``scenario(h)`` is a generator of timer delays like the panel scenario;
+``h`` is that script's module (check, request, override, redraw, RESULT).
+"""
+import importlib
+import time
+
+import bpy
+
+COPIES = 8          # the sample's takes 8 times: 18,240 frames, several seconds of building in 3.4
+
+
+def _scene_state(scene):
+    s = scene.keypose
+    curves = sorted((a.name, len(a.fcurves), sum(len(fc.keyframe_points) for fc in a.fcurves))
+                    for a in bpy.data.actions)
+    return (curves, [(it.action.name if it.action else None, it.include) for it in s.actions], s.action_index,
+            sorted(o.name for o in bpy.data.objects), sorted((m.name, m.frame) for m in scene.timeline_markers),
+            s.window, s.auto_threshold)
+
+
+def scenario(h):
+    base = h.MODULE
+    cache = importlib.import_module(base + ".cache")
+    build_job = importlib.import_module(base + ".build_job")
+    scene_read = importlib.import_module(base + ".scene_read")
+    scene = bpy.context.scene
+    s = scene.keypose
+    arm = s.armature
+    entry = cache.get(arm)
+    h.check("a graph is built before the large set", entry is not None)
+    key = entry.key
+    sources = scene_read.armature_actions(arm)
+    for _ in range(COPIES - 1):
+        for action in sources:
+            action.copy()
+    with h.override():
+        bpy.ops.keypose.sync_actions()
+    before = _scene_state(scene)
+    frames = sum(scene_read.action_rows(a)[1] for a in scene_read.armature_actions(arm))
+
+    with h.override():
+        res = bpy.ops.keypose.build_graph('INVOKE_DEFAULT')
+    h.check("the panel's build runs modal", res == {'RUNNING_MODAL'}, str(res))
+    # this timer runs on the same main thread: it only ticks when the build
+    # gives control back to the window between its steps
+    t0 = last = time.time()
+    gaps, seen = [], []
+    while True:
+        yield 0.05
+        now = time.time()
+        gaps.append(now - last)
+        last = now
+        job = build_job.current()
+        h.check("the build is still under way", job is not None,
+                f"ended after {now - t0:.1f} s, stages {seen}")
+        if not seen or seen[-1] != job.progress.name:
+            seen.append(job.progress.name)
+        if job.progress.name == "distance":
+            break
+        h.check("the build reaches the distance stage", now - t0 < 150, f"stages {seen}")
+    for _ in range(3):          # a few redraws of the panel with its progress line
+        yield 0.1
+        for area in bpy.context.window_manager.windows[0].screen.areas:
+            area.tag_redraw()
+    h.check("panels draw during the build", not h.STATE["draw_errors"], "\n".join(h.STATE["draw_errors"][:2]))
+    at_esc = (job.progress.name, round(job.progress.fraction, 3), round(time.time() - t0, 2))
+    yield from h.request("key", key="Escape")
+    h.check("Esc cancels the build", build_job.current() is None and job.finished and job.entry is None,
+            f"at {at_esc}")
+    stop = time.time()
+    h.check("the worker thread stops", cache.wait_for_workers(30))
+    stopped = time.time() - stop
+    h.check("the graph built before is kept", cache.get(arm) is entry and entry.key == key)
+    h.check("the scene is as before", _scene_state(scene) == before)
+    h.check("the panel says the graph is stale", cache.is_stale(scene, max_age=0))
+    h.check("the window kept handling events", max(gaps) < 1.5,
+            f"longest pause between timer ticks {max(gaps):.2f} s")
+    h.RESULT["build_cancel"] = {"frames": frames, "actions": len(s.actions), "stages_seen": seen,
+                                "esc_at": at_esc, "max_tick_gap_s": round(max(gaps), 3),
+                                "thread_stop_s": round(stopped, 3)}
+    yield from h.redraw(2)
+    h.check("no draw errors after the cancel", not h.STATE["draw_errors"], "\n".join(h.STATE["draw_errors"][:2]))
