@@ -101,8 +101,8 @@ def is_stale(scene, max_age: float = 1.0, *, stepped=False, on_change=None) -> b
     ``stepped`` (the panel's redraws): an old answer is renewed by a
     fingerprint computed a few actions per timer tick, the last answer (or
     False) is returned meanwhile and ``on_change()`` is called when the new
-    one is in; an answer then holds for ``max_age`` or five times what it
-    cost, so an hour of capture is not re-hashed on every redraw."""
+    one is in; for the panel an answer holds for ``max_age`` or five times
+    what it cost, so an hour of capture is not re-hashed on every redraw."""
     settings = scene.keypose
     obj = settings.armature
     entry = get(obj)
@@ -110,7 +110,8 @@ def is_stale(scene, max_age: float = 1.0, *, stepped=False, on_change=None) -> b
         return False
     now = time.monotonic()
     memo = _STALE_MEMO.get(obj.name)
-    if memo is not None and (now - memo[0] < max(max_age, 5 * memo[2]) or building()):
+    hold = max(max_age, 5 * memo[2]) if stepped and memo is not None else max_age
+    if memo is not None and (now - memo[0] < hold or building()):
         return memo[1] != entry.key
     if building():            # a build reads the scene in steps: no full pass between them
         return False
