@@ -43,6 +43,8 @@ class BuildJob:
         self.entry = None
         self.finished = False
         self.started = time.perf_counter()
+        self.steps = 0
+        self.longest_step = (0.0, "")     # (seconds, stage): the longest the window waited on a step
         self._steps = self._run(scene, force)
         _LAST[0] = self.progress
 
@@ -55,11 +57,17 @@ class BuildJob:
         """Run steps for about ``budget`` seconds; True once the build is done
         (``self.entry``).  Errors of the build (ValueError with the user's
         message) propagate; the job is then over."""
+        t = time.perf_counter()
         try:
             done, entry = advance(self._steps, budget)
         except BaseException:
             self.finished = True
             raise
+        finally:
+            spent = time.perf_counter() - t
+            self.steps += 1
+            if spent > self.longest_step[0]:
+                self.longest_step = (spent, self.progress.name)
         if done:
             self.entry, self.finished = entry, True
             self.progress.end()

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 import traceback
 
 import bpy
@@ -123,6 +124,7 @@ class KEYPOSE_OT_build_graph(bpy.types.Operator):
                         description="Rebuild even when nothing changed")
 
     STEP_SECONDS = 0.1     # main-thread work per timer tick (reading the actions)
+    SHOW_SECONDS = 0.5     # progress shown (panel, status bar) this often
 
     @classmethod
     def poll(cls, context):
@@ -179,9 +181,12 @@ class KEYPOSE_OT_build_graph(bpy.types.Operator):
         if done:
             self._end(context)
             return self._built(context, job.entry, job.progress)
-        context.window_manager.progress_update(int(100 * job.progress.fraction))
-        self._status(context, f"KeyPose: {job.status()}  (Esc: cancel)")
-        state.tag_redraw(context)
+        now = time.perf_counter()
+        if now - getattr(self, "_shown", 0.0) >= self.SHOW_SECONDS:    # a redraw costs too: not every tick
+            self._shown = now
+            context.window_manager.progress_update(int(100 * job.progress.fraction))
+            self._status(context, f"KeyPose: {job.status()}  (Esc: cancel)")
+            state.tag_redraw(context)
         return {'PASS_THROUGH'}      # other handlers' timers too
 
     def cancel(self, context):

@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # KeyPose panel + map picker in a REAL Blender window under Xvfb, driven by xdotool.
 #
-#   bash tests/gui/run_gui_test.sh [--docs DIR] [--out DIR] [--keep]
+#   bash tests/gui/run_gui_test.sh [--docs DIR] [--out DIR] [--keep] [--only build-cancel]
 #
 # Starts Xvfb (1600x1000x24) on a free display, installs keypose_addon as a
 # legacy add-on into throw-away user folders, runs Debian's Blender 3.4
 # (BLENDER=... for another binary) with tests/gui/test_panel_gui.py, and
 # performs the mouse/keyboard requests that script writes into a handshake
 # folder (see its docstring).  Screenshots and result.json go to --out
-# (default out/gui); with --docs DIR the screenshots are also cropped into
+# (default out/gui); --only build-cancel runs the cancelled large build alone
+# (no screenshots); with --docs DIR the screenshots are also cropped into
 # DIR/screenshot_{panel,picker,detail}.png.
 # Exit 0 passed, 1 failed, 77 skipped (blender / Xvfb / xdotool / ImageMagick missing).
 set -euo pipefail
@@ -18,11 +19,13 @@ cd "$ROOT"
 OUT="$ROOT/out/gui"
 DOCS=""
 KEEP=0
+ONLY=()
 while (($#)); do
   case "$1" in
     --out) OUT="$(realpath -m "$2")"; shift ;;
     --docs) DOCS="$(realpath -m "$2")"; shift ;;
     --keep) KEEP=1 ;;
+    --only) ONLY=(--only "$2"); shift ;;
     *) echo "run_gui_test: unknown argument $1" >&2; exit 2 ;;
   esac
   shift
@@ -64,7 +67,7 @@ export BLENDER_USER_SCRIPTS="$TMP/scripts" BLENDER_USER_CONFIG="$TMP/config"
 mkdir -p "$OUT"
 rm -f "$OUT"/*.png "$OUT/result.json"
 "$BLENDER" --factory-startup --window-geometry 0 0 1600 1000 --no-window-focus \
-  --python tests/gui/test_panel_gui.py -- --handshake "$TMP/hs" --out "$OUT" >"$OUT/blender.log" 2>&1 &
+  --python tests/gui/test_panel_gui.py -- --handshake "$TMP/hs" --out "$OUT" "${ONLY[@]}" >"$OUT/blender.log" 2>&1 &
 BLENDER_PID=$!
 
 # The driver: perform each request Blender writes, in order, until it finishes.

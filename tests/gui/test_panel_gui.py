@@ -46,13 +46,14 @@ MODULE = os.environ.get("KEYPOSE_GUI_ADDON", "keypose_addon")
 
 def _args():
     argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
-    opts = {"handshake": None, "out": None, "docs": None}
+    opts = {"handshake": None, "out": None, "docs": None, "only": None}
     it = iter(argv)
     for a in it:
         key = a.lstrip("-")
         if key not in opts:
             raise SystemExit(f"test_panel_gui.py: unknown argument {a}")
-        opts[key] = pathlib.Path(next(it)).resolve()
+        value = next(it)
+        opts[key] = value if key == "only" else pathlib.Path(value).resolve()
     if opts["handshake"] is None or opts["out"] is None:
         raise SystemExit("test_panel_gui.py: --handshake DIR and --out DIR are required")
     return opts
@@ -454,11 +455,31 @@ def scenario():
 
     check("no draw errors at the end", not STATE["draw_errors"], "\n".join(STATE["draw_errors"][:2]))
 
-    # a large build from the panel, cancelled with Esc ------------------------------
+    yield from build_cancel()
+
+
+def build_cancel():
+    """A large build from the panel, cancelled with Esc (gui_build_cancel.py)."""
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
     import types
     import gui_build_cancel
     yield from gui_build_cancel.scenario(types.SimpleNamespace(**globals()))
+
+
+def build_cancel_only():
+    """``--only build-cancel``: the sample built, then the cancelled build alone."""
+    bpy.ops.wm.open_mainfile(filepath=str(FIGHTER), load_ui=False)
+    yield 1.0
+    watch_draws(importlib.import_module(MODULE + ".gui"))
+    s = bpy.context.scene.keypose
+    if s.armature is None:
+        s.armature = bpy.data.objects["Fighter"]
+    win, area, main, ui = view3d()
+    area.spaces.active.show_region_ui = True
+    with override():
+        check("build_graph", bpy.ops.keypose.build_graph() == {'FINISHED'})
+    yield from redraw()
+    yield from build_cancel()
 
 
 def runner(gen):
@@ -493,7 +514,8 @@ def main():
         RESULT["errors"].append(f"add-on {MODULE} did not enable")
         finish(2)
     # persistent: the scenario opens the sample file, which would drop a normal timer
-    bpy.app.timers.register(runner(scenario()), first_interval=1.5, persistent=True)
+    steps = {None: scenario, "build-cancel": build_cancel_only}[OPTS["only"]]
+    bpy.app.timers.register(runner(steps()), first_interval=1.5, persistent=True)
 
 
 main()
