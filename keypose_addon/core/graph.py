@@ -38,6 +38,7 @@ from scipy import sparse
 
 from .lost import explain_lost
 from .minima import scan_minima
+from .progress import check, scaled, stage
 from .pruning import prune
 from .bridges import checked_graph_use
 from .threshold import auto_threshold, ceiling_of, round_up, smallest_working_threshold
@@ -197,7 +198,10 @@ def build_motion_graph(db, options: GraphOptions | None = None, *, progress=None
 
     ``options``: a ``GraphOptions`` (default: all defaults); keyword
     arguments replace single options (``build_motion_graph(db, window=4)``).
-    ``progress(fraction)``: called after every block of rows (0..1).
+    ``progress(fraction)``: called after every block of rows of the distance
+    scan (0..0.9) and every step of the automatic threshold (..1.0); a
+    ``core.progress.Progress`` also hears the stages "distance" and "graph",
+    and its ``cancel()`` stops the build there with ``Cancelled``.
 
     Raises ``GraphError`` when no transition survives, naming a threshold
     that keeps one and the automatic one.  ``graph.stats`` holds the counts
@@ -206,6 +210,7 @@ def build_motion_graph(db, options: GraphOptions | None = None, *, progress=None
     capped, ...) and timings (seconds_prepare / _distance / _graph).
     """
     options = replace(options or GraphOptions(), **changes)
+    stage(progress, "distance")
     return _build(db, options, progress, failed_threshold=None)
 
 
@@ -251,9 +256,9 @@ class _Candidates:
         return 0.0 if self.blends is None else self.blends.seconds
 
 
-def _rank_candidates(db, options, layout, engine, ga, gb, dmin, raw) -> _Candidates:
+def _rank_candidates(db, options, layout, engine, ga, gb, dmin, raw, progress) -> _Candidates:
     """Order the minima best first and apply the caps (over clean blends
-    when ``check_blends``)."""
+    when ``check_blends``); then ``progress(0.9)``."""
     order = best_first(raw, ga * engine.n_windows + gb)
     ga, gb, dmin = ga[order], gb[order], dmin[order]
     ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
@@ -267,6 +272,7 @@ def _rank_candidates(db, options, layout, engine, ga, gb, dmin, raw) -> _Candida
         uncapped = cap(ca, ti, cb, ts, **caps)
         blend_ok, n_checked = np.ones(len(ca), dtype=bool), 0
         checked_align, blends = None, None
+    check(progress, 0.9)
     return _Candidates((ca, ti, cb, ts), dmin, uncapped, blend_ok, n_checked, checked_align, blends)
 
 
@@ -289,6 +295,7 @@ def _build(db, options, progress, failed_threshold):
                                                      col_tile=options.col_tile, progress=progress,
                                                      workers=options.workers)
     t_scan = time.perf_counter()
+    stage(progress, "graph")
     raw = dmin                       # exact float32 values (for the ordering)
     dmin = dmin / total
     smallest = smallest / total
@@ -299,7 +306,7 @@ def _build(db, options, progress, failed_threshold):
         auto_ceiling = ceiling_of(dmin, options.max_percentile, dropped=n_dropped)
         keep = dmin <= auto_ceiling
         ga, gb, dmin, raw = ga[keep], gb[keep], dmin[keep], raw[keep]
-    found = _rank_candidates(db, options, lay, engine, ga, gb, dmin, raw)
+    found = _rank_candidates(db, options, lay, engine, ga, gb, dmin, raw, progress)
     rule_options = dict(coverage=options.coverage, type_coverage=options.type_coverage,
                         max_percentile=options.max_percentile)
     auto_info = {}
@@ -309,7 +316,8 @@ def _build(db, options, progress, failed_threshold):
     elif threshold is None:
         threshold, auto_info = auto_threshold(db, window, found.distance, found.uncapped, found.rows,
                                               ceiling=auto_ceiling, segment=lay.segment,
-                                              checked=found if options.check_blends else None, **rule_options)
+                                              checked=found if options.check_blends else None,
+                                              progress=scaled(progress, 0.9, 0.99), **rule_options)
         rule = auto_info.pop("threshold_rule")
     threshold = float(threshold)
     below = found.distance <= threshold
@@ -324,7 +332,7 @@ def _build(db, options, progress, failed_threshold):
         return g
     if pruned is None:
         if np.isfinite(ceiling):     # only minima under the threshold were kept: look at all of them
-            return _build(db, replace(options, threshold=None), None, failed_threshold=threshold)
+            return _build(db, replace(options, threshold=None), progress, failed_threshold=threshold)
         raise _no_loop_error(db, window, found, threshold, smallest, rule_options)
     graph = _graph_of(db, options, lay, positions, total, found, pruned, threshold)
     if (failed_threshold is None and options.threshold is not None and np.isfinite(ceiling)

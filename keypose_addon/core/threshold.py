@@ -14,6 +14,7 @@ from scipy import sparse
 from scipy.sparse import csgraph
 
 from .bridges import checked_graph_use
+from .progress import check
 from .pruning import coverage as graph_coverage
 from .pruning import key_poses_on_clip_edges, prune
 
@@ -142,7 +143,7 @@ def ceiling_of(minima, percentile, dropped: int = 0):
 
 
 def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_coverage=0.99,
-                   max_percentile=50.0, ceiling=None, segment=None, checked=None):
+                   max_percentile=50.0, ceiling=None, segment=None, checked=None, progress=None):
     """The automatic threshold (m^2 per weighted point).
 
     Candidate values ``t`` are 64 quantiles of the local-minimum distances up
@@ -151,19 +152,19 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
     and the threshold never goes above it.  The rule picks the smallest
     ``t`` whose pruned graph (all capped minima ``<= t``)
 
-    * holds at least ``coverage`` of the key poses it could hold at all
-      (``structurally_reachable``) -- or of the frames, less the first and
-      last k of every clip, when there are no key poses -- or as many as the
-      largest candidate holds, if that is fewer, and
-    * with two or more key-pose types, joins at least ``type_coverage`` of
-      the pairs of key poses of different types that the largest candidate
-      joins without passing a key pose of a third type
-      (``type_connectivity``): the path search avoids unrequested types only
-      if such walks exist.
+    * holds ``coverage`` of the key poses it could hold at all
+      (``structurally_reachable``; without key poses: of the frames, less
+      the first and last k of every clip), or as many as the largest
+      candidate holds, if fewer, and
+    * joins ``type_coverage`` of the pairs of key poses of different types
+      that the largest candidate joins without passing a third type
+      (``type_connectivity``): only then can the search avoid them.
 
     ``segment`` / ``checked``: see ``bridges.checked_graph_use``.  Both
     counts grow with ``t`` (more transitions only add walks), so the smallest
-    such ``t`` is found by bisection (about 7 graph assemblies).  Returns ``(threshold, info)``; ``info`` goes into ``graph.stats``."""
+    such ``t`` is found by bisection (about 7 graph assemblies;
+    ``progress(fraction)`` after each).  Returns ``(threshold, info)``;
+    ``info`` goes into ``graph.stats``."""
     minima = np.asarray(minima, dtype=np.float64)
     if len(minima) == 0:
         return np.inf, {"threshold_rule": "auto: no local minima"}
@@ -190,6 +191,7 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
             kp, frames = graph_coverage(db, window, pruned)
             yes, asked = type_connectivity(db, window, pruned, cands)
             cache[idx] = (kp if db.key_poses else frames, yes, asked)
+            check(progress, min(1.0, len(cache) / (2 + math.log2(len(steps)))))
         return cache[idx]
 
     top = len(steps) - 1
@@ -218,9 +220,7 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
     return float(steps[best]), {
         "threshold_rule": rule, "auto_target": kp_target, "auto_reached": held,
         "type_pairs_joined": yes, "type_pairs_asked": asked, "type_pairs_target": type_target,
-        "auto_ceiling": ceiling,
-        "auto_evaluations": len(cache),
-    }
+        "auto_ceiling": ceiling, "auto_evaluations": len(cache)}
 
 
 def round_up(value, digits=4):
