@@ -94,3 +94,66 @@ def random_motion(n_frames, n_joints, seed=0, *, rotation_step=0.08, translation
     rot = Rotation.from_rotvec(rv.reshape(-1, 3)).as_quat().reshape(n_frames, n_joints, 4)
     trans = np.cumsum(rng.normal(scale=translation_step, size=(n_frames, n_joints, 3)), axis=0)
     return rot, trans
+
+
+def clip_bvh_text(skeleton, clip, *, scale=1.0, end_sites=None) -> str:
+    """A BVH file's text of a core clip on its skeleton (as ``core.bvh``
+    reads it back): every joint with 6 channels (position, then ZXY
+    rotation), lengths divided by ``scale`` (0.01: metres back to
+    centimetres), the frame time ``1 / clip.fps``.  ``end_sites``:
+    ``{joint index: (n, 3) offsets}`` in scaled units (``BVHFile.end_sites``)."""
+    names, parents = list(skeleton.names), list(skeleton.parents)
+    offsets = np.asarray(skeleton.offsets) / scale
+    n_frames, n_joints = clip.rotations.shape[:2]
+    pos = (np.asarray(clip.translations) + np.asarray(skeleton.offsets)) / scale
+    euler = Rotation.from_quat(clip.rotations.reshape(-1, 4)).as_euler("ZXY", degrees=True)
+    data = np.concatenate([pos, euler.reshape(n_frames, n_joints, 3)], axis=2).reshape(n_frames, -1)
+    children = {}
+    for j, p in enumerate(parents):
+        children.setdefault(p, []).append(j)
+    out = ["HIERARCHY"]
+
+    def emit(j, depth):
+        pad = "  " * depth
+        out.append(f"{pad}{'ROOT' if parents[j] < 0 else 'JOINT'} {names[j]}")
+        out.append(f"{pad}{{")
+        out.append(f"{pad}  OFFSET {' '.join(repr(float(v)) for v in offsets[j])}")
+        out.append(f"{pad}  CHANNELS 6 {ROOT_CHANNELS}")
+        for child in children.get(j, []):
+            emit(child, depth + 1)
+        for site in np.atleast_2d((end_sites or {}).get(j, np.empty((0, 3)))):
+            out.append(f"{pad}  End Site")
+            out.append(f"{pad}  {{")
+            out.append(f"{pad}    OFFSET {' '.join(repr(float(v) / scale) for v in site)}")
+            out.append(f"{pad}  }}")
+        out.append(f"{pad}}}")
+
+    emit(0, 0)
+    out += ["MOTION", f"Frames: {n_frames}", f"Frame Time: {1.0 / float(clip.fps):.10f}"]
+    out += [" ".join(f"{v:.6f}" for v in row) for row in data]
+    return "\n".join(out) + "\n"
+
+
+def write_resampled_set(folder, db, fps_of_clip, keyposes_path="keyposes.json", *, scale=0.01):
+    """Write ``db``'s clips as BVH files in ``folder``, clip ``c`` resampled to
+    ``fps_of_clip(c)`` (slerp in time), with a key-pose JSON whose frames are
+    each file's own.  Returns the JSON's path."""
+    import json
+    import pathlib
+
+    from keypose_addon.core.resample import resample_clip, resample_row
+
+    folder = pathlib.Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    table = {}
+    for c, clip in enumerate(db.clips):
+        fps = float(fps_of_clip(c))
+        out, _ = resample_clip(clip, fps)
+        fname = f"{clip.name}.bvh"
+        (folder / fname).write_text(clip_bvh_text(db.skeleton, out, scale=scale), encoding="utf-8")
+        rows = [kp for kp in db.key_poses if kp.clip == c]
+        table[fname] = [{"frame": int(resample_row(kp.row, clip.fps, fps, out.n_frames)), "type": kp.type}
+                        for kp in rows]
+    path = folder / keyposes_path
+    path.write_text(json.dumps(table), encoding="utf-8")
+    return path

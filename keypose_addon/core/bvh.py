@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .database import Clip, KeyPose, MotionDatabase, Skeleton
+from .resample import common_rate, resample_clip, resample_row, same_rate
 
 # Y-up file -> Blender Z-up, the default axis conversion of Blender's importer.
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -295,10 +296,16 @@ def check_same_skeleton(reference: Skeleton, other: Skeleton, where: str = "") -
         raise BVHError(f"{where}: skeleton differs from the first file (different parent for {', '.join(moved)})")
 
 
-def load_motion_set(folder, keyposes_json=None, *, scale: float = 0.01, y_up: bool = True):
+def load_motion_set(folder, keyposes_json=None, *, scale: float = 0.01, y_up: bool = True, fps=None):
     """A folder of BVH files (sorted by name) plus an optional key-pose JSON
     ``{file name: [{"frame": 0-based BVH frame, "type": name}, ...]}`` as a
-    MotionDatabase.  The default scale turns centimetres into metres."""
+    MotionDatabase.  The default scale turns centimetres into metres.
+
+    Every clip is brought to one frame rate (``resample.resample_clip``:
+    slerp for rotations, linear for translations): ``fps``, or by default the
+    most common rate of the files.  Key-pose frames are the files' own and
+    move to the nearest resampled frame.  ``db.frame_rate`` is that rate and
+    ``db.resampled`` lists what was resampled (``resample.Resampled``)."""
     folder = os.fspath(folder)
     if not os.path.isdir(folder):
         raise BVHError(f"{folder}: not a folder")
@@ -306,6 +313,15 @@ def load_motion_set(folder, keyposes_json=None, *, scale: float = 0.01, y_up: bo
     if not files:
         raise BVHError(f"{folder}: no .bvh files in this folder")
     skeleton, clips = load_bvh_folder([os.path.join(folder, f) for f in files], scale=scale, y_up=y_up)
+    rate = common_rate([c.fps for c in clips]) if fps is None else float(fps)
+    if not (np.isfinite(rate) and rate > 0):
+        raise BVHError(f"the frame rate must be positive, not {fps!r}")
+    source_rates = [c.fps for c in clips]
+    resampled = []
+    for i, clip in enumerate(clips):
+        clips[i], done = resample_clip(clip, rate)
+        if done is not None:
+            resampled.append(done)
     key_poses = []
     if keyposes_json is not None:
         try:
@@ -317,13 +333,16 @@ def load_motion_set(folder, keyposes_json=None, *, scale: float = 0.01, y_up: bo
         for fname in sorted(table):
             if fname not in index:
                 raise BVHError(f"{keyposes_json}: key poses for {fname!r}, which is not in {folder}")
+            c = index[fname]
             counters: dict[str, int] = {}
             for entry in table[fname]:
                 kind = str(entry["type"])
                 n = counters.get(kind, 0)
                 counters[kind] = n + 1
-                key_poses.append(KeyPose(clip=index[fname], row=int(entry["frame"]), type=kind,
-                                         label=f"{kind}.{n:03d}" if n else kind))
+                row = int(entry["frame"])
+                if not same_rate(source_rates[c], rate):
+                    row = resample_row(row, source_rates[c], rate, clips[c].n_frames)
+                key_poses.append(KeyPose(clip=c, row=row, type=kind, label=f"{kind}.{n:03d}" if n else kind))
     # labels unique over the whole set, the way Blender names markers
     seen: dict[str, int] = {}
     unique = []
@@ -331,4 +350,7 @@ def load_motion_set(folder, keyposes_json=None, *, scale: float = 0.01, y_up: bo
         n = seen.get(kp.type, 0)
         seen[kp.type] = n + 1
         unique.append(KeyPose(kp.clip, kp.row, kp.type, kp.type if n == 0 else f"{kp.type}.{n:03d}"))
-    return MotionDatabase(skeleton, clips, unique, up_axis="Z" if y_up else "Y")
+    db = MotionDatabase(skeleton, clips, unique, up_axis="Z" if y_up else "Y")
+    db.frame_rate = rate
+    db.resampled = resampled
+    return db

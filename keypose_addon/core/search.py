@@ -31,8 +31,8 @@ first, at most ``MAX_TYPE_SUBSETS`` of them per query.  Result order:
 (foreign types, foreign key poses, frames).  With ``avoid_unspecified=False``
 the weight is the length alone: the shortest-time path of Kovar et al.
 
-``transition_cost`` (COST, frames, default ``DEFAULT_TRANSITION_COST``; 0 is
-the paper's shortest time): every transition counts as that many extra
+``transition_cost`` (COST, frames, default 2/3 s in frames of the clips'
+rate, ``DEFAULT_TRANSITION_COST`` = 20 at 30 fps; 0 is the paper's shortest time): every transition counts as that many extra
 frames, so the search prefers longer runs of original motion to chains of
 short blends (fewer frames that are mixtures of two takes) at the price of a
 longer motion.  The default is measured on the fight set's 56 type pairs
@@ -64,10 +64,17 @@ import numpy as np
 
 from .graph import CLIP_EDGE
 from .paths import PathError, PathResult, Segment
+from .timebase import DEFAULT_TRANSITION_COST_S, transition_cost_frames
 from .walks import EdgeIndex, Query, best_walk, edge_index, timed_walk, walk_stats
 
-# frames each transition counts in the search by default (see the module docstring)
+# frames each transition counts in the search by default at 30 fps (see the
+# module docstring); at other rates the same time, timebase.DEFAULT_TRANSITION_COST_S
 DEFAULT_TRANSITION_COST = 20.0
+
+
+def default_transition_cost(db) -> float:
+    """The default transition cost in frames of ``db``'s rate (2/3 s)."""
+    return transition_cost_frames(DEFAULT_TRANSITION_COST_S, float(db.clips[0].fps))
 
 __all__ = ["PathError", "PathResult", "Segment", "find_path", "plan_sequence"]
 
@@ -238,7 +245,7 @@ def find_path(graph, db, start, end, *, avoid_unspecified=True, frames=None,
     b = _resolve(db, end, "end key pose")
     target = None if frames is None else whole_frames(
         frames, 2, "the first frame is the start key pose, the last the end key pose")
-    cost = checked_transition_cost(DEFAULT_TRANSITION_COST if transition_cost is None else transition_cost)
+    cost = checked_transition_cost(default_transition_cost(db) if transition_cost is None else transition_cost)
     q = Query(graph, db, a, b, bool(avoid_unspecified), cost)
     walk, allowed_types = best_walk(q)
     ends = q.ends_length()
