@@ -28,8 +28,11 @@ import bpy
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import bvh_armature, compat, scene_read, scene_write
+from dataclasses import replace
+
+from . import bvh_armature, bvh_rates, compat, scene_read, scene_write
 from .core.bvh import BVHError, check_same_skeleton, read_bvh, read_bvh_file
+from .core.resample import resample_clip, resample_row
 from .core.bvh_layout import bone_layout
 from .core.database import forward_kinematics
 
@@ -45,6 +48,9 @@ class ImportResult:
     scale: float = 1.0
     warnings: list = field(default_factory=list)
     importer: str = 'KEYPOSE'                          # which importer read the files
+    fps: float = 0.0                                   # the scene rate every clip now plays at
+    rate: str = ""                                     # why that rate, and what was resampled
+    resampled: list = field(default_factory=list)      # core.resample.Resampled per resampled file
 
 
 def bvh_paths(sources) -> list:
@@ -81,12 +87,12 @@ def detect_scale(path) -> float:
     return 0.01 if extent > 20.0 else 1.0
 
 
-def _import_one(path, scale, update_fps):
+def _import_one(path, scale):
     before = set(bpy.data.objects)
     try:
         with compat.bvh_importer_fixed():
             result = bpy.ops.import_anim.bvh(filepath=path, global_scale=scale, frame_start=1,
-                                             use_fps_scale=False, update_scene_fps=update_fps,
+                                             use_fps_scale=False, update_scene_fps=False,
                                              update_scene_duration=False, rotate_mode='NATIVE',
                                              axis_forward='-Z', axis_up='Y')
     except RuntimeError as exc:   # the importer's own traceback, as an operator error
@@ -215,13 +221,14 @@ def read_keyposes(path) -> dict:
     return table
 
 
-def _import_files_blender(scene, paths, scale, made_objects, made_actions, progress):
+def _import_files_blender(scene, paths, scale, made_objects, made_actions, progress, rates):
     """Blender's importer, one armature per file; later files' actions move
-    onto the first armature (re-keyed when their rest offsets differ)."""
+    onto the first armature (re-keyed when their rest offsets differ), and
+    re-keyed at the scene rate when their own differs (``rates``)."""
     target = None
     layout = []  # (action, slot, path)
     for i, path in enumerate(paths):
-        obj = _import_one(path, scale, update_fps=(i == 0))
+        obj = _import_one(path, scale)
         made_objects.append(obj)
         action = obj.animation_data.action if obj.animation_data else None
         if action is None:
@@ -247,24 +254,31 @@ def _import_files_blender(scene, paths, scale, made_objects, made_actions, progr
                 action, slot = retarget_bvh_action(target, paths[0], path, scale, stem)
                 made_actions.append(action)
                 action.name = stem
+        if path in rates.changes:
+            old = action
+            action, slot = bvh_rates.resample_action(target, old, rates, path, stem)
+            if obj.animation_data and obj.animation_data.action == old:
+                obj.animation_data.action = None
+            made_actions.remove(old)
+            bpy.data.actions.remove(old)
+            made_actions.append(action)
+            action.name = stem
         layout.append((action, slot, path))
         if progress:
             progress((i + 1) / len(paths))
     return target, layout
 
 
-def _import_files_keypose(scene, paths, scale, made_objects, made_actions, progress):
+def _import_files_keypose(scene, paths, scale, made_objects, made_actions, progress, rates):
     """The add-on's own import (bvh_armature.py): one armature from the first
     file, every file's clip keyed on it in bulk, with the importer's channels.
     A file whose offsets differ plays on the first file's rest pose, as the
     Blender path's re-keying does."""
     first = _read_strict(paths[0], scale)
     layout = bone_layout(first)
-    # the importer names the object after the file's display name and sets the
-    # scene rate from the first file
+    # the importer names the object after the file's display name
     target = bvh_armature.build_armature(bpy.context, bpy.path.display_name_from_filepath(paths[0]), layout)
     made_objects.append(target)
-    _set_scene_fps(scene, first.frame_time)
     rest = bvh_armature.rest_in_file_axes(target, layout.names)
     placed = []
     for i, path in enumerate(paths):
@@ -277,6 +291,10 @@ def _import_files_keypose(scene, paths, scale, made_objects, made_actions, progr
                 raise ValueError(f"{os.path.basename(path)}: bones differ from "
                                  f"{os.path.basename(paths[0])} ({detail}); import refused") from None
         stem = os.path.splitext(os.path.basename(path))[0]
+        if path in rates.changes:
+            clip, done = resample_clip(bvh.clip, rates.fps)
+            rates.changes[path] = done
+            bvh = replace(bvh, clip=clip, frame_time=1.0 / rates.fps)
         action, slot = bvh_armature.key_clip(target, bvh, layout, rest, stem)
         made_actions.append(action)
         action.name = stem
@@ -295,24 +313,24 @@ def _read_strict(path, scale):
                        "or --importer blender)") from None
 
 
-def _set_scene_fps(scene, frame_time):
-    """The scene rate of a file, as the importer's update_scene_fps sets it."""
-    fps = 1.0 / frame_time
-    scene.render.fps = int(round(fps))
-    scene.render.fps_base = scene.render.fps / fps
-
-
 IMPORTERS = ('KEYPOSE', 'BLENDER')
 
 
 def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progress=None,
-               importer='KEYPOSE') -> ImportResult:
+               importer='KEYPOSE', fps='AUTO') -> ImportResult:
     """Import BVH files onto one armature (see the module docstring).
 
     ``scale``: 'AUTO' (centimetre data -> 0.01) or a number.  ``keyposes``:
     path of a key-pose JSON or None.  ``progress(fraction)`` optional.
     ``importer``: 'KEYPOSE' (the add-on's own, bvh_armature.py) or 'BLENDER'
     (Blender's BVH importer, one file at a time).
+    ``fps``: the rate every clip is brought to (a file at another rate is
+    resampled in the core: slerp for rotations, linear for translations):
+    'SCENE' (the scene's rate, unchanged), 'FILES' (the most common rate of
+    the files; a tie goes to the first file's; the scene takes it), a number
+    (the scene takes it), or 'AUTO' (default): 'FILES' in a scene without
+    animation, else 'SCENE'.  ``result.rate`` says which and why,
+    ``result.resampled`` what was resampled.
     Raises ValueError with a user-facing message; on error nothing stays."""
     importer = str(importer).upper()
     if importer not in IMPORTERS:
@@ -340,9 +358,12 @@ def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progre
 
     made_objects, made_actions = [], []
     result = ImportResult(armature=None, scale=scale, importer=importer)
+    scene_rate = (scene.render.fps, scene.render.fps_base)
     try:
+        rates = bvh_rates.choose_rate(scene, paths, fps)
         run = _import_files_keypose if importer == 'KEYPOSE' else _import_files_blender
-        target, layout = run(scene, paths, scale, made_objects, made_actions, progress)
+        target, layout = run(scene, paths, scale, made_objects, made_actions, progress, rates)
+        bvh_rates.report(result, rates, paths)
 
         starts = _lay_out(scene, target, layout, result)
         for obj in made_objects[1:]:
@@ -352,13 +373,14 @@ def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progre
             target.name = name
             target.data.name = name
         if table is not None:
-            _mark_key_poses(scene, table, layout, starts, result)
+            _mark_key_poses(scene, table, layout, starts, result, rates)
         for o in scene.objects:
             if o is not None:
                 o.select_set(o == target)
         bpy.context.view_layer.objects.active = target
         return result
     except Exception:
+        scene.render.fps, scene.render.fps_base = scene_rate
         for obj in made_objects:
             if obj.name in bpy.data.objects:
                 _remove_object(obj)
@@ -391,16 +413,22 @@ def _lay_out(scene, target, layout, result) -> dict:
     return starts
 
 
-def _mark_key_poses(scene, table, layout, starts, result):
-    """Timeline markers for the key-pose table's entries of the imported files."""
+def _mark_key_poses(scene, table, layout, starts, result, rates):
+    """Timeline markers for the key-pose table's entries of the imported files
+    (frames of a resampled file move to its nearest new frame)."""
     unknown = sorted(set(table) - set(starts))
     if unknown:
         result.warnings.append(f"Key poses for files that were not imported: {', '.join(unknown)}")
     used: dict = {}
     existing = {m.name for m in scene.timeline_markers}
-    for fname in [os.path.basename(p) for _a, _s, p in layout]:
+    for path in [p for _a, _s, p in layout]:
+        fname = os.path.basename(path)
+        done = rates.changes.get(path)
         for entry in table.get(fname, []):
             kind = str(entry["type"]).strip()
             mname = _unique_marker_name(existing, kind, used)
-            scene.timeline_markers.new(mname, frame=starts[fname] + int(entry["frame"]))
+            frame = int(entry["frame"])
+            if done is not None:
+                frame = resample_row(frame, done.from_fps, done.to_fps, done.to_frames)
+            scene.timeline_markers.new(mname, frame=starts[fname] + frame)
             result.markers.append(mname)

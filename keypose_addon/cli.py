@@ -46,9 +46,8 @@ from . import register as register_addon  # noqa: E402
 # The rest of the add-on imports scipy / scikit-learn: only once they pass the
 # check, so that run() can report a broken stack as one line.
 if dependencies.problem() is None:
-    from . import bvh_import, compat, gapfill_ops, pipeline, scene_read, suggest_ops  # noqa: E402
+    from . import bvh_import, cli_options, compat, gapfill_ops, pipeline, scene_read, suggest_ops  # noqa: E402
     from .core import pictures  # noqa: E402
-    from .core.search import DEFAULT_TRANSITION_COST  # noqa: E402
     from .core.synthesis import BLEND_MODES, DEFAULT_BLEND_MODE  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -77,6 +76,7 @@ def _parser():
         g.add_argument("--scale", default="auto", help="BVH scale: auto (centimetres -> 0.01) or a number")
         g.add_argument("--importer", default="keypose", type=str.lower, choices=("keypose", "blender"),
                        help="BVH importer: keypose (fast, strict; default) or blender (Blender's own)")
+        cli_options.add_rate_argument(g)
         g.add_argument("--armature", help="armature object (default: the panel's, else the only one)")
 
     def common(sp, graph=True):
@@ -88,7 +88,7 @@ def _parser():
         if graph:
             o.add_argument("--map", help="write the latent map PNG here")
             gg = sp.add_argument_group("motion graph")
-            gg.add_argument("--window", type=int, default=None, help="transition window in frames")
+            cli_options.add_window_arguments(gg)
             gg.add_argument("--threshold", type=float, default=None,
                             help="transition threshold (default: automatic)")
 
@@ -103,9 +103,7 @@ def _parser():
         sp.add_argument("--frames", type=int, default=None, help="frames of each segment")
         sp.add_argument("--shortest", action="store_true",
                         help="plain shortest path (do not avoid unrequested key-pose types)")
-        sp.add_argument("--transition-cost", type=float, default=None, metavar="FRAMES",
-                        help="count every transition as this many extra frames (fewer, longer runs of "
-                             f"original motion; default {DEFAULT_TRANSITION_COST:g}, 0: shortest time)")
+        cli_options.add_generation_time_arguments(sp)
         sp.add_argument("--no-foot-lock", dest="foot_lock", action="store_false",
                         help="do not hold planted feet (foot locking is on by default)")
         sp.add_argument("--blend-mode", choices=BLEND_MODES, default=None,
@@ -191,12 +189,14 @@ def _load_inputs(args, report):
             settings = scene.keypose
         result = bvh_import.import_bvh(scene, [args.bvh_dir] if args.bvh_dir else files,
                                        scale=_scale(args.scale), keyposes=args.keyposes,
-                                       importer=args.importer.upper())
+                                       importer=args.importer.upper(), fps=cli_options.parse_fps(args.fps))
         settings.armature = result.armature
         settings.actions.clear()
         scene_read.sync_actions(settings, result.armature)
         report["import"] = {"armature": result.armature.name, "importer": result.importer, "actions": len(result.actions),
-                            "markers": len(result.markers), "scale": result.scale, "warnings": result.warnings}
+                            "markers": len(result.markers), "scale": result.scale, "warnings": result.warnings,
+                            "fps": result.fps, "rate": result.rate,
+                            "resampled": [r.describe() for r in result.resampled]}
         report["_bvh_scale"] = result.scale
     elif args.keyposes:
         raise CLIError("--keyposes needs --bvh-dir")
@@ -220,12 +220,7 @@ def _load_inputs(args, report):
         settings.actions.clear()
     if not len(settings.actions):
         scene_read.sync_actions(settings, obj)
-    if getattr(args, "window", None) is not None:
-        # the setting clamps silently: say so instead of using another window
-        lo, hi = settings.bl_rna.properties["window"].hard_min, settings.bl_rna.properties["window"].hard_max
-        if not lo <= args.window <= hi:
-            raise CLIError(f"--window must be {lo} to {hi} frames, not {args.window}")
-        settings.window = args.window
+    cli_options.apply_time_settings(args, scene, settings)
     if getattr(args, "threshold", None) is not None:
         if not (np.isfinite(args.threshold) and args.threshold > 0):
             raise CLIError(f"--threshold must be a positive number (m^2 per weighted point), not {args.threshold}")

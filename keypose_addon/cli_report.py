@@ -14,7 +14,7 @@ def motion_entry(report):
                         **({"transition": True} if s.get("transition") else {})} for s in report.get("segments", [])]
     out["key_poses_passed"] = [p["label"] if isinstance(p, dict) else p for p in report.get("key_poses_passed", [])]
     for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m", "transition_cost",
-              "foot_lock_warning"):
+              "transition_cost_s", "foot_lock_warning"):
         if k in report:
             out[k] = report[k]
     return out
@@ -30,6 +30,9 @@ def add_timings(report, timings):
 
 def summary(report, command):
     lines = []
+    imp = report.get("import")
+    if imp and imp.get("rate"):
+        lines.append(f"import: {imp['actions']} clips onto {imp['armature']} at {imp['rate']}")
     g = report.get("graph")
     if g:
         lines.append(f"graph: {g['frames']} frames ({g['frames_kept']} kept), {g['nodes']} nodes, "

@@ -17,12 +17,15 @@ from scipy.spatial.transform import Rotation
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
 
-from . import gui, operators, pipeline, scene_read, scene_write
+from . import compat, gui, operators, pipeline, scene_read, scene_write
+from .core import timebase
 from .core.gapfill import PoseFrames, clip_pose, fill_gap
 from .core.synthesis import Motion
 
-# frames before the start pose that are compared with the graph
-CONTEXT_FRAMES = 10
+def context_frames(scene) -> int:
+    """Frames before the start pose that are compared with the graph
+    (``timebase.DEFAULT_CONTEXT_S``: 10 frames at 30 fps)."""
+    return timebase.frames(timebase.DEFAULT_CONTEXT_S, compat.scene_fps(scene), least=2)
 
 
 # ---------------------------------------------------------------------------
@@ -137,12 +140,12 @@ def generate_cli(scene, obj, *, from_frame=None, to_frame=None, from_key=None, t
     start_action = None
     if from_frame:
         start_action, f0 = parse_action_frame(from_frame)
-        start = action_pose(obj, start_action, f0, names, before=CONTEXT_FRAMES - 1)
+        start = action_pose(obj, start_action, f0, names, before=context_frames(scene) - 1)
         at = f0 + 1
     elif from_key:
         entry = pipeline.build_for_scene(scene, obj)
         kp = entry.db.key_poses[pipeline.resolve_key(entry, from_key)]
-        start = clip_pose(entry.db, kp.clip, kp.row, before=CONTEXT_FRAMES - 1, label=kp.label)
+        start = clip_pose(entry.db, kp.clip, kp.row, before=context_frames(scene) - 1, label=kp.label)
         at = scene.frame_current + 1
     else:
         raise ValueError("generate needs --from or --from-frame")
@@ -172,7 +175,7 @@ def continue_from_playhead(scene, obj, *, frames=None, mode='NLA'):
     cs = scene.keypose_continue
     names = scene_read.bone_order(obj)
     frame = scene.frame_current
-    start = evaluated_pose(scene, obj, names, range(frame - CONTEXT_FRAMES + 1, frame + 1))
+    start = evaluated_pose(scene, obj, names, range(frame - context_frames(scene) + 1, frame + 1))
     if cs.end_kind == 'KEY_POSE':
         end = cs.end_key or _sequence_end(scene)
         if not end:
@@ -203,7 +206,7 @@ def fill_frames(scene, obj, first: int, last: int, *, mode='NLA'):
         raise ValueError(f"nothing to fill between frames {first} and {last}: the end must be at least 2 "
                          "frames after the start")
     names = scene_read.bone_order(obj)
-    start = evaluated_pose(scene, obj, names, range(first - CONTEXT_FRAMES + 1, first + 1))
+    start = evaluated_pose(scene, obj, names, range(first - context_frames(scene) + 1, first + 1))
     end = evaluated_pose(scene, obj, names, [last])
     start.label, end.label = f"frame {first}", f"frame {last}"
     before = after = None

@@ -172,13 +172,22 @@ class KEYPOSE_PT_source_settings(Sidebar, bpy.types.Panel):
         layout = self.layout
         s = context.scene.keypose
         col = layout.column(align=True)
-        col.prop(s, "window")
+        _seconds_row(col, s, "window_s", s.window)
         r = col.row(align=True)
         r.prop(s, "auto_threshold", text="Auto Threshold")
         sub = r.row(align=True)
         sub.active = not s.auto_threshold
         sub.prop(s, "threshold", text="")
         layout.prop(s, "map_size")
+
+
+def _seconds_row(layout, settings, prop, frames, note=""):
+    """A setting in seconds with its frame count at the scene rate beside it."""
+    row = layout.row(align=True)
+    row.prop(settings, prop)
+    sub = row.row(align=True)
+    sub.alignment = 'RIGHT'
+    sub.label(text=f"{frames:g} fr" + (f" ({note})" if note else ""))
 
 
 class KEYPOSE_PT_latent(Sidebar, bpy.types.Panel):
@@ -305,8 +314,8 @@ class KEYPOSE_PT_generate(Sidebar, bpy.types.Panel):
         row.prop(s, "avoid_unspecified", text="Shortest", toggle=True, invert_checkbox=True)
         row.prop(s, "avoid_unspecified", text="Avoid Unrequested", toggle=True)
         col = layout.column(align=True)
-        col.prop(s, "transition_cost")
-        col.prop(s, "blend_frames")
+        _seconds_row(col, s, "transition_cost_s", s.transition_cost)
+        _seconds_row(col, s, "blend_s", s.blend_frames or s.window, "window" if not s.blend_frames else "")
         row = col.row(align=True)
         row.prop(s, "foot_lock")
         row.prop(s, "blend_mode", text="")

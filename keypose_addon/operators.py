@@ -256,6 +256,13 @@ class KEYPOSE_OT_import_bvh(bpy.types.Operator):
         ('KEYPOSE', "KeyPose", "The add-on's own BVH reader: the same armature and keys as Blender's importer, "
                                "many times faster; strict about malformed files"),
         ('BLENDER', "Blender", "Blender's BVH importer, one file at a time: for files the KeyPose reader refuses")))
+    rate_mode: EnumProperty(name="Frame Rate", default='AUTO', items=(
+        ('AUTO', "Automatic", "The scene's rate; a scene without animation takes the most common rate of the files"),
+        ('SCENE', "Scene", "Keep the scene's rate; files at other rates are resampled to it"),
+        ('FILES', "Files", "Set the scene to the most common rate of the files; the others are resampled"),
+        ('CUSTOM', "Custom", "Set the scene to the given rate; every file at another rate is resampled")))
+    fps: FloatProperty(name="Custom Rate", default=30.0, min=1.0, soft_max=240.0,
+                       description="Frames per second of the scene and of every clip (Frame Rate: Custom)")
 
     @classmethod
     def poll(cls, context):
@@ -283,7 +290,8 @@ class KEYPOSE_OT_import_bvh(bpy.types.Operator):
         try:
             with _Progress(context) as progress:
                 result = bvh_import.import_bvh(context.scene, sources, scale=scale, keyposes=keyposes or None,
-                                               progress=progress, importer=self.importer)
+                                               progress=progress, importer=self.importer,
+                                               fps=self.fps if self.rate_mode == 'CUSTOM' else self.rate_mode)
             settings = context.scene.keypose
             settings.armature = result.armature
             settings.actions.clear()
@@ -292,7 +300,7 @@ class KEYPOSE_OT_import_bvh(bpy.types.Operator):
             return _fail(self, exc)
         _report_warnings(self, result.warnings)
         self.report({'INFO'}, f"{result.armature.name}: {len(result.actions)} clips, "
-                              f"{len(result.markers)} key-pose markers (scale {result.scale:g})")
+                              f"{len(result.markers)} key-pose markers (scale {result.scale:g}); {result.rate}")
         state.refresh_images(context.scene)
         return {'FINISHED'}
 

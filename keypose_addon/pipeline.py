@@ -112,6 +112,7 @@ def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=
                                       transition_cost=cost, foot_lock=lock, blend_mode=mixing)
     report = dict(motion.report)
     report["transition_cost"] = cost
+    report["transition_cost_s"] = round(cost / motion.fps, 4)
     t = time.perf_counter()
     action = scene_write.write_result(scene, obj, motion, entry.db.skeleton.names,
                                       name=name or result_name(entry, keys),

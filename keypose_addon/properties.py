@@ -9,13 +9,37 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
-from . import state
-from .core.search import DEFAULT_TRANSITION_COST
+from . import compat, state
+from .core import timebase
 from .core.synthesis import DEFAULT_BLEND_MODE
 
 
 def _is_armature(_self, obj):
     return obj.type == 'ARMATURE'
+
+
+def _scene_fps(settings) -> float:
+    scene = settings.id_data
+    return compat.scene_fps(scene) if isinstance(scene, bpy.types.Scene) else timebase.REFERENCE_FPS
+
+
+def _frames_view(seconds_name, least, *, whole=True):
+    """get/set of a setting kept in seconds, seen in frames at the scene rate
+    (the former frame settings: scripts and the CLI's frame options)."""
+    def get(self):
+        value = getattr(self, seconds_name)
+        if whole:
+            return 0 if least == 0 and value <= 0 else timebase.frames(value, _scene_fps(self), least=max(least, 1))
+        return timebase.frames_float(value, _scene_fps(self))
+
+    def set(self, value):
+        setattr(self, seconds_name, max(float(value), float(least)) / _scene_fps(self))
+    return get, set
+
+
+_WINDOW = _frames_view("window_s", 2)
+_COST = _frames_view("transition_cost_s", 0, whole=False)
+_BLEND = _frames_view("blend_s", 0)
 
 
 def _redraw_map(_self, context):
@@ -45,8 +69,12 @@ class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
     action_index: IntProperty(default=0)
 
     # motion graph
-    window: IntProperty(name="Transition Window", default=6, min=2, max=60,
-                        description="Frames compared (and blended) at a transition")
+    window_s: FloatProperty(name="Transition Window", default=timebase.DEFAULT_WINDOW_S, min=0.01, max=4.0,
+                            precision=3, step=1, unit='TIME_ABSOLUTE',
+                            description="Seconds compared (and blended) at a transition; in frames of the "
+                                        "scene rate, at least 2")
+    window: IntProperty(name="Transition Window (frames)", min=2, max=60, get=_WINDOW[0], set=_WINDOW[1],
+                        description="The transition window in frames at the scene rate")
     auto_threshold: BoolProperty(name="Automatic Threshold", default=True,
                                  description="Derive the transition threshold from the data")
     threshold: FloatProperty(name="Threshold", default=0.05, min=0.0, soft_max=5.0, precision=4,
@@ -55,11 +83,14 @@ class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
     # generation
     avoid_unspecified: BoolProperty(name="Avoid Unrequested Motion", default=True,
                                     description="Prefer paths that pass no key poses of types you did not ask for")
-    transition_cost: FloatProperty(name="Transition Cost", default=DEFAULT_TRANSITION_COST, min=0.0, soft_max=30.0,
-                                   precision=1,
-                                   description="Count every transition as this many extra frames: higher values "
-                                               "take longer runs of the original motion instead of many short "
-                                               "blends (0: shortest time, as in the paper)")
+    transition_cost_s: FloatProperty(name="Transition Cost", default=timebase.DEFAULT_TRANSITION_COST_S, min=0.0,
+                                     soft_max=1.0, precision=3, step=1, unit='TIME_ABSOLUTE',
+                                     description="Count every transition as this much extra time: higher values "
+                                                 "take longer runs of the original motion instead of many short "
+                                                 "blends (0: shortest time, as in the paper)")
+    transition_cost: FloatProperty(name="Transition Cost (frames)", min=0.0, soft_max=30.0, precision=1,
+                                   get=_COST[0], set=_COST[1],
+                                   description="The transition cost in frames at the scene rate")
     foot_lock: BoolProperty(name="Foot Lock", default=True,
                             description="Hold planted feet where they were planted (leg IK); the requested key "
                                         "poses keep their exact pose")
@@ -67,8 +98,10 @@ class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
         ('CROSSFADE', "Cross-fade", "Mix the two takes over the transition (Kovar et al.)"),
         ('INERTIALIZE', "Inertialize", "Switch to the incoming take at once; the difference decays smoothly"),
     ))
-    blend_frames: IntProperty(name="Blend Frames", default=0, min=0, max=60,
-                              description="Frames blended at each transition (0: the transition window)")
+    blend_s: FloatProperty(name="Blend", default=0.0, min=0.0, max=2.0, precision=3, step=1, unit='TIME_ABSOLUTE',
+                           description="Seconds blended at each transition (0: the transition window)")
+    blend_frames: IntProperty(name="Blend Frames", min=0, max=60, get=_BLEND[0], set=_BLEND[1],
+                              description="Frames blended at each transition at the scene rate (0: the window)")
     output_mode: EnumProperty(name="Output", default='ACTIVE', items=(
         ('ACTIVE', "Active Action", "Assign the generated action as the armature's active action"),
         ('NLA', "NLA Strip", "Add the generated action as a new NLA strip at the current frame"),

@@ -260,6 +260,27 @@ def _parse(text, name, scale, y_up):
     return BVHFile(skeleton, clip, channels, ends, frame_time, scale)
 
 
+def read_frame_rate(path) -> float:
+    """The frame rate of a BVH file from its header alone (the lines up to
+    ``Frame Time:``), without reading the motion data."""
+    path = os.fspath(path)
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                words = line.split()
+                if len(words) >= 3 and words[0].lower() == "frame" and words[1].lower() == "time:":
+                    try:
+                        frame_time = float(words[2])
+                    except ValueError:
+                        break
+                    if np.isfinite(frame_time) and frame_time > 0:
+                        return 1.0 / frame_time
+                    break
+    except OSError as exc:
+        raise BVHError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    raise BVHError(f"{path}: no valid 'Frame Time:' line (the frame rate of the file)")
+
+
 def load_bvh_folder(paths, *, scale: float = 1.0, y_up: bool = True):
     """Read several BVH files of one skeleton.  Returns ``(skeleton, clips)``.
     Files whose hierarchy differs from the first one are refused with the

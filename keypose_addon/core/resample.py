@@ -32,24 +32,33 @@ class Resampled:
     to_frames: int
 
     def describe(self) -> str:
-        return (f"{self.name}: {self.from_fps:g} -> {self.to_fps:g} fps "
+        return (f"{self.name}: {nominal_fps(self.from_fps):.4g} -> {nominal_fps(self.to_fps):.4g} fps "
                 f"({self.from_frames} -> {self.to_frames} frames)")
 
 
+def nominal_fps(fps) -> float:
+    """The rate a file means: BVH frame times are written with a few digits
+    (0.0333333 s is 30.00003 fps), so a rate within 1e-4 (relative) of a
+    whole number is that number; others (29.97) stay as they are."""
+    fps = float(fps)
+    whole = round(fps)
+    return float(whole) if whole > 0 and abs(fps - whole) <= 1e-4 * fps else fps
+
+
 def same_rate(a, b) -> bool:
-    return round(float(a), RATE_DECIMALS) == round(float(b), RATE_DECIMALS)
+    return round(nominal_fps(a), RATE_DECIMALS) == round(nominal_fps(b), RATE_DECIMALS)
 
 
 def common_rate(rates) -> float:
-    """The most common of ``rates`` (rounded to 1e-3 fps); a tie goes to the
-    rate that comes first."""
-    rounded = [round(float(r), RATE_DECIMALS) for r in rates]
+    """The most common of ``rates`` (as ``nominal_fps``, rounded to 1e-3 fps);
+    a tie goes to the rate that comes first."""
+    rounded = [round(nominal_fps(r), RATE_DECIMALS) for r in rates]
     if not rounded:
         raise ValueError("no frame rates given")
     counts = Counter(rounded)
     best = max(counts.values())
     chosen = next(r for r in rounded if counts[r] == best)
-    return float(next(float(r) for r, k in zip(rates, rounded) if k == chosen))
+    return nominal_fps(next(float(r) for r, k in zip(rates, rounded) if k == chosen))
 
 
 def resampled_length(n_frames: int, from_fps: float, to_fps: float) -> int:

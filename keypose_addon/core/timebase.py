@@ -18,9 +18,8 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-import numpy as np
-
 from .graph import GraphOptions
+from .resample import nominal_fps, same_rate
 
 # the rate the former frame defaults were chosen at (the fight set's)
 REFERENCE_FPS = 30.0
@@ -28,15 +27,6 @@ DEFAULT_WINDOW_S = 6 / REFERENCE_FPS             # transition window k
 DEFAULT_TRANSITION_COST_S = 20 / REFERENCE_FPS   # extra time a transition counts in the search
 DEFAULT_CONTEXT_S = 10 / REFERENCE_FPS           # frames before a continued pose that lead in
 MIN_WINDOW_FRAMES = 2
-
-
-def nominal_fps(fps) -> float:
-    """The rate a file means: BVH frame times are written with a few digits
-    (0.0333333 s is 30.00003 fps), so a rate within 1e-4 (relative) of a
-    whole number is that number; others (29.97) stay as they are."""
-    fps = float(fps)
-    whole = round(fps)
-    return float(whole) if whole > 0 and abs(fps - whole) <= 1e-4 * fps else fps
 
 
 def frames(seconds, fps, *, least: int = 1) -> int:
@@ -58,8 +48,9 @@ def seconds(n_frames, fps) -> float:
 
 def frames_float(seconds_value, fps) -> float:
     """A duration in (fractional) frames, for costs that need no whole number;
-    rounded to 1e-9 so that 2/3 s at 30 fps is exactly 20."""
-    return round(float(seconds_value) * nominal_fps(fps), 9)
+    rounded to 1e-4 frames, below what a setting stored in single precision
+    holds, so that 2/3 s at 30 fps is exactly 20."""
+    return round(float(seconds_value) * nominal_fps(fps), 4)
 
 
 def transition_cost_frames(cost_s, fps) -> float:
@@ -98,10 +89,10 @@ def database_fps(db) -> float:
     """The frame rate shared by every clip of ``db``.  A graph compares
     windows frame by frame, so its clips must share one rate: ValueError
     naming the rates otherwise (``resample.resample_clip`` brings them to one)."""
-    rates = np.array([float(c.fps) for c in db.clips])
-    if np.allclose(rates, rates[0], rtol=1e-6):
-        return float(rates[0])
-    found = sorted({round(float(r), 3) for r in rates})
+    rates = [float(c.fps) for c in db.clips]
+    if all(same_rate(r, rates[0]) for r in rates):
+        return nominal_fps(rates[0])
+    found = sorted({round(nominal_fps(r), 3) for r in rates})
     raise ValueError(f"the clips have different frame rates ({', '.join(f'{r:g}' for r in found)} fps); "
                      "bring them to one rate first (the BVH import does)")
 

@@ -13,12 +13,12 @@ BLENDER_MODULES = {"bpy", "bpy_extras", "bmesh", "mathutils", "gpu", "gpu_extras
 LAYERS = (
     ("core", ("core",)),
     ("compat, dependency check", ("compat", "dependencies")),
-    ("scene read/write", ("nla", "scene_read", "scene_write", "bvh_armature", "bvh_import")),
+    ("scene read/write", ("nla", "scene_read", "scene_write", "bvh_armature", "bvh_rates", "bvh_import")),
     ("pipeline", ("cache", "pipeline")),
     ("view/state", ("state", "posing", "sequence", "drawing")),
     ("panels/picker/operators", ("properties", "operators", "selection", "ui_lists", "gui", "picker", "ghosts",
                                  "dependency_panel", "suggest_ops", "gapfill_ops")),
-    ("cli/registration", ("registration", "cli", "cli_report", "__init__")),
+    ("cli/registration", ("registration", "cli", "cli_options", "cli_report", "__init__")),
 )
 
 

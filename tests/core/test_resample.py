@@ -50,7 +50,7 @@ def test_rows_and_the_common_rate():
     assert resample_row(45, 30.0, 60.0, 200) == 90
     assert resample_row(45, 60.0, 30.0, 200) == 23           # halves round up
     np.testing.assert_array_equal(resample_row([0, 10, 99], 30, 24, 80), [0, 8, 79])
-    assert common_rate([30.00003, 60.0, 30.00003]) == pytest.approx(30.00003)
+    assert common_rate([30.00003, 60.0, 30.00003]) == 30.0 and common_rate([29.97, 25.0]) == 29.97
     assert common_rate([60.0, 30.0]) == 60.0                 # a tie: the first file's rate
     with pytest.raises(ValueError):
         common_rate([])

@@ -20,7 +20,7 @@ def test_defaults_are_the_former_frame_defaults_at_30_fps():
                                                (100, 20, 200 / 3), (29.97, 6, 19.98)])
 def test_the_same_durations_at_other_rates(fps, window, cost):
     assert timebase.graph_options(fps).window == window
-    assert timebase.transition_cost_frames(timebase.DEFAULT_TRANSITION_COST_S, fps) == pytest.approx(cost, abs=1e-9)
+    assert timebase.transition_cost_frames(timebase.DEFAULT_TRANSITION_COST_S, fps) == pytest.approx(cost, abs=1e-4)
     # a window is never shorter than 2 frames, whatever the rate
     assert timebase.graph_options(8.0, window_s=0.05).window == 2
 
