@@ -19,7 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .database import Clip, KeyPose, MotionDatabase, Skeleton
-from .resample import common_rate, resample_clip, resample_row, same_rate
+from .resample import common_rate, nominal_fps, resample_clip, resample_row, same_rate
 
 # Y-up file -> Blender Z-up, the default axis conversion of Blender's importer.
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -334,7 +334,13 @@ def load_motion_set(folder, keyposes_json=None, *, scale: float = 0.01, y_up: bo
     if not files:
         raise BVHError(f"{folder}: no .bvh files in this folder")
     skeleton, clips = load_bvh_folder([os.path.join(folder, f) for f in files], scale=scale, y_up=y_up)
-    rate = common_rate([c.fps for c in clips]) if fps is None else float(fps)
+    if fps is None:
+        # the most common rate, exactly as its files give it (30.00003 for a
+        # frame time of 0.0333333), so that resampled and other clips agree
+        common = common_rate([c.fps for c in clips])
+        rate = next(c.fps for c in clips if same_rate(c.fps, common))
+    else:
+        rate = float(fps)
     if not (np.isfinite(rate) and rate > 0):
         raise BVHError(f"the frame rate must be positive, not {fps!r}")
     source_rates = [c.fps for c in clips]
@@ -372,6 +378,6 @@ def load_motion_set(folder, keyposes_json=None, *, scale: float = 0.01, y_up: bo
         seen[kp.type] = n + 1
         unique.append(KeyPose(kp.clip, kp.row, kp.type, kp.type if n == 0 else f"{kp.type}.{n:03d}"))
     db = MotionDatabase(skeleton, clips, unique, up_axis="Z" if y_up else "Y")
-    db.frame_rate = rate
+    db.frame_rate = nominal_fps(rate)
     db.resampled = resampled
     return db
