@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import compat, scene_read, scene_write
-from .core.bvh import read_frame_rate
+from .core.bvh import BVHError, read_frame_rate
 from .core.resample import Resampled, common_rate, nominal_fps, resample_arrays, same_rate
 
 
@@ -51,8 +51,14 @@ def _scene_is_empty(scene) -> bool:
 
 def choose_rate(scene, paths, fps) -> Rates:
     """The rate of the import (see ``import_bvh``); sets the scene's when chosen."""
-    source = {p: nominal_fps(read_frame_rate(p)) for p in paths}
-    files = common_rate([source[p] for p in paths])
+    source = {}
+    for p in paths:
+        try:
+            source[p] = nominal_fps(read_frame_rate(p))
+        except BVHError:        # unreadable header: the importer says why, in its own words
+            source[p] = None
+    known = [r for r in source.values() if r is not None]
+    files = common_rate(known) if known else nominal_fps(compat.scene_fps(scene))
     choice = fps.upper() if isinstance(fps, str) else None
     if choice is not None and choice not in RATE_CHOICES:
         raise ValueError(f"fps must be one of {', '.join(RATE_CHOICES)} or a number, not {fps!r}")
@@ -65,7 +71,7 @@ def choose_rate(scene, paths, fps) -> Rates:
         rate, why = nominal_fps(compat.scene_fps(scene)), "the scene's rate, unchanged"
     elif choice == 'FILES':
         rate = files
-        why = ("the most common rate of the files" + (" (the scene had no animation)" if empty else ""))
+        why = "the most common rate of the files" + (", taken by a scene without animation" if empty else "")
     else:
         rate = float(fps)
         if not (math.isfinite(rate) and rate > 0):
@@ -74,8 +80,8 @@ def choose_rate(scene, paths, fps) -> Rates:
     old = compat.scene_fps(scene)
     if choice != 'SCENE' and not same_rate(old, rate):
         _set_scene_fps(scene, rate)
-        why += f"; the scene's {old:g} fps changed"
-    changes = {p: r for p, r in source.items() if not same_rate(r, rate)}
+        why += f"; the scene was at {old:g} fps"
+    changes = {p: r for p, r in source.items() if r is not None and not same_rate(r, rate)}
     return Rates(rate, why, source, changes)
 
 

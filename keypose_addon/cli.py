@@ -118,7 +118,7 @@ def _parser():
     sp.add_argument("--via", action="append", default=[], help="key pose visited on the way (repeatable)")
     sp.add_argument("--all-pairs", action="store_true", help="one motion per ordered pair of types")
     sp.add_argument("--from-frame", metavar="ACTION:FRAME",
-                    help="start at the pose of this frame of any action (its 10 frames before lead in)")
+                    help="start at the pose of this frame of any action (its 1/3 s before leads in)")
     sp.add_argument("--to-frame", metavar="ACTION:FRAME",
                     help="end on the pose of this frame of any action (a later frame of the --from-frame "
                          "action: fill the frames between, --frames defaults to all of them)")

@@ -186,6 +186,7 @@ def graph_worker(minutes, reps, budget):
     build_motion_graph issues, same factors, tiles and threads, nothing else)."""
     import bench_graph
     from keypose_addon.core import graph as graph_mod
+    from keypose_addon.core import timebase
 
     rss_start = _rss_now_mb()
     t = time.perf_counter()
@@ -197,9 +198,10 @@ def graph_worker(minutes, reps, budget):
     runs, spent, graph = [], 0.0, None
     gemm_runs = []
     k = stride = None
+    options = timebase.graph_options(timebase.database_fps(db))    # the settings in seconds, at the set's rate
     for rep in range(reps):
         c0, t = time.process_time(), time.perf_counter()
-        graph = graph_mod.build_motion_graph(db)
+        graph = graph_mod.build_motion_graph(db, options)
         wall = time.perf_counter() - t
         s = graph.stats
         if k is None:

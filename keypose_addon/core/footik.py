@@ -45,7 +45,11 @@ from scipy.spatial.transform import Rotation
 
 from .alignment import floor_axes
 from .database import forward_kinematics
+from .resample import nominal_fps
 
+# Frame counts below are frames at 30 fps (REFERENCE_FPS); at another rate
+# they cover the same time (``frame_scale``).
+REFERENCE_FPS = 30.0
 EASE_MIN = 4            # frames a lock takes to release, at least
 EASE_MAX = 20           # and at most
 EASE_SPEED_M = 0.015    # release speed budget: metres per frame of extra foot motion
@@ -178,10 +182,20 @@ def solve_legs(skeleton, rotations, translations, legs, targets, frames=None, tu
     return rotations
 
 
-def ease_frames(offset) -> int:
-    """Frames to release a lock whose foot is ``offset`` metres off the pose."""
-    need = int(np.ceil(1.5 * float(offset) / EASE_SPEED_M))
-    return int(min(max(need, EASE_MIN), EASE_MAX))
+def frame_scale(fps) -> float:
+    """Frames at ``fps`` per frame at 30 fps (1.0 for 30 fps capture)."""
+    return nominal_fps(fps) / REFERENCE_FPS
+
+
+def _frames(n, scale) -> int:
+    return max(1, int(np.floor(n * scale + 0.5)))
+
+
+def ease_frames(offset, scale: float = 1.0) -> int:
+    """Frames to release a lock whose foot is ``offset`` metres off the pose
+    (``scale``: ``frame_scale`` of the motion's rate)."""
+    need = int(np.ceil(1.5 * float(offset) * scale / EASE_SPEED_M))
+    return int(min(max(need, _frames(EASE_MIN, scale)), _frames(EASE_MAX, scale)))
 
 
 def _runs(values):
@@ -207,12 +221,13 @@ def _hold(points, pivots, start):
     return out
 
 
-def lock_offsets(points, pivots, key_frames=(), limit=None):
+def lock_offsets(points, pivots, key_frames=(), limit=None, scale: float = 1.0):
     """(F, 2) floor offsets of one foot.  ``points (F, P, 2)`` floor
     positions of its contact points, ``pivots (F,)`` the planted point of
     each frame (index into P) or -1; a contact holding a key-pose frame is
     locked where that frame shows the foot (offset 0 there), and the foot
-    eases toward it before landing (see the module docstring)."""
+    eases toward it before landing (see the module docstring).  ``scale``:
+    ``frame_scale`` of the motion's rate."""
     pivots = np.asarray(pivots)
     n = len(points)
     out = np.zeros((n, 2))
@@ -224,7 +239,7 @@ def lock_offsets(points, pivots, key_frames=(), limit=None):
         if release is None:
             return np.zeros((len(t), 2))
         t0, d0 = release
-        return d0 * (1.0 - smoothstep((t - t0) / ease_frames(np.linalg.norm(d0))))[:, None]
+        return d0 * (1.0 - smoothstep((t - t0) / ease_frames(np.linalg.norm(d0), scale)))[:, None]
 
     prev_end = 0
     for s, e, on in _runs(pivots >= 0):
@@ -243,7 +258,7 @@ def lock_offsets(points, pivots, key_frames=(), limit=None):
                 miss = out[s] - out[s - 1]
                 gap_keys = keys[(keys >= prev_end) & (keys < s)]
                 t_lo = max(int(gap_keys[-1]) if len(gap_keys) else prev_end - 1,
-                           s - 1 - ease_frames(np.linalg.norm(miss)))
+                           s - 1 - ease_frames(np.linalg.norm(miss), scale))
                 lift = np.arange(t_lo + 1, s)
                 out[lift] += miss * smoothstep((lift - t_lo) / float(s - t_lo))[:, None]
         else:                                # landing, maybe while the last lock still releases
@@ -255,7 +270,7 @@ def lock_offsets(points, pivots, key_frames=(), limit=None):
     # key-pose frames no contact is anchored on: the offset fades out there
     free = np.setdiff1d(keys, np.asarray(anchors, dtype=np.int64))
     if len(free):
-        out = out * key_weights(n, free)[:, None]
+        out = out * key_weights(n, free, _frames(KEY_FRAMES, scale))[:, None]
     return soft_limit(out, MAX_OFFSET_M if limit is None else limit)
 
 
@@ -352,7 +367,8 @@ def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contac
     pos, wrot = forward_kinematics(sk, rotations, translations, return_rotations=True)
     a, b = floor_axes(db.up)
     n = len(pos)
-    weight = key_weights(n, key_frames)
+    scale = frame_scale(db.clips[0].fps)
+    weight = key_weights(n, key_frames, _frames(KEY_FRAMES, scale))
     targets, locked = [], np.zeros(n, dtype=bool)
     largest = 0.0
     turns = []
@@ -364,7 +380,7 @@ def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contac
         planted = pc[:, cols]
         order = np.arange(len(cols))[None, :]
         pivots = np.where(planted.any(axis=1), np.max(np.where(planted, order, -1), axis=1), -1)
-        off = lock_offsets(floor_xy, pivots, key_frames)
+        off = lock_offsets(floor_xy, pivots, key_frames, scale=scale)
         turn = np.zeros(n)
         if len(cols) > 1:
             # a flat foot (both points planted) also keeps its heading
@@ -372,7 +388,7 @@ def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contac
             heading = np.unwrap(np.arctan2(toe_dir[:, 1], toe_dir[:, 0]))
             flat = np.where(planted.all(axis=1), 0, -1)
             turn = lock_offsets(np.stack([heading, np.zeros(n)], axis=1)[:, None, :], flat, key_frames,
-                                limit=MAX_YAW)[:, 0]
+                                limit=MAX_YAW, scale=scale)[:, 0]
         size = np.linalg.norm(off, axis=1)
         largest = max(largest, float(size.max()))
         moved = (size > 1e-9) | (np.abs(turn) > 1e-9)
@@ -390,7 +406,7 @@ def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contac
         turns.append(turn)
     drop = _pelvis_drop(pos, fc.legs, targets, db.up)
     if drop.max() > 0:
-        width = 2 * PELVIS_SMOOTH + 1
+        width = 2 * _frames(PELVIS_SMOOTH, scale) + 1
         drop = ndimage.uniform_filter1d(ndimage.maximum_filter1d(drop, width, mode="nearest"), width,
                                         mode="nearest") * weight
         drop = MAX_DROP_M * np.tanh(drop / MAX_DROP_M)

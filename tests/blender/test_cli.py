@@ -110,7 +110,9 @@ def test_all_pairs_on_the_fight_set(fight_dir, tmp_path):
     source = motions[0]["quality_vs_source"]["foot_skate_m_s"][1]
     assert skate <= min(source, 0.325 / 2)
     assert data["import"] == {"armature": "bandai_fight", "importer": "KEYPOSE", "actions": 11, "markers": 114,
-                              "scale": 0.01, "warnings": []}
+                              "scale": 0.01, "warnings": [], "fps": 30.0, "resampled": [],
+                              "rate": "30 fps (the most common rate of the files, taken by a scene without "
+                                      "animation; the scene was at 24 fps); no file resampled"}
     # speed goal (< 60 s) is checked in tools/bench_blender.py; shown here for the log
     print(f"all-pairs wall time {proc.seconds:.1f} s, timings {data['timings_s']}")
 

@@ -362,8 +362,13 @@ def test_draw_last_report(clean_scene, mods):
     # the cost used is part of the line when it was not the default
     clean_scene.keypose.last_report = json.dumps({"frames": 45, "transitions": 3, "transition_cost": 6.0})
     assert "Transitions: 3 (cost 6 f)" in labels(draw_all(mods.gui)["KEYPOSE_PT_generate"])
-    # and the Generate panel draws the setting itself
-    assert any(e[0] == "prop" and e[2] == "transition_cost" for e in draw_all(mods.gui)["KEYPOSE_PT_generate"])
+    # and the Generate panel draws the setting itself, in seconds with its frames beside
+    clean_scene.render.fps, clean_scene.render.fps_base = 30, 1.0
+    drawn = draw_all(mods.gui)["KEYPOSE_PT_generate"]
+    assert any(e[0] == "prop" and e[2] == "transition_cost_s" for e in drawn)
+    assert "20 fr" in labels(drawn) and "6 fr (window)" in labels(drawn)
+    clean_scene.render.fps = 60                    # the same seconds, twice the frames
+    assert "40 fr" in labels(draw_all(mods.gui)["KEYPOSE_PT_generate"])
     clean_scene.keypose.last_report = "not json"
     draw_all(mods.gui)  # a broken report never breaks the panel
 

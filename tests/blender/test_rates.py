@@ -119,7 +119,7 @@ def test_settings_in_seconds_show_frames_at_the_scene_rate(mods, clean_scene):
     assert s.blend_frames == 6
 
 
-def test_cli_fps_and_seconds_options(mods, clean_scene, fight_dir, tmp_path):
+def test_cli_fps_and_seconds_options(mods, clean_scene, fight_dir, tmp_path, capsys):
     report = tmp_path / "r.json"
     files = [str(fight_dir / "dataset-1_punch_normal_001.bvh"), str(fight_dir / "dataset-1_kick_normal_001.bvh")]
     code = mods["cli"].main(["import-bvh", *files, "--fps", "60", "--report", str(report), "--quiet"])
@@ -128,4 +128,16 @@ def test_cli_fps_and_seconds_options(mods, clean_scene, fight_dir, tmp_path):
     assert rep["import"]["fps"] == 60.0 and len(rep["import"]["resampled"]) == 2
     assert mods_fps(bpy.context.scene) == pytest.approx(60.0)
     assert mods["cli"].main(["import-bvh", *files, "--fps", "-3"]) == 2
-    assert mods["cli"].main(["build", "--bvh-dir", str(fight_dir), "--window-s", "1", "--quiet"]) == 2
+    assert "--fps must be auto, scene, files or a positive number, not '-3'" in capsys.readouterr().err
+    keys = ["--bvh-dir", str(fight_dir), "--keyposes", str(fight_dir / "keyposes.json")]
+    assert mods["cli"].main(["build", *keys, "--window-s", "5", "--quiet"]) == 2
+    assert "--window must be 2 to 60 frames, not 5 s = 150 frames at 30 fps" in capsys.readouterr().err
+    # seconds become frames at the set's 30 fps; the former frame options still work
+    code = mods["cli"].main(["generate", *keys, "--from", "stance", "--to", "punch", "--window-s", "0.3",
+                             "--transition-cost-s", "0.2", "--report", str(report), "--quiet"])
+    assert code == 0
+    rep = json.loads(report.read_text())
+    assert rep["graph"]["window"] == 9
+    assert rep["motions"][0]["transition_cost"] == 6.0 and rep["motions"][0]["transition_cost_s"] == 0.2
+    code = mods["cli"].main(["build", *keys, "--window", "8", "--report", str(report), "--quiet"])
+    assert code == 0 and json.loads(report.read_text())["graph"]["window"] == 8
