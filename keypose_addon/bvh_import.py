@@ -16,25 +16,29 @@ everything this import made is removed again.  Clips are laid out one after anot
 actions named after the files; optionally a key-pose JSON
 (``{file name: [{"frame": 0-based BVH frame, "type": name}, ...]}``) becomes
 timeline markers at strip start + BVH frame, named ``type``, ``type.001``...
+
+Every clip plays at one rate, chosen on purpose (``bvh_rates.choose_rate``:
+the scene's, the most common of the files, or one given; the scene's rate
+changes only when asked or when it has no animation yet); a file at another
+rate is resampled in the core before keying (or, with Blender's importer,
+re-keyed), and its key-pose frames move to the nearest new frame.
 """
 from __future__ import annotations
 
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import bpy
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from dataclasses import replace
-
 from . import bvh_armature, bvh_rates, compat, scene_read, scene_write
 from .core.bvh import BVHError, check_same_skeleton, read_bvh, read_bvh_file
-from .core.resample import resample_clip, resample_row
 from .core.bvh_layout import bone_layout
 from .core.database import forward_kinematics
+from .core.resample import resample_clip, resample_row
 
 TRACK_NAME = "BVH Clips"
 

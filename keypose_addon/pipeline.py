@@ -18,10 +18,11 @@ import bpy
 import numpy as np
 
 from . import cache, nla, scene_read, scene_write
+from .core import timebase
 from .core.search import plan_sequence
 from .core.synthesis import synthesize
 
-MAX_SEGMENT_FRAMES = 20000   # about 11 minutes at 30 fps
+MAX_SEGMENT_S = 20000 / 30.0   # the longest segment generated at once: 11 minutes (20,000 frames at 30 fps)
 
 
 def build_for_scene(scene, obj=None, *, progress=None, force=False):
@@ -77,9 +78,10 @@ def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, tr
         raise ValueError("Pick at least two key poses (a start and an end)")
     # The timed search and the output grow with the frame count: refuse a
     # request that no animator means (a typo of a few zeros) before allocating.
+    most = timebase.frames(MAX_SEGMENT_S, timebase.database_fps(entry.db))
     for n in ([] if frames is None else np.atleast_1d(frames)):
-        if n and int(n) > MAX_SEGMENT_FRAMES:
-            raise ValueError(f"{int(n)} frames for one segment is more than the {MAX_SEGMENT_FRAMES} "
+        if n and int(n) > most:
+            raise ValueError(f"{int(n)} frames for one segment is more than the {most} "
                              f"this add-on generates at once; split the request into a sequence")
     timings = {}
     t = time.perf_counter()

@@ -17,13 +17,14 @@ def _number(v) -> str:
     return f"{v:g}"
 
 
-def bvh_text(joints, rows, *, end_sites=None, frame_time="0.0333333") -> str:
+def bvh_text(joints, rows, *, end_sites=None, frame_time="0.0333333", positions=False, number=_number) -> str:
     """A BVH file's text.
 
     ``joints``: ``(name, parent name or None, offset)`` in file order, the
     root first (6 channels, position then ZXY rotation; 3 rotation channels
-    for the others).  ``end_sites``: ``{leaf joint: offset}``.  ``rows``: one
-    sequence of channel values per frame."""
+    for the others, or 6 for every joint with ``positions``).  ``end_sites``:
+    ``{leaf joint: offset}``.  ``rows``: one sequence of channel values per
+    frame, written with ``number``."""
     end_sites = end_sites or {}
     children = {}
     for name, parent, _ in joints:
@@ -36,7 +37,8 @@ def bvh_text(joints, rows, *, end_sites=None, frame_time="0.0333333") -> str:
         out.append(f"{pad}{'ROOT' if root else 'JOINT'} {name}")
         out.append(f"{pad}{{")
         out.append(f"{pad}  OFFSET {' '.join(_number(v) for v in offsets[name])}")
-        out.append(f"{pad}  CHANNELS {6 if root else 3} {ROOT_CHANNELS if root else JOINT_CHANNELS}")
+        six = root or positions
+        out.append(f"{pad}  CHANNELS {6 if six else 3} {ROOT_CHANNELS if six else JOINT_CHANNELS}")
         for child in children.get(name, []):
             emit(child, depth + 1, False)
         if name in end_sites:
@@ -48,7 +50,7 @@ def bvh_text(joints, rows, *, end_sites=None, frame_time="0.0333333") -> str:
 
     emit(joints[0][0], 0, True)
     out += ["MOTION", f"Frames: {len(rows)}", f"Frame Time: {frame_time}"]
-    out += [" ".join(_number(v) for v in row) for row in rows]
+    out += [" ".join(number(v) for v in row) for row in rows]
     return "\n".join(out) + "\n"
 
 
@@ -101,37 +103,18 @@ def clip_bvh_text(skeleton, clip, *, scale=1.0, end_sites=None) -> str:
     reads it back): every joint with 6 channels (position, then ZXY
     rotation), lengths divided by ``scale`` (0.01: metres back to
     centimetres), the frame time ``1 / clip.fps``.  ``end_sites``:
-    ``{joint index: (n, 3) offsets}`` in scaled units (``BVHFile.end_sites``)."""
-    names, parents = list(skeleton.names), list(skeleton.parents)
+    ``{joint index: (n, 3) offsets}`` in scaled units (``BVHFile.end_sites``;
+    the first of each joint is written)."""
+    names = list(skeleton.names)
     offsets = np.asarray(skeleton.offsets) / scale
+    joints = [(n, names[p] if p >= 0 else None, offsets[j]) for j, (n, p) in enumerate(zip(names, skeleton.parents))]
     n_frames, n_joints = clip.rotations.shape[:2]
     pos = (np.asarray(clip.translations) + np.asarray(skeleton.offsets)) / scale
     euler = Rotation.from_quat(clip.rotations.reshape(-1, 4)).as_euler("ZXY", degrees=True)
-    data = np.concatenate([pos, euler.reshape(n_frames, n_joints, 3)], axis=2).reshape(n_frames, -1)
-    children = {}
-    for j, p in enumerate(parents):
-        children.setdefault(p, []).append(j)
-    out = ["HIERARCHY"]
-
-    def emit(j, depth):
-        pad = "  " * depth
-        out.append(f"{pad}{'ROOT' if parents[j] < 0 else 'JOINT'} {names[j]}")
-        out.append(f"{pad}{{")
-        out.append(f"{pad}  OFFSET {' '.join(repr(float(v)) for v in offsets[j])}")
-        out.append(f"{pad}  CHANNELS 6 {ROOT_CHANNELS}")
-        for child in children.get(j, []):
-            emit(child, depth + 1)
-        for site in np.atleast_2d((end_sites or {}).get(j, np.empty((0, 3)))):
-            out.append(f"{pad}  End Site")
-            out.append(f"{pad}  {{")
-            out.append(f"{pad}    OFFSET {' '.join(repr(float(v) / scale) for v in site)}")
-            out.append(f"{pad}  }}")
-        out.append(f"{pad}}}")
-
-    emit(0, 0)
-    out += ["MOTION", f"Frames: {n_frames}", f"Frame Time: {1.0 / float(clip.fps):.10f}"]
-    out += [" ".join(f"{v:.6f}" for v in row) for row in data]
-    return "\n".join(out) + "\n"
+    rows = np.concatenate([pos, euler.reshape(n_frames, n_joints, 3)], axis=2).reshape(n_frames, -1)
+    sites = {names[j]: np.atleast_2d(v)[0] / scale for j, v in (end_sites or {}).items()}
+    return bvh_text(joints, rows, end_sites=sites, frame_time=f"{1.0 / float(clip.fps):.10f}", positions=True,
+                    number=lambda v: f"{v:.6f}")
 
 
 def write_resampled_set(folder, db, fps_of_clip, keyposes_path="keyposes.json", *, scale=0.01):
