@@ -34,7 +34,7 @@ def test_duration_kept_and_frames_on_shared_times_unchanged():
 
 def test_slerp_between_frames_and_no_sign_flips():
     angles = np.array([0.0, 0.8, 1.6, 2.4, 3.0])   # radians about z, 10 fps
-    q = Rotation.from_euler("z", angles).as_quat()[:, None, :]
+    q = Rotation.from_euler("z", angles[:, None]).as_quat()[:, None, :]
     q[2] *= -1                                      # a sign flip in the source changes nothing
     trans = np.arange(5, dtype=float)[:, None, None] * np.array([1.0, 0.0, 0.0])
     rot, tr = resample_arrays(q, trans, 10.0, 40.0)
