@@ -6,6 +6,7 @@ sequence list is the chosen path: item 0 is the start, the last item the end,
 the items between are visited in order.
 """
 import bpy
+from bpy.app.handlers import persistent
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
@@ -144,11 +145,37 @@ classes = (KEYPOSE_PG_action_item, KEYPOSE_PG_pose_ref, KEYPOSE_PG_settings)
 _register, _unregister = bpy.utils.register_classes_factory(classes)
 
 
+# settings a former version kept in frames, now in seconds: (its frame name, the seconds setting)
+FORMER_FRAME_SETTINGS = (("window", "window_s"), ("transition_cost", "transition_cost_s"),
+                         ("blend_frames", "blend_s"))
+
+
+def migrate_frame_settings(scene):
+    """A .blend saved when these settings were frames keeps its values: the
+    stored frame count becomes seconds at the scene's rate."""
+    settings = scene.keypose
+    for frames_name, seconds_name in FORMER_FRAME_SETTINGS:
+        if frames_name in settings.keys():
+            value = settings[frames_name]
+            del settings[frames_name]
+            if seconds_name not in settings.keys():
+                setattr(settings, frames_name, value)
+
+
+@persistent
+def _migrate_on_load(_file):
+    for scene in bpy.data.scenes:
+        migrate_frame_settings(scene)
+
+
 def register():
     _register()
     bpy.types.Scene.keypose = PointerProperty(type=KEYPOSE_PG_settings)
+    bpy.app.handlers.load_post.append(_migrate_on_load)
 
 
 def unregister():
+    if _migrate_on_load in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(_migrate_on_load)
     del bpy.types.Scene.keypose
     _unregister()

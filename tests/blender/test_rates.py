@@ -141,3 +141,18 @@ def test_cli_fps_and_seconds_options(mods, clean_scene, fight_dir, tmp_path, cap
     assert rep["motions"][0]["transition_cost"] == 6.0 and rep["motions"][0]["transition_cost_s"] == 0.2
     code = mods["cli"].main(["build", *keys, "--window", "8", "--report", str(report), "--quiet"])
     assert code == 0 and json.loads(report.read_text())["graph"]["window"] == 8
+
+
+def test_a_file_saved_with_frame_settings_keeps_them(mods, clean_scene, tmp_path):
+    """A .blend of the former version stored the window, cost and blend in
+    frames: opened now, they are the same frame counts, kept in seconds."""
+    scene = clean_scene
+    scene.render.fps, scene.render.fps_base = 60, 1.0
+    s = scene.keypose
+    s["window"], s["transition_cost"], s["blend_frames"] = 8, 12.0, 4     # as the former version saved them
+    path = tmp_path / "former.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    s = bpy.context.scene.keypose
+    assert (s.window, s.transition_cost, s.blend_frames) == (8, pytest.approx(12.0, abs=1e-3), 4)
+    assert s.window_s == pytest.approx(8 / 60) and "window" not in s.keys()
