@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 
 import bpy
 
-from . import scene_read
+from . import compat, scene_read
+from .core import timebase
 from .core.graph import build_motion_graph
 from .core.latent import build_latent_map
 from .core.lost import coverage_warnings
@@ -62,13 +63,16 @@ def building() -> bool:
 def graph_settings(settings) -> dict:
     """The settings that change the graph (not the generation options)."""
     if settings is None:
-        return {"window": 6, "threshold": None}
+        return {"window": 6, "threshold": None, "part": 600}
+    scene = settings.id_data
+    fps = compat.scene_fps(scene) if hasattr(scene, "render") else timebase.REFERENCE_FPS
     return {"window": int(settings.window),
-            "threshold": None if settings.auto_threshold else float(settings.threshold)}
+            "threshold": None if settings.auto_threshold else float(settings.threshold),
+            "part": timebase.frames(timebase.DEFAULT_PART_S, fps)}
 
 
 def _extra(gs):
-    return (("window", gs["window"]), ("threshold", gs["threshold"]))
+    return (("window", gs["window"]), ("threshold", gs["threshold"]), ("part", gs["part"]))
 
 
 def fingerprint(scene, obj, settings) -> str:
@@ -243,7 +247,8 @@ def _scaled_steps(steps, report, lo, hi):
 def _compute(db, gs, report, timings):
     """The bpy-free part: motion graph and full latent map (thread-safe)."""
     t = time.perf_counter()
-    graph = build_motion_graph(db, window=gs["window"], threshold=gs["threshold"], progress=scaled(report, 0.1, 0.9))
+    graph = build_motion_graph(db, window=gs["window"], threshold=gs["threshold"], part=gs["part"],
+                               progress=scaled(report, 0.1, 0.9))
     total = time.perf_counter() - t
     timings["distance"] = float(graph.stats.get("seconds_distance", 0.0))
     timings["graph"] = total - timings["distance"]
