@@ -28,7 +28,7 @@ import bpy
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import compat, nla
+from . import compat, nla, scene_evaluate
 from .core.database import Clip, KeyPose, MotionDatabase, Skeleton, estimate_database_bytes, key_pose_type
 
 REPORT_PROP = "keypose_report"          # custom property on generated actions
@@ -312,6 +312,16 @@ class SceneData:
     actions: list            # action name per clip
     warnings: list = field(default_factory=list)
     sources: list = field(default_factory=list)  # per key pose: "marker" | "pose_marker"
+    # why the motion was read as Blender evaluates it (empty: the plain F-curve path)
+    evaluated: list = field(default_factory=list)
+
+    @property
+    def reading(self) -> str:
+        """One line for the panel and the CLI: which reading path was taken."""
+        if not self.evaluated:
+            return "Read from the F-curves (plain FK rig)"
+        return (f"Read as Blender evaluates it ({len(self.db.skeleton.names)} bones): "
+                + "; ".join(self.evaluated))
 
     @property
     def labels(self):
@@ -324,6 +334,27 @@ class SceneData:
     def scene_frame_hint(self, k):
         kp = self.db.key_poses[k]
         return self.db.clips[kp.clip].first_frame + kp.row
+
+
+def read_clips(scene, obj, actions, window=10):
+    """(skeleton, clips, reasons): the plain F-curve reading for FK rigs, the
+    evaluated one (scene_evaluate.py) when ``reasons`` says why it is needed."""
+    reasons = scene_evaluate.evaluation_reasons(obj, actions)
+    if reasons:
+        skeleton = scene_evaluate.evaluated_skeleton(obj, scene_evaluate.deform_bones(obj))
+    else:
+        skeleton = read_skeleton(obj)
+    check_memory(actions, skeleton.n_joints, window)
+    fps = compat.scene_fps(scene)
+    clips = []
+    for action in actions:
+        if reasons:
+            first, n = action_rows(action)
+            rot, trans = scene_evaluate.read_evaluated_action(scene, obj, action, skeleton, first, n)
+        else:
+            rot, trans, first = read_action(action, obj, skeleton.names)
+        clips.append(Clip(name=action.name, rotations=rot, translations=trans, fps=fps, first_frame=first))
+    return skeleton, clips, reasons
 
 
 def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
@@ -340,14 +371,8 @@ def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
     actions = list(actions)
     if not actions:
         raise ValueError(f"No source actions: no included action animates the bones of {obj.name!r}")
-    skeleton = read_skeleton(obj)
-    check_memory(actions, skeleton.n_joints, int(getattr(settings, "window", 10) or 10))
-    fps = compat.scene_fps(scene)
+    skeleton, clips, reasons = read_clips(scene, obj, actions, int(getattr(settings, "window", 10) or 10))
     warnings = []
-    clips = []
-    for action in actions:
-        rot, trans, first = read_action(action, obj, skeleton.names)
-        clips.append(Clip(name=action.name, rotations=rot, translations=trans, fps=fps, first_frame=first))
     clip_of = {a.name: i for i, a in enumerate(actions)}
     usable = set(actions)
 
@@ -401,7 +426,8 @@ def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
         key_poses.append(KeyPose(clip=c, row=row, type=kind, label=label))
         sources.append(source)
     db = MotionDatabase(skeleton, clips, key_poses, up_axis="Z")
-    return SceneData(db=db, actions=[a.name for a in actions], warnings=warnings, sources=sources)
+    return SceneData(db=db, actions=[a.name for a in actions], warnings=warnings, sources=sources,
+                     evaluated=reasons)
 
 
 # ---------------------------------------------------------------------------
@@ -419,7 +445,7 @@ def scene_fingerprint(scene, obj, settings, actions=None, extra=()) -> str:
 
     if actions is None:
         actions = included_actions(settings, obj)
-    put(obj.name, tuple(map(tuple, obj.matrix_world)), compat.scene_fps(scene), tuple(extra))
+    put(scene_evaluate.placement_key(obj), scene_evaluate.rig_key(obj), compat.scene_fps(scene), tuple(extra))
     for bone in obj.data.bones:
         put(bone.name, bone.parent.name if bone.parent else "", bone.use_connect,
             tuple(map(tuple, bone.matrix_local)), obj.pose.bones[bone.name].rotation_mode)

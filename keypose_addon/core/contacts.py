@@ -1,11 +1,10 @@
 """Foot contacts of the source clips: which feet are planted on which frame.
 
 Legs.  A leg is a chain hip -> knee -> ankle (-> toe) hanging from the
-pelvis side of the skeleton.  Joints named foot/ankle (with their parent and
-grandparent as knee and hip, and a toe child when there is one) are tried
-first; otherwise the legs are found structurally: the two lowest end joints
-(on average over the database) on different branches, each with at least
-three bones above it before the branching joint.
+pelvis side of the skeleton: the legs of the body roles (core/limbs.py,
+found by structure, with foot names as hints), else the two lowest end
+joints (on average over the database) on different branches, each with at
+least three bones above it before the branching joint.
 
 Contact points.  Every leg has its ankle and, when present, its toe as
 contact points.  A point is planted while it is near its floor level (a
@@ -30,6 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
+from .limbs import children
+
 ENTER_HEIGHT_M = 0.03
 EXIT_HEIGHT_M = 0.05
 ENTER_SPEED_M_S = 0.35
@@ -38,8 +39,6 @@ FLOOR_PERCENTILE = 2.0
 MIN_GAP = 3          # shorter gaps inside a contact are closed
 MIN_CONTACT = 2      # shorter contacts are dropped
 
-_ANKLE_KEYS = ("foot", "ankle")
-_TOE_KEYS = ("toe",)
 
 
 @dataclass(frozen=True)
@@ -86,18 +85,6 @@ class FootContacts:
         return out
 
 
-def _key(name) -> str:
-    return re.sub(r"[^a-z]", "", str(name).lower())
-
-
-def _children(parents):
-    kids = [[] for _ in parents]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            kids[p].append(j)
-    return kids
-
-
 def _side(name) -> str:
     key = str(name).lower()
     if re.search(r"(^|[^a-z])(l|left)([^a-z]|$)", key) or "left" in key:
@@ -107,34 +94,22 @@ def _side(name) -> str:
     return ""
 
 
-def _legs_by_name(skeleton) -> list:
-    names, parents = skeleton.names, skeleton.parents
-    kids = _children(parents)
-    legs = []
-    for j, name in enumerate(names):
-        key = _key(name)
-        if not any(k in key for k in _ANKLE_KEYS) or any(k in key for k in _TOE_KEYS):
-            continue
-        knee = int(parents[j])
-        hip = int(parents[knee]) if knee >= 0 else -1
-        # a leg is a chain: thigh and shin carry one child each (a branching
-        # "hip" is the pelvis, and a foot hanging from it is no leg)
-        if hip < 0 or parents[hip] < 0 or len(kids[hip]) != 1 or len(kids[knee]) != 1:
-            continue
-        # an ankle's parent named foot/ankle too (e.g. "foot" + "foot_end") is not a leg
-        if any(k in _key(names[knee]) for k in _ANKLE_KEYS):
-            continue
-        toes = [c for c in kids[j] if any(k in _key(names[c]) for k in _TOE_KEYS)] or \
-            (kids[j] if len(kids[j]) == 1 else [])
-        legs.append(Leg(names[j], hip, knee, j, int(toes[0]) if toes else -1))
-    return legs
+def _legs_by_roles(db) -> list:
+    """The legs of ``db.roles`` (core/limbs.py): hip, knee, ankle and toe
+    found by structure, foot names as hints; the two lowest when more."""
+    roles = getattr(db, "roles", None)
+    legs = list(roles.legs) if roles is not None else []
+    if len(legs) > 2:
+        heights = db._sample_positions()[..., db.up].mean(axis=0)
+        legs = sorted(legs, key=lambda limb: heights[limb.end])[:2]
+    return [Leg(db.skeleton.names[limb.end], limb.upper, limb.middle, limb.end, limb.tip) for limb in legs]
 
 
 def _legs_by_structure(skeleton, heights) -> list:
     """The two lowest end joints on different branches with three bones or
     more below the branching joint."""
     parents = skeleton.parents
-    kids = _children(parents)
+    kids = children(parents)
     leaves = [j for j in range(len(parents)) if not kids[j]]
     chains = []
     for leaf in leaves:
@@ -169,8 +144,9 @@ def _legs_by_structure(skeleton, heights) -> list:
 
 
 def find_legs(db) -> tuple:
-    """(legs, warning): the legs by name, else by structure; warning when none."""
-    legs = _legs_by_name(db.skeleton)
+    """(legs, warning): the legs of the body roles, else the two lowest end
+    chains; warning when none."""
+    legs = _legs_by_roles(db)
     if len(legs) < 2:
         mean_height = np.concatenate([db.positions(c)[..., db.up] for c in range(len(db.clips))]).mean(axis=0)
         legs = _legs_by_structure(db.skeleton, mean_height)

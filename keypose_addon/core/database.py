@@ -22,29 +22,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .alignment import floor_axes
+from .limbs import find_roles, structural_joint_weights
 
 AXES = {"X": 0, "Y": 1, "Z": 2}
-
-# Joint weights for the posture distance.  Kovar et al. weight joints by how
-# much they matter visually; for fighting the end effectors and the segments
-# that carry them decide whether two poses "read" the same, so they count
-# double, the head 1.5x, everything else (spine, hips, shoulders) once.
-_HEAVY = ("hand", "wrist", "foot", "ankle", "toe", "lowerarm", "forearm",
-          "lowerleg", "shin", "calf", "elbow", "knee")
-_MEDIUM = ("head",)
-
-
-def default_joint_weights(names) -> np.ndarray:
-    """Per-joint weights from joint names (see the comment above)."""
-    weights = np.ones(len(names))
-    for j, name in enumerate(names):
-        key = re.sub(r"[^a-z]", "", name.lower())
-        if any(h in key for h in _HEAVY):
-            weights[j] = 2.0
-        elif any(m in key for m in _MEDIUM):
-            weights[j] = 1.5
-    return weights
-
 
 _SUFFIX = re.compile(r"^(.*?)[._\-\s]+\d+$")
 
@@ -253,21 +233,22 @@ class MotionDatabase:
                 raise ValueError(f"key pose {kp.label or kp.type!r}: row {kp.row} outside clip "
                                  f"{self.clips[kp.clip].name!r} (0..{self.clips[kp.clip].n_frames - 1})")
         self.root = self._detect_root() if root is None else int(root)
+        self._positions: dict[int, np.ndarray] = {}
+        # Joint weights and feet come from the skeleton's structure
+        # (core/limbs.py), on a sample of frames: renaming bones changes nothing.
+        self.roles = find_roles(skeleton, self._sample_positions(), self.root, self.up)
         if joint_weights is None:
-            joint_weights = default_joint_weights(skeleton.names)
-            # Joints above the pelvis do not move with the body (a BVH
-            # joint_Root stays at the origin while the hips travel): in a
-            # point cloud they measure where the take was shot, not the
-            # posture, so by default they weigh nothing.  On the fight set
-            # this lifts the 5-NN type vote in posture space from 0.67 to 0.90.
-            j = int(skeleton.parents[self.root])
-            while j >= 0 and joint_weights.sum() - joint_weights[j] > 0:
-                joint_weights[j] = 0.0
-                j = int(skeleton.parents[j])
+            joint_weights = structural_joint_weights(skeleton, self.roles)
         self.joint_weights = np.asarray(joint_weights, dtype=np.float64).reshape(skeleton.n_joints)
         if np.any(self.joint_weights < 0) or self.joint_weights.sum() <= 0:
             raise ValueError("joint weights must be non-negative with a positive sum")
-        self._positions: dict[int, np.ndarray] = {}
+
+    def _sample_positions(self, count: int = 600) -> np.ndarray:
+        """World positions of about ``count`` frames spread over all clips."""
+        step = max(1, int(np.ceil(self.n_frames / count)))
+        rot = np.concatenate([c.rotations[::step] for c in self.clips])
+        trans = np.concatenate([c.translations[::step] for c in self.clips])
+        return forward_kinematics(self.skeleton, rot, trans)
 
     def _detect_root(self) -> int:
         # The pelvis: walk down the single-child chain from the first root to

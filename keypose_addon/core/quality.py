@@ -26,6 +26,7 @@ import re
 import numpy as np
 
 from .alignment import floor_axes
+from .contacts import find_legs
 
 FOOT_KEYS = ("foot", "toe", "ankle")
 # Height above the joint's lowest point in the clip that still counts as
@@ -43,6 +44,18 @@ def foot_joints(names) -> list:
         if any(k in key for k in FOOT_KEYS):
             out.append(j)
     return out
+
+
+def leg_feet(db) -> tuple:
+    """(feet, toes): joint indices of the ankles and toes of the legs found
+    by structure (core/contacts.find_legs), the joints named foot / toe
+    when the skeleton has no legs."""
+    legs, _ = find_legs(db)
+    if not legs:
+        return foot_joints(db.skeleton.names), toe_joints(db.skeleton.names)
+    feet = sorted(j for leg in legs for j in leg.points)
+    toes = sorted(leg.toe for leg in legs if leg.toe >= 0) or sorted(leg.ankle for leg in legs)
+    return feet, toes
 
 
 def frame_jumps(positions) -> np.ndarray:
@@ -141,8 +154,7 @@ def source_stats(db) -> dict:
     if cached is not None:
         return cached
     jumps, accels = [], []
-    feet = foot_joints(db.skeleton.names)
-    toes = toe_joints(db.skeleton.names)
+    feet, toes = leg_feet(db)
     skate_sum, skate_n, toe_sum, toe_n = 0.0, 0, 0.0, 0
     for c, clip in enumerate(db.clips):
         p = db.positions(c)
@@ -192,14 +204,14 @@ def motion_quality(db, positions, transition_frames, fps: float, reference_steps
     """All measures of one result, JSON-safe, with the source references.
     ``reference_steps``: (F-1,) the sources' own jumps at transition steps
     (see ``transition_excess``)."""
-    feet = foot_joints(db.skeleton.names)
+    feet, toes = leg_feet(db)
     mean_t, max_t = transition_jumps(positions, transition_frames)
     if reference_steps is not None:
         excess, ref_max = transition_excess(positions, transition_frames, reference_steps)
     else:
         excess, ref_max = 0.0, 0.0
     skate, planted = foot_skate(positions, feet, db.up, fps)
-    toe, _ = toe_skate(positions, toe_joints(db.skeleton.names), db.up, fps)
+    toe, _ = toe_skate(positions, toes, db.up, fps)
     src = source_stats(db)
     acc = frame_accelerations(positions)
     acc_share = float(np.mean(acc > src["source_accel_p99_m"])) if len(acc) else 0.0

@@ -1,0 +1,272 @@
+"""Source motion as Blender plays it: depsgraph-evaluated pose bones, world
+matrices per frame.
+
+The plain reading (``scene_read.read_action``) turns F-curves into local
+channels and trusts forward kinematics.  That is exact for FK rigs and
+wrong for anything Blender computes on top of the keys: constraints (IK,
+copy transforms, Rigify's MCH machinery), drivers, bones that do not
+inherit their parent's rotation or scale, keyed scale, an animated armature
+object or parent.  ``evaluation_reasons`` names what a rig uses; when it is
+not empty the motion is read here instead:
+
+* the skeleton is the deform bones (all bones when none deforms), each
+  hanging from its nearest deform ancestor;
+* each source action is played alone (active action, NLA off, full
+  influence; everything restored afterwards) and every frame is evaluated
+  (``scene.frame_set``), the pose bones' armature matrices read in one
+  ``foreach_get`` and multiplied by the object's world matrix of that frame;
+* the local channels are solved so that core forward kinematics gives those
+  world positions and orientations exactly (``skeleton.world_matrix`` is the
+  identity: the world motion is in the root channels).
+"""
+from __future__ import annotations
+
+import bpy
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from . import compat
+from .core.database import Skeleton
+
+
+def _animated(idblock) -> bool:
+    ad = getattr(idblock, "animation_data", None)
+    if ad is None:
+        return False
+    return ad.action is not None or any(len(t.strips) for t in ad.nla_tracks) or len(ad.drivers) > 0
+
+
+_TRANSFORMS = {"location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale",
+               "delta_location", "delta_rotation_euler", "delta_rotation_quaternion", "delta_scale"}
+
+
+def _keys_of(idblock):
+    """What an object's own animation depends on, frame independent: the
+    keys of its action's transform curves."""
+    ad = idblock.animation_data
+    out = []
+    if ad is not None and ad.action is not None:
+        for fc in compat.action_fcurves(ad.action, idblock):
+            n = len(fc.keyframe_points)
+            co = np.empty(2 * n, dtype=np.float32)
+            fc.keyframe_points.foreach_get("co", co)
+            out.append((fc.data_path, fc.array_index, co.tobytes()))
+    return out
+
+
+def _constraint_key(owner):
+    return [(c.type, c.name, c.mute, round(float(c.influence), 6), getattr(getattr(c, "target", None), "name", ""),
+             getattr(c, "subtarget", "")) for c in owner.constraints]
+
+
+def placement_key(obj) -> tuple:
+    """Where the object is, as something that does not change with the
+    current frame: for an animated object or parent its keys, not the
+    matrix it has at this frame (so moving the playhead does not mark the
+    graph stale)."""
+    key = [obj.name, _constraint_key(obj)]
+    animated = _animated(obj) and any(k[0] in _TRANSFORMS for k in _keys_of(obj))
+    key.append(_keys_of(obj) if animated else tuple(map(tuple, obj.matrix_basis)))
+    if obj.parent is not None:
+        key += [obj.parent_type, obj.parent_bone, tuple(map(tuple, obj.matrix_parent_inverse)),
+                placement_key(obj.parent)]
+    return tuple(key)
+
+
+def rig_key(obj) -> tuple:
+    """The bones' constraints and the drivers (their settings change what
+    the evaluated path reads)."""
+    bones = tuple((pb.name, tuple(_constraint_key(pb))) for pb in obj.pose.bones if len(pb.constraints))
+    drivers = tuple((d.data_path, d.array_index, d.driver.expression, d.mute)
+                    for block in (obj, obj.data) if block.animation_data is not None
+                    for d in block.animation_data.drivers)
+    return bones, drivers
+
+
+def evaluation_reasons(obj, actions=()) -> list:
+    """Why ``obj``'s motion must be read through Blender's evaluation
+    (empty: the F-curves say everything and the plain reading is exact)."""
+    reasons = []
+    constrained = [pb.name for pb in obj.pose.bones
+                   if any(not c.mute and c.influence > 0 for c in pb.constraints)]
+    if constrained:
+        reasons.append(f"{len(constrained)} bones have constraints (e.g. {constrained[0]!r})")
+    drivers = sum(len(block.animation_data.drivers) for block in (obj, obj.data)
+                  if block.animation_data is not None)
+    if drivers:
+        reasons.append(f"{drivers} drivers")
+    loose = [b.name for b in obj.data.bones if b.parent is not None and
+             (not b.use_inherit_rotation or getattr(b, "inherit_scale", 'FULL') != 'FULL'
+              or not b.use_local_location)]
+    if loose:
+        reasons.append(f"{len(loose)} bones do not follow their parent fully (e.g. {loose[0]!r})")
+    parent, moving = obj.parent, len(obj.constraints) > 0
+    while parent is not None and not moving:
+        moving = _animated(parent) or len(parent.constraints) > 0
+        parent = parent.parent
+    if moving:
+        reasons.append("the armature object's parent or constraints move it")
+    for action in actions:
+        paths = {fc.data_path for fc in compat.action_fcurves(action, obj)}
+        if paths & _TRANSFORMS:
+            reasons.append(f"action {action.name!r} animates the armature object")
+            break
+        if any(p.startswith("pose.bones[") and p.endswith("].scale") for p in paths):
+            reasons.append(f"action {action.name!r} keys bone scale")
+            break
+    return reasons
+
+
+def deform_bones(obj) -> list:
+    """Names of the bones read on the evaluated path, parents first: the
+    deform bones (all bones when none deforms); the root with the largest
+    tree first (that is where the pelvis is found)."""
+    bones = obj.data.bones
+    chosen = {b.name for b in bones if b.use_deform} or {b.name for b in bones}
+    kids: dict = {}
+    for b in bones:
+        if b.name in chosen:
+            kids.setdefault(_chosen_parent(b, chosen), []).append(b.name)
+
+    def size(name):
+        return 1 + sum(size(c) for c in kids.get(name, ()))
+
+    order = []
+
+    def visit(name):
+        order.append(name)
+        for child in kids.get(name, ()):
+            visit(child)
+
+    for root in sorted(kids.get(None, ()), key=lambda n: -size(n)):
+        visit(root)
+    return order
+
+
+def _chosen_parent(bone, chosen):
+    p = bone.parent
+    while p is not None and p.name not in chosen:
+        p = p.parent
+    return None if p is None else p.name
+
+
+def evaluated_skeleton(obj, names) -> Skeleton:
+    """Rest skeleton of the bones ``names`` (each below its nearest listed
+    ancestor) in armature space; the world transform is in the channels."""
+    bones = obj.data.bones
+    index = {n: i for i, n in enumerate(names)}
+    chosen = set(names)
+    parents, offsets, rests = [], [], []
+    for name in names:
+        bone = bones[name]
+        local = np.array(bone.matrix_local, dtype=np.float64)
+        parent = _chosen_parent(bone, chosen)
+        if parent is not None:
+            local = np.linalg.inv(np.array(bones[parent].matrix_local, dtype=np.float64)) @ local
+        rot = local[:3, :3] / np.linalg.norm(local[:3, :3], axis=0, keepdims=True)
+        parents.append(-1 if parent is None else index[parent])
+        offsets.append(local[:3, 3])
+        rests.append(Rotation.from_matrix(rot).as_quat())
+    return Skeleton(names=names, parents=parents, offsets=np.array(offsets), rest_rotations=np.array(rests))
+
+
+class _Solo:
+    """Context manager: ``action`` plays alone on ``obj`` (active action, NLA
+    off, replace at full influence); the animation data and the current
+    frame are restored on exit."""
+
+    _KEYS = ("action_blend_type", "action_influence", "action_extrapolation", "use_nla")
+
+    def __init__(self, scene, obj, action):
+        self.scene, self.obj, self.action = scene, obj, action
+
+    def __enter__(self):
+        ad = self.obj.animation_data or self.obj.animation_data_create()
+        if ad.use_tweak_mode:
+            raise ValueError(f"{self.obj.name!r} is in NLA tweak mode: leave it (Tab in the NLA editor) so its "
+                             "constrained motion can be read as Blender plays each action")
+        self.frame = (self.scene.frame_current, self.scene.frame_subframe)
+        self.saved = {k: getattr(ad, k) for k in self._KEYS if hasattr(ad, k)}
+        self.saved_action = ad.action
+        self.saved_slot = getattr(ad, "action_slot", None) if compat.SLOTTED_ACTIONS else None
+        compat.assign_action(self.obj, self.action)
+        ad.use_nla = False
+        ad.action_blend_type = 'REPLACE'
+        ad.action_influence = 1.0
+        ad.action_extrapolation = 'HOLD'
+        return ad
+
+    def __exit__(self, *exc):
+        ad = self.obj.animation_data
+        ad.action = self.saved_action
+        if self.saved_action is not None and self.saved_slot is not None:
+            compat._set_slot(ad, self.saved_slot)
+        for k, v in self.saved.items():
+            setattr(ad, k, v)
+        self.scene.frame_set(self.frame[0], subframe=self.frame[1])
+        return False
+
+
+def sample_matrices(scene, obj, action, frames, bones=None):
+    """Armature-space matrices ``(F, B, 4, 4)`` of the pose bones ``bones``
+    (indices into ``obj.pose.bones``; all when None) and the object's world
+    matrices ``(F, 4, 4)`` at the action frames ``frames``, as Blender
+    evaluates ``action`` playing alone."""
+    frames = [int(f) for f in frames]
+    count = len(obj.pose.bones)
+    buf = np.empty(count * 16, dtype=np.float32)
+    take = np.arange(count) if bones is None else np.asarray(bones, dtype=np.int64)
+    mats = np.empty((len(frames), len(take), 4, 4), dtype=np.float64)
+    world = np.empty((len(frames), 4, 4), dtype=np.float64)
+    with _Solo(scene, obj, action):
+        for i, f in enumerate(frames):
+            scene.frame_set(f)
+            evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            evaluated.pose.bones.foreach_get("matrix", buf)
+            # foreach_get flattens each matrix column by column
+            mats[i] = buf.reshape(count, 4, 4)[take].transpose(0, 2, 1)
+            world[i] = np.array(evaluated.matrix_world, dtype=np.float64)
+    return mats, world
+
+
+def _unit_rotations(m):
+    """Rotation matrices of (..., 3, 3) transforms, scale removed per column."""
+    return m / np.maximum(np.linalg.norm(m, axis=-2, keepdims=True), 1e-12)
+
+
+def local_channels(skeleton, world_rot, world_pos):
+    """Rotations (F, J, 4) and translations (F, J, 3) that reproduce world
+    orientations ``world_rot (F, J, 3, 3)`` and heads ``world_pos (F, J, 3)``
+    through ``core.database.forward_kinematics`` (world matrix identity)."""
+    n, J = world_pos.shape[:2]
+    rest = Rotation.from_quat(skeleton.rest_rotations).as_matrix()
+    rotations = np.empty((n, J, 4))
+    translations = np.empty((n, J, 3))
+    for j, p in enumerate(skeleton.parents):
+        if p < 0:
+            parent_rot, delta = np.broadcast_to(np.eye(3), (n, 3, 3)), world_pos[:, j]
+        else:
+            parent_rot, delta = world_rot[:, p], world_pos[:, j] - world_pos[:, p]
+        # R_j = R_p @ rest_j @ local_j ;  pos_j = pos_p + R_p @ (offset_j + rest_j @ loc_j)
+        local = np.einsum("ba,fcb,fcd->fad", rest[j], parent_rot, world_rot[:, j])
+        rotations[:, j] = Rotation.from_matrix(local).as_quat()
+        in_parent = np.einsum("fba,fb->fa", parent_rot, delta) - skeleton.offsets[j]
+        translations[:, j] = in_parent @ rest[j]
+    return rotations, translations
+
+
+def read_evaluated_action(scene, obj, action, skeleton, first, n):
+    """Rotations, translations of ``skeleton``'s joints on action frames
+    ``first .. first + n - 1`` as Blender plays ``action``."""
+    index = {pb.name: i for i, pb in enumerate(obj.pose.bones)}
+    mats, world = sample_matrices(scene, obj, action, range(first, first + n),
+                                  [index[name] for name in skeleton.names])
+    full = np.einsum("fab,fjbc->fjac", world, mats)
+    world_rot = _unit_rotations(full[..., :3, :3])
+    world_pos = full[..., :3, 3]
+    bad = ~np.isfinite(full).all(axis=(2, 3))
+    if bad.any():
+        f, j = map(int, np.argwhere(bad)[0])
+        raise ValueError(f"Action {action.name!r}: Blender evaluates bone {skeleton.names[j]!r} to values that "
+                         f"are not finite numbers at frame {first + f}; fix the rig or exclude the action")
+    return local_channels(skeleton, world_rot, world_pos)
