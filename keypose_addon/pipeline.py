@@ -112,11 +112,19 @@ def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=
                                       transition_cost=cost, foot_lock=lock, blend_mode=mixing)
     report = dict(motion.report)
     report["transition_cost"] = cost
+    report["reading"] = entry.data.reading
     t = time.perf_counter()
+    controls = entry.data.controls
+    control_motion = None
+    if controls is not None and controls.db is not None:
+        # the keyed controls and custom properties, blended along the same paths
+        control_motion = synthesize(controls.db, entry.graph, paths, blend=blend, blend_mode=mixing,
+                                    foot_lock=lock)
     action = scene_write.write_result(scene, obj, motion, entry.db.skeleton.names,
                                       name=name or result_name(entry, keys),
                                       mode=mode or settings.output_mode, start_frame=start_frame,
-                                      report=report)
+                                      report=report, controls=controls, control_motion=control_motion,
+                                      root=entry.db.root)
     timings["write"] = time.perf_counter() - t
     report["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
     report["action"] = action.name

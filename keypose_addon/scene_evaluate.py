@@ -255,13 +255,16 @@ def local_channels(skeleton, world_rot, world_pos):
     return rotations, translations
 
 
-def read_evaluated_action(scene, obj, action, skeleton, first, n):
+def read_evaluated_action(scene, obj, action, skeleton, first, n, extra=()):
     """Rotations, translations of ``skeleton``'s joints on action frames
-    ``first .. first + n - 1`` as Blender plays ``action``."""
+    ``first .. first + n - 1`` as Blender plays ``action``, and the
+    armature-space matrices (F, E, 4, 4) of the bones ``extra`` with the
+    object's world matrices (F, 4, 4) of the same frames."""
     index = {pb.name: i for i, pb in enumerate(obj.pose.bones)}
+    J = skeleton.n_joints
     mats, world = sample_matrices(scene, obj, action, range(first, first + n),
-                                  [index[name] for name in skeleton.names])
-    full = np.einsum("fab,fjbc->fjac", world, mats)
+                                  [index[name] for name in list(skeleton.names) + list(extra)])
+    full = np.einsum("fab,fjbc->fjac", world, mats[:, :J])
     world_rot = _unit_rotations(full[..., :3, :3])
     world_pos = full[..., :3, 3]
     bad = ~np.isfinite(full).all(axis=(2, 3))
@@ -269,4 +272,5 @@ def read_evaluated_action(scene, obj, action, skeleton, first, n):
         f, j = map(int, np.argwhere(bad)[0])
         raise ValueError(f"Action {action.name!r}: Blender evaluates bone {skeleton.names[j]!r} to values that "
                          f"are not finite numbers at frame {first + f}; fix the rig or exclude the action")
-    return local_channels(skeleton, world_rot, world_pos)
+    rotations, translations = local_channels(skeleton, world_rot, world_pos)
+    return rotations, translations, mats[:, J:], world

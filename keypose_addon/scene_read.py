@@ -28,7 +28,7 @@ import bpy
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import compat, nla, scene_evaluate
+from . import compat, nla, scene_controls, scene_evaluate
 from .core.database import Clip, KeyPose, MotionDatabase, Skeleton, estimate_database_bytes, key_pose_type
 
 REPORT_PROP = "keypose_report"          # custom property on generated actions
@@ -314,6 +314,7 @@ class SceneData:
     sources: list = field(default_factory=list)  # per key pose: "marker" | "pose_marker"
     # why the motion was read as Blender evaluates it (empty: the plain F-curve path)
     evaluated: list = field(default_factory=list)
+    controls: object = None     # scene_controls.Controls: the channels a result keys
 
     @property
     def reading(self) -> str:
@@ -337,8 +338,10 @@ class SceneData:
 
 
 def read_clips(scene, obj, actions, window=10):
-    """(skeleton, clips, reasons): the plain F-curve reading for FK rigs, the
-    evaluated one (scene_evaluate.py) when ``reasons`` says why it is needed."""
+    """(skeleton, clips, reasons, evaluated): the plain F-curve reading for FK
+    rigs, the evaluated one (scene_evaluate.py) when ``reasons`` says why it
+    is needed; ``evaluated`` then holds per clip the matrices the controls
+    need (scene_controls.build_controls), else None."""
     reasons = scene_evaluate.evaluation_reasons(obj, actions)
     if reasons:
         skeleton = scene_evaluate.evaluated_skeleton(obj, scene_evaluate.deform_bones(obj))
@@ -346,15 +349,20 @@ def read_clips(scene, obj, actions, window=10):
         skeleton = read_skeleton(obj)
     check_memory(actions, skeleton.n_joints, window)
     fps = compat.scene_fps(scene)
-    clips = []
+    clips, evaluated = [], [] if reasons else None
+    if reasons:
+        location, rotation, _ = scene_controls.keyed_channels(obj, actions, _PATH)
+        extra = scene_controls.extra_bones(obj, sorted(location | rotation, key=list(obj.data.bones.keys()).index))
     for action in actions:
         if reasons:
             first, n = action_rows(action)
-            rot, trans = scene_evaluate.read_evaluated_action(scene, obj, action, skeleton, first, n)
+            rot, trans, mats, world = scene_evaluate.read_evaluated_action(scene, obj, action, skeleton, first, n,
+                                                                           extra)
+            evaluated.append((mats, world))
         else:
             rot, trans, first = read_action(action, obj, skeleton.names)
         clips.append(Clip(name=action.name, rotations=rot, translations=trans, fps=fps, first_frame=first))
-    return skeleton, clips, reasons
+    return skeleton, clips, reasons, evaluated
 
 
 def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
@@ -371,7 +379,8 @@ def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
     actions = list(actions)
     if not actions:
         raise ValueError(f"No source actions: no included action animates the bones of {obj.name!r}")
-    skeleton, clips, reasons = read_clips(scene, obj, actions, int(getattr(settings, "window", 10) or 10))
+    skeleton, clips, reasons, evaluated = read_clips(scene, obj, actions,
+                                                     int(getattr(settings, "window", 10) or 10))
     warnings = []
     clip_of = {a.name: i for i, a in enumerate(actions)}
     usable = set(actions)
@@ -426,8 +435,9 @@ def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
         key_poses.append(KeyPose(clip=c, row=row, type=kind, label=label))
         sources.append(source)
     db = MotionDatabase(skeleton, clips, key_poses, up_axis="Z")
+    controls = scene_controls.build_controls(obj, db, actions, evaluated, (_PATH, read_action, _sample, action_rows))
     return SceneData(db=db, actions=[a.name for a in actions], warnings=warnings, sources=sources,
-                     evaluated=reasons)
+                     evaluated=reasons, controls=controls)
 
 
 # ---------------------------------------------------------------------------

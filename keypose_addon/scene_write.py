@@ -5,8 +5,9 @@ Keys are written in bulk: per F-curve one ``keyframe_points.add(n)``, one
 orders of magnitude faster than ``keyframe_insert`` per frame (see
 tools/bench_blender.py).  Rotations are written in each bone's own rotation
 mode (changing a bone's mode would change how the source actions play).
-Every channel of every bone is keyed so that no stale value of a previously
-active action shows through.
+The channels keyed are the ones the source actions animate (scene_controls.py:
+on a constrained rig its controls and custom properties, not the deform bones),
+so the result plays the same whatever strip is under it.
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import bpy
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import compat
+from . import compat, scene_controls
 from .core.euler import continuous_euler
 from .scene_read import REPLACED_PROP, REPORT_PROP, is_generated
 
@@ -74,11 +75,12 @@ def _key_curve(writer, data_path, index, group, co, values, interp):
 
 
 def write_action(obj, rotations, translations, names, *, name="KeyPose Result", start_frame=1,
-                 interpolation='LINEAR', location_joints=None, rotation_joints=None):
+                 interpolation='LINEAR', location_joints=None, rotation_joints=None, more=None):
     """A new action for ``obj`` keying ``rotations`` (F, J, 4, xyzw) and
     ``translations`` (F, J, 3) of the joints ``names`` (bone names) from
     ``start_frame``.  ``location_joints`` / ``rotation_joints``: (J,) bool,
-    which joints get location / rotation curves (default: all).
+    which joints get location / rotation curves (default: all).  ``more(key)``
+    adds further curves through ``key(data_path, index, group, values)``.
     Returns ``(action, slot)``; nothing is assigned."""
     rotations = np.asarray(rotations, dtype=np.float64)
     translations = np.asarray(translations, dtype=np.float64)
@@ -110,6 +112,8 @@ def write_action(obj, rotations, translations, names, *, name="KeyPose Result", 
             suffix, values = bone_channels(pb.rotation_mode, rotations[:, j])
         for i in range(values.shape[1]):
             _key_curve(writer, base + suffix, i, bone, co, values[:, i], interp)
+    if more is not None:
+        more(lambda path, index, group, values: _key_curve(writer, path, index, group, co, values, interp))
     for fc in compat.action_fcurves(action, obj):
         fc.update()
     return action, writer.slot
@@ -134,13 +138,49 @@ def _stash(obj, action):
         compat._set_slot(strip, compat.object_slot(obj, action))
 
 
+def keyed_masks(controls, names, root):
+    """(location, rotation) (J,) bool of the database joints a result keys:
+    the channels the sources key (the root always: the travel lives there);
+    none on the evaluated path, where the controls carry everything."""
+    if controls is None:
+        return None, None
+    if controls.bones:
+        none = np.zeros(len(names), dtype=bool)
+        return none, none
+    loc = np.array([n in controls.location for n in names])
+    rot = np.array([n in controls.rotation for n in names])
+    loc[root] = rot[root] = True
+    return loc, rot
+
+
+def _control_curves(obj, controls, control_motion):
+    """``more`` callback of ``write_action``: the keyed controls and scalar
+    channels of ``control_motion`` (scene_controls.result_channels)."""
+    def add(key):
+        bones, scalars = scene_controls.result_channels(controls, control_motion)
+        for bone, (quats, loc) in bones.items():
+            base = f'pose.bones["{bpy.utils.escape_identifier(bone)}"].'
+            if bone in controls.location and not obj.data.bones[bone].use_connect:
+                for i in range(3):
+                    key(base + "location", i, bone, loc[:, i])
+            if bone in controls.rotation:
+                suffix, values = bone_channels(obj.pose.bones[bone].rotation_mode, quats)
+                for i in range(values.shape[1]):
+                    key(base + suffix, i, bone, values[:, i])
+        for s, (path, index) in enumerate(controls.scalars):
+            key(path, index, "", scalars[:, s])
+    return add
+
+
 def write_result(scene, obj, motion, names, *, name="KeyPose Result", mode='ACTIVE', start_frame=None,
-                 report=None):
+                 report=None, controls=None, control_motion=None, root=0):
     """Write a synthesised ``motion`` as a new action and assign it:
     ``mode='ACTIVE'`` (the armature's active action; a replaced source keeps
     a user and is remembered for marker mapping) or ``'NLA'`` (a new strip on
     the 'KeyPose Results' track at ``start_frame``, default the current
-    frame).  The report is stored as JSON in the action's ``keypose_report``."""
+    frame).  The report is stored as JSON in the action's ``keypose_report``.
+    ``controls`` (scene_controls.Controls) limits the keys to the channels the
+    sources animate; ``control_motion`` is the synthesis of ``controls.db``."""
     if mode not in {'ACTIVE', 'NLA'}:
         raise ValueError(f"output mode must be 'ACTIVE' or 'NLA', not {mode!r}")
     if mode == 'ACTIVE' and obj.animation_data is not None and obj.animation_data.use_tweak_mode:
@@ -149,7 +189,10 @@ def write_result(scene, obj, motion, names, *, name="KeyPose Result", mode='ACTI
         raise ValueError(f"{obj.name!r} is in NLA tweak mode: leave it (Tab in the NLA editor) to get the result "
                          "as the active action, or set Output to NLA Strip")
     start = int(scene.frame_current if start_frame is None else start_frame)
-    action, slot = write_action(obj, motion.rotations, motion.translations, names, name=name, start_frame=start)
+    loc, rot = keyed_masks(controls, names, root)
+    more = _control_curves(obj, controls, control_motion) if control_motion is not None else None
+    action, slot = write_action(obj, motion.rotations, motion.translations, names, name=name, start_frame=start,
+                                location_joints=loc, rotation_joints=rot, more=more)
     action[REPORT_PROP] = json.dumps(report if report is not None else getattr(motion, "report", {}) or {})
     action.use_fake_user = True   # a result survives being unassigned
     ad = obj.animation_data or obj.animation_data_create()

@@ -83,3 +83,59 @@ def test_plain_fk_rig_keeps_the_fast_path(clean_scene, mods):
     data = scene_read.read_scene(clean_scene, obj, actions=[action])
     assert not data.evaluated and "F-curves" in data.reading
     assert _worst(clean_scene, obj, data.db, 0, range(0, 60, 7)) < MM
+
+
+def _curves(action, compat):
+    """The channels (data paths) an action keys: a turned path moves a
+    control in all three axes, so a channel counts, not its components."""
+    return {fc.data_path for fc in compat.all_action_fcurves(action)}
+
+
+def _push_to_nla(obj, compat):
+    """The active source action becomes an NLA strip at frame 1 (so results
+    on the track above play over it)."""
+    ad = obj.animation_data
+    action = ad.action
+    track = ad.nla_tracks.new()
+    track.name = "Sources"
+    compat.add_nla_strip(obj, action, 1, track=track)
+    ad.action = None
+    return action
+
+
+def _aligned_error(db, pose, k):
+    """Largest joint distance between ``pose`` (J, 3) and key pose ``k`` after
+    the best turn about the vertical and floor shift (the path's placement)."""
+    from keypose_addon.core.alignment import apply_floor_transform, posture_distance
+
+    target = db.key_pose_positions()[k]
+    _, theta, x0, z0 = posture_distance(target, pose, db.joint_weights, up=db.up)
+    moved = apply_floor_transform(pose, theta, x0, z0, up=db.up)
+    return float(np.linalg.norm(moved - target, axis=1).max())
+
+
+def test_ik_rig_result_keys_the_controls_and_plays_the_same_anywhere(clean_scene, mods):
+    compat, pipeline = mods["compat"], mods["pipeline"]
+    obj, _ = rigs.ik_walker(compat)
+    source = _push_to_nla(obj, compat)
+    _markers(clean_scene, [("stance", 8), ("stance.001", 38), ("stance.002", 68), ("stance.003", 98),
+                           ("step", 23), ("step.001", 53), ("step.002", 83)])
+    settings = clean_scene.keypose
+    settings.armature = obj
+    action, report, entry = pipeline.generate_for_scene(clean_scene, ["stance.001", "step.002"], mode='NLA',
+                                                        start_frame=50)
+    assert "evaluates" in report["reading"]
+    keyed = _curves(action, compat)
+    assert keyed and keyed <= _curves(source, compat), sorted(keyed - _curves(source, compat))
+    assert not any('"Shin.' in path or '"Thigh.' in path for path in keyed)
+    db = entry.db
+    k0, k1 = db.key_pose_index("stance.001"), db.key_pose_index("step.002")
+    strip = next(s for t in obj.animation_data.nla_tracks for s in t.strips if s.action == action)
+    for start in (50, 400):
+        strip.frame_end = start + (strip.frame_end - strip.frame_start)   # keep the length when moving
+        strip.frame_start = start
+        strip.frame_end = start + action.frame_range[1] - action.frame_range[0]
+        first = rigs.evaluated_heads(clean_scene, obj, db.skeleton.names, int(strip.frame_start))
+        last = rigs.evaluated_heads(clean_scene, obj, db.skeleton.names, int(round(strip.frame_end)))
+        assert _aligned_error(db, first, k0) < 0.01, f"first frame at {start}"
+        assert _aligned_error(db, last, k1) < 0.01, f"last frame at {start}"

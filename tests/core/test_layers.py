@@ -13,7 +13,8 @@ BLENDER_MODULES = {"bpy", "bpy_extras", "bmesh", "mathutils", "gpu", "gpu_extras
 LAYERS = (
     ("core", ("core",)),
     ("compat, dependency check", ("compat", "dependencies")),
-    ("scene read/write", ("nla", "scene_read", "scene_evaluate", "scene_write", "bvh_armature", "bvh_import")),
+    ("scene read/write", ("nla", "scene_read", "scene_evaluate", "scene_controls", "scene_write", "bvh_armature",
+                          "bvh_import")),
     ("pipeline", ("cache", "pipeline")),
     ("view/state", ("state", "posing", "sequence", "drawing")),
     ("panels/picker/operators", ("properties", "operators", "selection", "ui_lists", "gui", "picker", "ghosts",
