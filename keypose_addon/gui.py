@@ -134,6 +134,10 @@ class KEYPOSE_PT_source(Sidebar, bpy.types.Panel):
             if isinstance(val, float):
                 val = f"{val:.4g}"
             grid.label(text=f"{label}: {val}")
+        data = view.entry.data
+        box.label(text=data.reading if not data.evaluated else
+                  f"Evaluated rig: {len(view.db.skeleton.names)} deform bones read as Blender plays them",
+                  icon='CONSTRAINT_BONE' if data.evaluated else 'BONE_DATA')
         kp, reach = st.get("key_poses", 0), st.get("key_poses_reachable", 0)
         r = box.row()
         if reach < kp:

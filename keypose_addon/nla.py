@@ -40,19 +40,20 @@ def strip_scene_frame(strip, action_frame) -> float:
     return strip.frame_start + (action_frame - strip.action_frame_start) * scale
 
 
-def playing_strips(animation_data, *, top_first: bool = False):
+def playing_strips(animation_data, *, top_first: bool = False, muted: bool = False):
     """The action strips that play: unmuted, on unmuted tracks, with an
-    action; bottom track first, or with ``top_first`` the track that wins."""
+    action; bottom track first, or with ``top_first`` the track that wins.
+    With ``muted`` the muted ones instead (a source the user muted to see a
+    result over it is still a source: its markers still mean its frames)."""
     if animation_data is None:
         return
     tracks = list(animation_data.nla_tracks)
     for track in (reversed(tracks) if top_first else tracks):
-        if getattr(track, "mute", False):
-            continue
         for strip in track.strips:
-            if strip.mute or strip.action is None or getattr(strip, "type", 'CLIP') != 'CLIP':
+            if strip.action is None or getattr(strip, "type", 'CLIP') != 'CLIP':
                 continue
-            yield strip
+            if (getattr(track, "mute", False) or strip.mute) == muted:
+                yield strip
 
 
 def active_action(animation_data):
@@ -71,7 +72,8 @@ def scene_frame(obj, action_name: str, action_frame: float) -> float:
     active = active_action(ad)
     if active is not None and active.name == action_name:
         return float(action_frame)
-    for strip in playing_strips(ad):
-        if strip.action.name == action_name:
-            return float(strip_scene_frame(strip, action_frame))
+    for muted in (False, True):
+        for strip in playing_strips(ad, muted=muted):
+            if strip.action.name == action_name:
+                return float(strip_scene_frame(strip, action_frame))
     return float(action_frame)

@@ -9,13 +9,21 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
-from . import state
+from . import scene_read, state
 from .core.search import DEFAULT_TRANSITION_COST
 from .core.synthesis import DEFAULT_BLEND_MODE
 
 
 def _is_armature(_self, obj):
     return obj.type == 'ARMATURE'
+
+
+def _armature_changed(self, context):
+    """Another armature: its own actions are listed at once (no Refresh)."""
+    if self.armature is not None:
+        scene_read.sync_actions(self, self.armature)
+    else:
+        self.actions.clear()
 
 
 def _redraw_map(_self, context):
@@ -40,7 +48,7 @@ class KEYPOSE_PG_pose_ref(bpy.types.PropertyGroup):
 
 class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
     armature: PointerProperty(type=bpy.types.Object, name="Armature", poll=_is_armature,
-                              description="Armature whose actions are the source motion")
+                              description="Armature whose actions are the source motion", update=_armature_changed)
     actions: CollectionProperty(type=KEYPOSE_PG_action_item)
     action_index: IntProperty(default=0)
 

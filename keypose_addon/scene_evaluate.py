@@ -117,20 +117,65 @@ def evaluation_reasons(obj, actions=()) -> list:
     return reasons
 
 
-def deform_bones(obj) -> list:
-    """Names of the bones read on the evaluated path, parents first: the
-    deform bones (all bones when none deforms); the root with the largest
-    tree first (that is where the pelvis is found)."""
+def deform_tree(obj):
+    """``{bone: parent}`` of the bones read on the evaluated path: the deform
+    bones (all bones when none deforms), each below its nearest deform
+    ancestor.  Rigs such as Rigify hang deform bones from non-deform ones
+    (``DEF-thigh.L`` below ``ORG-spine``): such a bone joins the body at the
+    deform bone whose rest segment passes nearest its head, so the skeleton
+    is one tree from the pelvis (the deform root nearest the armature's root)."""
     bones = obj.data.bones
-    chosen = {b.name for b in bones if b.use_deform} or {b.name for b in bones}
+    chosen = [b for b in bones if b.use_deform] or list(bones)
+    names = {b.name for b in chosen}
+    parent = {b.name: _chosen_parent(b, names) for b in chosen}
     kids: dict = {}
-    for b in bones:
-        if b.name in chosen:
-            kids.setdefault(_chosen_parent(b, chosen), []).append(b.name)
+    for child, p in parent.items():
+        kids.setdefault(p, []).append(child)
 
-    def size(name):
-        return 1 + sum(size(c) for c in kids.get(name, ()))
+    def members(root):
+        out, todo = {root}, [root]
+        while todo:
+            for child in kids.get(todo.pop(), ()):
+                out.add(child)
+                todo.append(child)
+        return out
 
+    def depth(bone):
+        d = 0
+        while bone.parent is not None:
+            bone, d = bone.parent, d + 1
+        return d
+
+    roots = sorted((b for b in chosen if parent[b.name] is None),
+                   key=lambda b: (depth(b), -len(members(b.name)), b.name))
+    body = members(roots[0].name)
+    orphans = roots[1:]
+    while orphans:
+        best = None
+        for orphan in orphans:
+            head = np.array(orphan.head_local)
+            for name in sorted(body):
+                seg0, seg1 = np.array(bones[name].head_local), np.array(bones[name].tail_local)
+                d = seg1 - seg0
+                t = np.clip(np.dot(head - seg0, d) / max(float(np.dot(d, d)), 1e-12), 0.0, 1.0)
+                dist = float(np.linalg.norm(head - (seg0 + t * d)))
+                if best is None or dist < best[0] - 1e-9:
+                    best = (dist, orphan, name)
+        _, orphan, name = best
+        parent[orphan.name] = name
+        body |= members(orphan.name)
+        orphans.remove(orphan)
+    return parent
+
+
+def deform_bones(obj) -> list:
+    """Names of the bones of ``deform_tree``, parents first (depth first in
+    the armature's bone order)."""
+    parent = deform_tree(obj)
+    kids: dict = {}
+    for b in obj.data.bones:
+        if b.name in parent:
+            kids.setdefault(parent[b.name], []).append(b.name)
     order = []
 
     def visit(name):
@@ -138,7 +183,7 @@ def deform_bones(obj) -> list:
         for child in kids.get(name, ()):
             visit(child)
 
-    for root in sorted(kids.get(None, ()), key=lambda n: -size(n)):
+    for root in kids.get(None, ()):
         visit(root)
     return order
 
@@ -151,16 +196,17 @@ def _chosen_parent(bone, chosen):
 
 
 def evaluated_skeleton(obj, names) -> Skeleton:
-    """Rest skeleton of the bones ``names`` (each below its nearest listed
-    ancestor) in armature space; the world transform is in the channels."""
+    """Rest skeleton of the bones ``names`` (``deform_bones``; each below its
+    ``deform_tree`` parent) in armature space; the world transform is in the
+    channels."""
     bones = obj.data.bones
     index = {n: i for i, n in enumerate(names)}
-    chosen = set(names)
+    tree = deform_tree(obj)
     parents, offsets, rests = [], [], []
     for name in names:
         bone = bones[name]
         local = np.array(bone.matrix_local, dtype=np.float64)
-        parent = _chosen_parent(bone, chosen)
+        parent = tree[name]
         if parent is not None:
             local = np.linalg.inv(np.array(bones[parent].matrix_local, dtype=np.float64)) @ local
         rot = local[:3, :3] / np.linalg.norm(local[:3, :3], axis=0, keepdims=True)

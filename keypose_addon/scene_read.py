@@ -295,13 +295,16 @@ def _playing_at(obj, frame, usable):
             if active in usable:
                 return active, float(frame), None
             other = active.name
-    for strip in nla.playing_strips(ad, top_first=True):
-        af = nla.strip_action_frame(strip, frame)
-        if af is None:
-            continue
-        if strip.action in usable:
-            return strip.action, af, None
-        other = other or strip.action.name
+    for muted in (False, True):
+        for strip in nla.playing_strips(ad, top_first=True, muted=muted):
+            af = nla.strip_action_frame(strip, frame)
+            if af is None:
+                continue
+            if strip.action in usable:
+                return strip.action, af, None
+            other = other or strip.action.name
+        if other is not None:
+            break
     return None, None, other
 
 

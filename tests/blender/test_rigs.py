@@ -139,3 +139,27 @@ def test_ik_rig_result_keys_the_controls_and_plays_the_same_anywhere(clean_scene
         last = rigs.evaluated_heads(clean_scene, obj, db.skeleton.names, int(round(strip.frame_end)))
         assert _aligned_error(db, first, k0) < 0.01, f"first frame at {start}"
         assert _aligned_error(db, last, k1) < 0.01, f"last frame at {start}"
+
+
+def test_muted_source_track_is_still_read(clean_scene, mods):
+    from tests.blender import _scene_guard as guard
+
+    obj, actions, starts = guard.make_walker(mods["compat"], clean_scene)
+    for track in obj.animation_data.nla_tracks:
+        track.mute = True
+    entry = mods["pipeline"].build_for_scene(clean_scene, obj)
+    assert len(entry.db.key_poses) == len(guard.DEFAULT_MARKERS)
+    # rows still map to the muted strips' scene frames
+    kp = entry.db.key_poses[0]
+    assert mods["pipeline"].scene_frame(entry, kp.clip, kp.row) == starts[kp.clip] + kp.row
+
+
+def test_choosing_another_armature_lists_its_actions_at_once(clean_scene, mods):
+    compat = mods["compat"]
+    a, _ = rigs.ik_walker(compat)
+    b, _, sway = rigs.parented_to_empty(compat)
+    settings = clean_scene.keypose
+    settings.armature = a
+    assert [it.action.name for it in settings.actions] == ["IKWalk"]
+    settings.armature = b
+    assert [it.action.name for it in settings.actions] == [sway.name]
