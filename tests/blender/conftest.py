@@ -196,3 +196,19 @@ def clean_scene(addon_name):
 @pytest.fixture(scope="session")
 def fight_dir() -> pathlib.Path:
     return _PARENT.require_mocap(_PARENT.FIGHT)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """After a Rigify rig was generated, bpy as a module takes minutes to
+    exit (idle, in its own teardown): end the process with pytest's status
+    once everything is flushed and the throw-away folders are gone."""
+    if "rigify" not in sys.modules:
+        return
+
+    def _exit():
+        shutil.rmtree(_TMP, True)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(int(exitstatus))
+
+    atexit.register(_exit)
