@@ -112,8 +112,28 @@ def _lost_error(graph, db, k, role):
     elif role == "start" and idx.prev_node(kp.clip, kp.row) is not None:
         hints.append("it can only end a motion: no transition leaves the frames after it")
     hint = f" ({'; '.join(hints)})" if hints else ""
+    structural = _structural_reason(graph, db, kp)
+    if structural:
+        raise PathError(f"key pose {label!r} is not on the graph: {structural}; a higher threshold cannot "
+                        f"help{hint}")
     raise PathError(f"key pose {label!r} is not on the graph after pruning; raise the threshold "
                     f"or pick another{hint}")
+
+
+def _structural_reason(graph, db, kp):
+    """Why no threshold can bring key pose ``kp`` onto the graph, if that is
+    the case: its clip is too short for a transition window, or nothing in
+    it moves (e.g. bones driven by something the reading cannot see)."""
+    clip = db.clips[kp.clip]
+    window = int(graph.window)
+    if clip.n_frames < 2 * window:
+        return (f"its clip {clip.name!r} has {clip.n_frames} frames, too few for transitions of {window} "
+                f"frames in and out (lower the window or lengthen the clip)")
+    p = db.positions(kp.clip)
+    if float(np.ptp(p - p[:, db.root:db.root + 1], axis=0).max()) < 1e-3:
+        return (f"no bone moves in its clip {clip.name!r} (check that its keys reach the bones: "
+                f"constraints or drivers the reading did not evaluate, muted curves)")
+    return ""
 
 
 def _segments_for(graph, q: Query, walk_edges, direct):

@@ -219,8 +219,10 @@ def test_sync_actions_keeps_toggles(clean_scene, mods):
     obj, a, b, strip = two_clip_scene(clean_scene, compat, scene_read)
     settings = clean_scene.keypose
     settings.armature = obj
+    # choosing the armature lists its actions at once; a sync then has nothing to add
+    assert [it.action.name for it in settings.actions] == ["ClipA", "ClipB"]
     added, removed = scene_read.sync_actions(settings, obj)
-    assert added == ["ClipA", "ClipB"] and removed == []
+    assert added == [] and removed == []
     settings.actions[0].include = False
     extra, _ = key_random_action(obj, compat, "Alpha", np.arange(1, 5, dtype=float), seed=4)
     added, removed = scene_read.sync_actions(settings, obj)
