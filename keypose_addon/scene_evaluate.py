@@ -264,15 +264,56 @@ def sample_matrices(scene, obj, action, frames, bones=None):
     take = np.arange(count) if bones is None else np.asarray(bones, dtype=np.int64)
     mats = np.empty((len(frames), len(take), 4, 4), dtype=np.float64)
     world = np.empty((len(frames), 4, 4), dtype=np.float64)
+    # the world matrix is read per frame only when something moves the object
+    # (converting it costs more than reading every bone)
+    moving = (obj.parent is not None or len(obj.constraints) > 0
+              or any(fc.data_path in _TRANSFORMS for fc in compat.action_fcurves(action, obj)))
     with _Solo(scene, obj, action):
+        depsgraph = bpy.context.evaluated_depsgraph_get()
         for i, f in enumerate(frames):
             scene.frame_set(f)
-            evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            evaluated = obj.evaluated_get(depsgraph)
             evaluated.pose.bones.foreach_get("matrix", buf)
             # foreach_get flattens each matrix column by column
             mats[i] = buf.reshape(count, 4, 4)[take].transpose(0, 2, 1)
-            world[i] = np.array(evaluated.matrix_world, dtype=np.float64)
+            if moving or i == 0:
+                world[i] = np.array(evaluated.matrix_world, dtype=np.float64)
+            else:
+                world[i] = world[0]
     return mats, world
+
+
+def matrix_quaternions(m):
+    """scipy (x, y, z, w) quaternions of rotation matrices (..., 3, 3), the
+    largest-component branch per matrix (Shepperd): the same rotations as
+    ``Rotation.from_matrix`` on orthonormal input, without its per-matrix SVD."""
+    m = np.asarray(m, dtype=np.float64)
+    shape = m.shape[:-2]
+    m = m.reshape(-1, 3, 3)
+    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    diag = np.stack([m[:, 0, 0], m[:, 1, 1], m[:, 2, 2], tr], axis=1)
+    branch = np.argmax(diag, axis=1)
+    q = np.empty((len(m), 4))
+    for k in range(4):
+        sel = branch == k
+        if not sel.any():
+            continue
+        r = m[sel]
+        if k == 3:
+            w = np.sqrt(1.0 + diag[sel, 3]) * 2.0
+            q[sel] = np.stack([(r[:, 2, 1] - r[:, 1, 2]) / w, (r[:, 0, 2] - r[:, 2, 0]) / w,
+                               (r[:, 1, 0] - r[:, 0, 1]) / w, 0.25 * w], axis=1)
+            continue
+        i, j, l = k, (k + 1) % 3, (k + 2) % 3
+        d = np.sqrt(np.maximum(1.0 + r[:, i, i] - r[:, j, j] - r[:, l, l], 1e-300)) * 2.0
+        out = np.empty((int(sel.sum()), 4))
+        out[:, i] = 0.25 * d
+        out[:, j] = (r[:, j, i] + r[:, i, j]) / d
+        out[:, l] = (r[:, l, i] + r[:, i, l]) / d
+        out[:, 3] = (r[:, l, j] - r[:, j, l]) / d
+        q[sel] = out
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return q.reshape(shape + (4,))
 
 
 def _unit_rotations(m):
@@ -295,7 +336,7 @@ def local_channels(skeleton, world_rot, world_pos):
             parent_rot, delta = world_rot[:, p], world_pos[:, j] - world_pos[:, p]
         # R_j = R_p @ rest_j @ local_j ;  pos_j = pos_p + R_p @ (offset_j + rest_j @ loc_j)
         local = np.einsum("ba,fcb,fcd->fad", rest[j], parent_rot, world_rot[:, j])
-        rotations[:, j] = Rotation.from_matrix(local).as_quat()
+        rotations[:, j] = matrix_quaternions(local)
         in_parent = np.einsum("fba,fb->fa", parent_rot, delta) - skeleton.offsets[j]
         translations[:, j] = in_parent @ rest[j]
     return rotations, translations
