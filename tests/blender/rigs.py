@@ -123,3 +123,10 @@ def evaluated_heads(scene, obj, names, frame):
     mw = np.array(ev.matrix_world)
     heads = np.array([tuple(ev.pose.bones[n].head) for n in names])
     return heads @ mw[:3, :3].T + mw[:3, 3]
+
+
+def addon_modules(addon_module, names):
+    """{name: the installed add-on's submodule} (not the repository's copy)."""
+    import importlib
+
+    return {name: importlib.import_module(f"{addon_module.__name__}.{name}") for name in names}

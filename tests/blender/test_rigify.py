@@ -2,8 +2,6 @@
 its FK and IK controls with the IK/FK switch keyed: the add-on reads the
 deform bones as Blender plays them, and a result keys only the controls the
 sources key, so it plays the same over any strip."""
-import importlib
-
 import numpy as np
 import pytest
 
@@ -17,8 +15,7 @@ MM = 1e-3
 
 @pytest.fixture
 def mods(addon_module):
-    base = addon_module.__name__
-    return {name: importlib.import_module(f"{base}.{name}") for name in ("scene_read", "compat", "pipeline")}
+    return rigs.addon_modules(addon_module, ("scene_read", "compat", "pipeline"))
 
 
 @pytest.fixture

@@ -1,7 +1,5 @@
 """Production rigs: the add-on reads the motion Blender plays (IK legs,
 constraints, an animated parent), not only the F-curves."""
-import importlib
-
 import numpy as np
 import pytest
 
@@ -14,9 +12,7 @@ MM = 1e-3
 
 @pytest.fixture
 def mods(addon_module):
-    base = addon_module.__name__
-    return {name: importlib.import_module(f"{base}.{name}")
-            for name in ("scene_read", "compat", "cache", "pipeline", "scene_evaluate")}
+    return rigs.addon_modules(addon_module, ("scene_read", "compat", "cache", "pipeline", "scene_evaluate"))
 
 
 def _markers(scene, names_frames):
