@@ -155,7 +155,11 @@ def test_choosing_another_armature_lists_its_actions_at_once(clean_scene, mods):
     a, _ = rigs.ik_walker(compat)
     b, _, sway = rigs.parented_to_empty(compat)
     settings = clean_scene.keypose
+    scene_read = mods["scene_read"]
     settings.armature = a
-    assert [it.action.name for it in settings.actions] == ["IKWalk"]
+    assert [it.action.name for it in settings.actions] == [x.name for x in scene_read.armature_actions(a)]
+    assert "IKWalk" in [it.action.name for it in settings.actions]
     settings.armature = b
-    assert [it.action.name for it in settings.actions] == [sway.name]
+    # (before slotted actions, 4.4, an action animates every armature with its bone names)
+    assert [it.action.name for it in settings.actions] == [x.name for x in scene_read.armature_actions(b)]
+    assert sway.name in [it.action.name for it in settings.actions]
