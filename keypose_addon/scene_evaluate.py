@@ -41,12 +41,17 @@ _TRANSFORMS = {"location", "rotation_euler", "rotation_quaternion", "rotation_ax
 
 
 def _keys_of(idblock):
-    """What an object's own animation depends on, frame independent: the
-    keys of its action's transform curves."""
+    """What an object's own placement depends on, frame independent: the
+    keys of its action's object transform curves."""
     ad = idblock.animation_data
     out = []
-    if ad is not None and ad.action is not None:
-        for fc in compat.action_fcurves(ad.action, idblock):
+    if ad is None:
+        return out
+    actions = [ad.action] + [s.action for t in ad.nla_tracks for s in t.strips]
+    for action in dict.fromkeys(a for a in actions if a is not None):
+        for fc in compat.action_fcurves(action, idblock):
+            if fc.data_path not in _TRANSFORMS:
+                continue
             n = len(fc.keyframe_points)
             co = np.empty(2 * n, dtype=np.float32)
             fc.keyframe_points.foreach_get("co", co)
@@ -65,8 +70,8 @@ def placement_key(obj) -> tuple:
     matrix it has at this frame (so moving the playhead does not mark the
     graph stale)."""
     key = [obj.name, _constraint_key(obj)]
-    animated = _animated(obj) and any(k[0] in _TRANSFORMS for k in _keys_of(obj))
-    key.append(_keys_of(obj) if animated else tuple(map(tuple, obj.matrix_basis)))
+    keys = _keys_of(obj) if _animated(obj) else []
+    key.append(keys if keys else tuple(map(tuple, obj.matrix_basis)))
     if obj.parent is not None:
         key += [obj.parent_type, obj.parent_bone, tuple(map(tuple, obj.matrix_parent_inverse)),
                 placement_key(obj.parent)]
