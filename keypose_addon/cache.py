@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import bpy
 
-from . import compat, scene_read
+from . import compat, scene_fingerprint, scene_read
 from .core import timebase
 from .core.graph import build_motion_graph
 from .core.latent import build_latent_map
@@ -78,7 +78,7 @@ def _extra(gs):
 def fingerprint(scene, obj, settings) -> str:
     gs = graph_settings(settings)
     actions = scene_read.included_actions(settings, obj, sync=False)
-    return scene_read.scene_fingerprint(scene, obj, settings, actions=actions, extra=_extra(gs))
+    return scene_fingerprint.scene_fingerprint(scene, obj, settings, actions=actions, extra=_extra(gs))
 
 
 def get(armature):
@@ -135,7 +135,7 @@ def is_stale(scene, max_age: float = 1.0, *, stepped=False, on_change=None) -> b
 def _fingerprint_steps(scene, obj, settings):
     actions = yield from scene_read.included_actions_steps(settings, obj, sync=False)
     gs = graph_settings(settings)
-    return (yield from scene_read.scene_fingerprint_steps(scene, obj, settings, actions=actions, extra=_extra(gs)))
+    return (yield from scene_fingerprint.scene_fingerprint_steps(scene, obj, settings, actions=actions, extra=_extra(gs)))
 
 
 def _renew_in_steps(scene, obj, settings, on_change):
@@ -209,7 +209,7 @@ def _build_steps(scene, obj, settings, progress, force, actions, threaded):
     gs = graph_settings(settings)
     if actions is None:
         actions = yield from _scaled_steps(scene_read.included_actions_steps(settings, obj), report, 0.0, 0.01)
-    key = yield from _scaled_steps(scene_read.scene_fingerprint_steps(scene, obj, settings, actions=actions,
+    key = yield from _scaled_steps(scene_fingerprint.scene_fingerprint_steps(scene, obj, settings, actions=actions,
                                                                       extra=_extra(gs)), report, 0.01, 0.04)
     entry = _ENTRIES.get(obj.name)
     if entry is not None and entry.key == key and not force:

@@ -10,7 +10,7 @@ from bpy.app.handlers import persistent
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
-from . import compat, state
+from . import compat, scene_read, state
 from .core import timebase
 from .core.synthesis import DEFAULT_BLEND_MODE
 
@@ -43,6 +43,14 @@ _COST = _frames_view("transition_cost_s", 0, whole=False)
 _BLEND = _frames_view("blend_s", 0)
 
 
+def _armature_changed(self, context):
+    """Another armature: its own actions are listed at once (no Refresh)."""
+    if self.armature is not None:
+        scene_read.sync_actions(self, self.armature)
+    else:
+        self.actions.clear()
+
+
 def _redraw_map(_self, context):
     state.refresh_images(context.scene, graph=False)
     state.tag_redraw(context)
@@ -65,7 +73,7 @@ class KEYPOSE_PG_pose_ref(bpy.types.PropertyGroup):
 
 class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
     armature: PointerProperty(type=bpy.types.Object, name="Armature", poll=_is_armature,
-                              description="Armature whose actions are the source motion")
+                              description="Armature whose actions are the source motion", update=_armature_changed)
     actions: CollectionProperty(type=KEYPOSE_PG_action_item)
     action_index: IntProperty(default=0)
 

@@ -18,7 +18,6 @@ source actions.  Problems are collected as warnings.
 """
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import re
@@ -28,7 +27,7 @@ import bpy
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import compat, nla
+from . import compat, nla, scene_controls, scene_evaluate
 from .core.database import Clip, KeyPose, MotionDatabase, Skeleton, estimate_database_bytes, key_pose_type
 from .core.progress import drain
 
@@ -306,13 +305,16 @@ def _playing_at(obj, frame, usable):
             if active in usable:
                 return active, float(frame), None
             other = active.name
-    for strip in nla.playing_strips(ad, top_first=True):
-        af = nla.strip_action_frame(strip, frame)
-        if af is None:
-            continue
-        if strip.action in usable:
-            return strip.action, af, None
-        other = other or strip.action.name
+    for muted in (False, True):
+        for strip in nla.playing_strips(ad, top_first=True, muted=muted):
+            af = nla.strip_action_frame(strip, frame)
+            if af is None:
+                continue
+            if strip.action in usable:
+                return strip.action, af, None
+            other = other or strip.action.name
+        if other is not None:
+            break
     return None, None, other
 
 
@@ -323,6 +325,17 @@ class SceneData:
     actions: list            # action name per clip
     warnings: list = field(default_factory=list)
     sources: list = field(default_factory=list)  # per key pose: "marker" | "pose_marker"
+    # why the motion was read as Blender evaluates it (empty: the plain F-curve path)
+    evaluated: list = field(default_factory=list)
+    controls: object = None     # scene_controls.Controls: the channels a result keys
+
+    @property
+    def reading(self) -> str:
+        """One line for the panel and the CLI: which reading path was taken."""
+        if not self.evaluated:
+            return "Read from the F-curves (plain FK rig)"
+        return (f"Read as Blender evaluates it ({len(self.db.skeleton.names)} bones): "
+                + "; ".join(self.evaluated))
 
     @property
     def labels(self):
@@ -335,6 +348,50 @@ class SceneData:
     def scene_frame_hint(self, k):
         kp = self.db.key_poses[k]
         return self.db.clips[kp.clip].first_frame + kp.row
+
+
+def read_clips(scene, obj, actions, window=10):
+    """(skeleton, clips, reasons, evaluated): the plain F-curve reading for FK
+    rigs, the evaluated one (scene_evaluate.py) when ``reasons`` says why it
+    is needed; ``evaluated`` then holds per clip the matrices the controls
+    need (scene_controls.build_controls), else None."""
+    return drain(read_clips_steps(scene, obj, actions, window))
+
+
+def read_clips_steps(scene, obj, actions, window=10):
+    """``read_clips`` in steps: yields the fraction read after every action."""
+    reasons = scene_evaluate.evaluation_reasons(obj, actions)
+    if reasons:
+        skeleton = scene_evaluate.evaluated_skeleton(obj, scene_evaluate.deform_bones(obj))
+    else:
+        skeleton = read_skeleton(obj)
+    check_memory(actions, skeleton.n_joints, window)
+    fps = compat.scene_fps(scene)
+    clips, evaluated = [], [] if reasons else None
+    if reasons:
+        location, rotation, _ = scene_controls.keyed_channels(obj, actions, _PATH)
+        extra = scene_controls.extra_bones(obj, sorted(location | rotation, key=list(obj.data.bones.keys()).index))
+    for action in actions:
+        if reasons:
+            first, n = action_rows(action)
+            rot, trans, mats, world = scene_evaluate.read_evaluated_action(scene, obj, action, skeleton, first, n,
+                                                                           extra)
+            evaluated.append((mats, world))
+        else:
+            rot, trans, first = read_action(action, obj, skeleton.names)
+        clips.append(Clip(name=action.name, rotations=rot, translations=trans, fps=fps, first_frame=first))
+        yield len(clips) / len(actions)
+    return skeleton, clips, reasons, evaluated
+
+
+def _scaled(steps, share):
+    """Run the generator ``steps``, yielding its fractions times ``share``;
+    returns what it returns."""
+    while True:
+        try:
+            yield share * next(steps)
+        except StopIteration as stop:
+            return stop.value
 
 
 def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
@@ -358,15 +415,9 @@ def read_scene_steps(scene, obj, settings=None, *, actions=None):
     actions = list(actions)
     if not actions:
         raise ValueError(f"No source actions: no included action animates the bones of {obj.name!r}")
-    skeleton = read_skeleton(obj)
-    check_memory(actions, skeleton.n_joints, int(getattr(settings, "window", 10) or 10))
-    fps = compat.scene_fps(scene)
+    window = int(getattr(settings, "window", 10) or 10)
+    skeleton, clips, reasons, evaluated = yield from _scaled(read_clips_steps(scene, obj, actions, window), 0.8)
     warnings = []
-    clips = []
-    for action in actions:
-        rot, trans, first = read_action(action, obj, skeleton.names)
-        clips.append(Clip(name=action.name, rotations=rot, translations=trans, fps=fps, first_frame=first))
-        yield 0.8 * len(clips) / len(actions)
     clip_of = {a.name: i for i, a in enumerate(actions)}
     usable = set(actions)
 
@@ -423,59 +474,12 @@ def read_scene_steps(scene, obj, settings=None, *, actions=None):
         key_poses.append(KeyPose(clip=c, row=row, type=kind, label=label))
         sources.append(source)
     db = MotionDatabase(skeleton, clips, key_poses, up_axis="Z")
-    return SceneData(db=db, actions=[a.name for a in actions], warnings=warnings, sources=sources)
+    controls = scene_controls.build_controls(obj, db, actions, evaluated, (_PATH, read_action, _sample, action_rows))
+    return SceneData(db=db, actions=[a.name for a in actions], warnings=warnings, sources=sources,
+                     evaluated=reasons, controls=controls)
 
 
 # ---------------------------------------------------------------------------
 # fingerprint of the inputs (for the cache)
 # ---------------------------------------------------------------------------
-def scene_fingerprint(scene, obj, settings, actions=None, extra=()) -> str:
-    """Hash of everything ``read_scene`` and the graph depend on: included
-    actions' keys, rotation modes, rest pose, object transform, NLA layout,
-    markers, and the graph settings in ``extra``."""
-    return drain(scene_fingerprint_steps(scene, obj, settings, actions=actions, extra=extra))
 
-
-def scene_fingerprint_steps(scene, obj, settings, actions=None, extra=()):
-    """``scene_fingerprint`` in steps: yields fractions after every action,
-    returns the hash."""
-    h = hashlib.sha1()
-
-    def put(*items):
-        for it in items:
-            h.update(repr(it).encode())
-
-    if actions is None:
-        actions = included_actions(settings, obj)
-    put(obj.name, tuple(map(tuple, obj.matrix_world)), compat.scene_fps(scene), tuple(extra))
-    for bone in obj.data.bones:
-        put(bone.name, bone.parent.name if bone.parent else "", bone.use_connect,
-            tuple(map(tuple, bone.matrix_local)), obj.pose.bones[bone.name].rotation_mode)
-    for i, action in enumerate(actions):
-        put(action.name, tuple(action.frame_range))
-        for fc in compat.action_fcurves(action, obj):
-            n = len(fc.keyframe_points)
-            co = np.empty(2 * n, dtype=np.float32)
-            fc.keyframe_points.foreach_get("co", co)
-            put(fc.data_path, fc.array_index, fc.mute, len(fc.modifiers), n)
-            h.update(co.tobytes())
-        put(sorted((m.name, m.frame) for m in action.pose_markers))
-        yield 0.9 * (i + 1) / len(actions)
-    put(sorted((m.name, m.frame) for m in scene.timeline_markers))
-    ad = obj.animation_data
-    if ad is not None:
-        # results are not inputs: writing one must not invalidate the graph;
-        # tweaking a strip is not either (its action still plays through it)
-        active = None if getattr(ad, "use_tweak_mode", False) else ad.action
-        if active is not None and is_generated(active):
-            put(active.get(REPLACED_PROP, ""))   # the source it replaced, as if still active
-        else:
-            put(active.name if active else "")
-        for track in ad.nla_tracks:
-            strips = [s for s in track.strips if not is_generated(s.action)]
-            if strips:
-                put(track.name, track.mute)
-            for s in strips:
-                put(s.action.name if s.action else "", s.frame_start, s.frame_end, s.action_frame_start,
-                    s.action_frame_end, s.scale, s.repeat, s.use_reverse, s.mute)
-    return h.hexdigest()

@@ -40,19 +40,20 @@ def key_poses(scene_read, scene, obj):
     return sorted((data.actions[k.clip], k.row, k.label) for k in data.db.key_poses), data.warnings
 
 
-def test_tweaking_a_take_keeps_every_key_pose_on_its_own_take(sample):
+def test_tweaking_a_take_keeps_every_key_pose_on_its_own_take(sample, addon_module):
     scene, scene_read = sample
+    fingerprint = importlib.import_module(addon_module.__name__ + ".scene_fingerprint")
     obj = bpy.data.objects["Fighter"]
     settings = scene.keypose
     before, warnings = key_poses(scene_read, scene, obj)
-    print_before = scene_read.scene_fingerprint(scene, obj, settings)
+    print_before = fingerprint.scene_fingerprint(scene, obj, settings)
     strip = tweak(obj, 2)                       # take03 starts at scene frame 621, action frame 1
     assert strip.frame_start > strip.action_frame_start + 100
     after, warnings_after = key_poses(scene_read, scene, obj)
     assert after == before and warnings_after == warnings
     assert len(before) == len(scene.timeline_markers)
     # the graph is not stale: entering tweak mode changed no input
-    assert scene_read.scene_fingerprint(scene, obj, settings) == print_before
+    assert fingerprint.scene_fingerprint(scene, obj, settings) == print_before
 
 
 def test_result_in_tweak_mode(sample):

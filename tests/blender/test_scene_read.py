@@ -219,8 +219,10 @@ def test_sync_actions_keeps_toggles(clean_scene, mods):
     obj, a, b, strip = two_clip_scene(clean_scene, compat, scene_read)
     settings = clean_scene.keypose
     settings.armature = obj
+    # choosing the armature lists its actions at once; a sync then has nothing to add
+    assert [it.action.name for it in settings.actions] == ["ClipA", "ClipB"]
     added, removed = scene_read.sync_actions(settings, obj)
-    assert added == ["ClipA", "ClipB"] and removed == []
+    assert added == [] and removed == []
     settings.actions[0].include = False
     extra, _ = key_random_action(obj, compat, "Alpha", np.arange(1, 5, dtype=float), seed=4)
     added, removed = scene_read.sync_actions(settings, obj)
@@ -234,17 +236,18 @@ def test_sync_actions_keeps_toggles(clean_scene, mods):
     assert [it.action.name for it in settings.actions] == ["ClipA", "ClipB"]
 
 
-def test_fingerprint_changes_with_keys_and_markers(clean_scene, mods):
+def test_fingerprint_changes_with_keys_and_markers(clean_scene, mods, addon_module):
     scene_read, compat = mods
+    fingerprint = importlib.import_module(addon_module.__name__ + ".scene_fingerprint")
     obj, a, b, strip = two_clip_scene(clean_scene, compat, scene_read)
-    fp = scene_read.scene_fingerprint(clean_scene, obj, None, actions=[a, b])
-    assert fp == scene_read.scene_fingerprint(clean_scene, obj, None, actions=[a, b])
+    fp = fingerprint.scene_fingerprint(clean_scene, obj, None, actions=[a, b])
+    assert fp == fingerprint.scene_fingerprint(clean_scene, obj, None, actions=[a, b])
     clean_scene.timeline_markers.new("punch", frame=4)
-    fp2 = scene_read.scene_fingerprint(clean_scene, obj, None, actions=[a, b])
+    fp2 = fingerprint.scene_fingerprint(clean_scene, obj, None, actions=[a, b])
     assert fp2 != fp
     fc = compat.action_fcurves(a, obj)[0]
     fc.keyframe_points[3].co.y += 0.25
-    assert scene_read.scene_fingerprint(clean_scene, obj, None, actions=[a, b]) != fp2
+    assert fingerprint.scene_fingerprint(clean_scene, obj, None, actions=[a, b]) != fp2
 
 
 def test_no_armature_or_actions_is_a_clear_error(clean_scene, mods):
