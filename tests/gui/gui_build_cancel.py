@@ -11,7 +11,7 @@ import time
 
 import bpy
 
-COPIES = 6          # the sample's takes 6 times: 13,680 frames, several seconds of building in 3.4
+COPIES = 4          # the sample's takes 4 times: 9,120 frames, about 9 s of building in 3.4
 
 
 def _scene_state(scene):
