@@ -109,7 +109,8 @@ TARGETS = [
     ("hour_cli_peak_gb", "hour: CLI build peak RSS (GB)", ("hour", "cli_build", "peak_rss_gb"), "<", 3.0),
     ("hour_key_poses", "hour: key poses kept by the graph", ("hour", "graph", "key_pose_share"), ">=", 0.95),
     ("hour_frames", "hour: frames kept by the graph", ("hour", "graph", "frame_share"), ">=", 0.5),
-    ("hour_unrequested", "hour: unrequested types, 90 pairs", ("hour", "all_pairs", "mean_unrequested_types"),
+    ("hour_pairs", "hour: type pairs answered (of 90)", ("hour", "all_pairs", "answered"), ">=", 90),
+    ("hour_unrequested", "hour: unrequested types, answered pairs", ("hour", "all_pairs", "mean_unrequested_types"),
      "<=", 0.1),
     ("hour_map_s", "hour: MDS map of 1,851 key poses (s)", ("hour", "stages", "map", "seconds"), "<", 5.0),
 ]
