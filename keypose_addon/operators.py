@@ -74,6 +74,15 @@ def _poll_armature(cls, context):
     return False
 
 
+def _poll_not_building(cls):
+    """False (with the reason) while the panel's build runs: it would start a second one."""
+    if build_job.current() is None:
+        return True
+    if hasattr(cls, "poll_message_set"):
+        cls.poll_message_set("A motion-graph build is under way (Esc cancels it)")
+    return False
+
+
 def _armature(context):
     s = context.scene.keypose
     return s.armature
@@ -128,11 +137,7 @@ class KEYPOSE_OT_build_graph(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if build_job.current() is not None:
-            if hasattr(cls, "poll_message_set"):
-                cls.poll_message_set("A build is under way (Esc cancels it)")
-            return False
-        return _poll_armature(cls, context)
+        return _poll_not_building(cls) and _poll_armature(cls, context)
 
     def execute(self, context):
         """Synchronous (scripts, background mode, the CLI)."""
@@ -246,7 +251,7 @@ class KEYPOSE_OT_generate(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return _poll_armature(cls, context)
+        return _poll_not_building(cls) and _poll_armature(cls, context)
 
     def execute(self, context):
         settings = context.scene.keypose

@@ -97,10 +97,11 @@ def test_one_build_at_a_time(mods, fight_blend):
         with pytest.raises(ValueError, match="already under way"):
             mods["build_job"].start(scene, force=True)
         assert not bpy.types.KEYPOSE_OT_build_graph.poll(bpy.context)
+        assert not bpy.types.KEYPOSE_OT_generate.poll(bpy.context)     # it would build too
     finally:
         job.cancel()
         mods["cache"].wait_for_workers(60)
-    assert bpy.types.KEYPOSE_OT_build_graph.poll(bpy.context)
+    assert bpy.types.KEYPOSE_OT_build_graph.poll(bpy.context) and bpy.types.KEYPOSE_OT_generate.poll(bpy.context)
 
 
 def _progress_lines(proc):
