@@ -347,7 +347,7 @@ def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
 
 def read_scene_steps(scene, obj, settings=None, *, actions=None):
     """``read_scene`` in steps (a generator: yields fractions 0..1 after
-    every action and every few hundred markers, returns the SceneData), so
+    every action and every 20 markers, returns the SceneData), so
     the panel can read on the main thread between redraws."""
     if obj is None or obj.type != 'ARMATURE':
         raise ValueError("Choose an armature first (KeyPose panel > Armature)")
@@ -373,7 +373,7 @@ def read_scene_steps(scene, obj, settings=None, *, actions=None):
     raw = []  # (clip, row, type, name, source, where)
     markers = sorted(scene.timeline_markers, key=lambda m: (m.frame, m.name))
     for m, marker in enumerate(markers):
-        if m % 200 == 199:
+        if m % 20 == 19:      # finding the playing strip costs per strip: a few markers per step
             yield 0.8 + 0.2 * m / len(markers)
         kind = key_pose_type(marker.name)
         if not kind:
