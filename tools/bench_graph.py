@@ -92,9 +92,8 @@ _ENGINES: dict = {}
 
 
 def _build_default(name):
-    import inspect
-
-    return inspect.signature(graph_module.build_motion_graph).parameters[name].default
+    """The build's default for one of its options (``GraphOptions``)."""
+    return getattr(graph_module.GraphOptions(), name)
 
 
 def bare_gemms(db_or_engine, radius=None, *, window=6, stride=None, block=None, col_tile=None, workers=None):
