@@ -122,17 +122,15 @@ def _lost_error(graph, db, k, role):
 
 def _structural_reason(graph, db, kp):
     """Why no threshold can bring key pose ``kp`` onto the graph, if that is
-    the case: its clip is too short for a transition window, or nothing in
-    it moves (e.g. bones driven by something the reading cannot see)."""
+    the case: none of its clip is on the graph and the clip is too short
+    for a transition window in and out."""
+    if np.any(np.asarray(graph.node_clip) == kp.clip):
+        return ""        # part of its clip is on the graph: a threshold may bring the rest
     clip = db.clips[kp.clip]
     window = int(graph.window)
     if clip.n_frames < 2 * window:
         return (f"its clip {clip.name!r} has {clip.n_frames} frames, too few for transitions of {window} "
                 f"frames in and out (lower the window or lengthen the clip)")
-    p = db.positions(kp.clip)
-    if float(np.ptp(p - p[:, db.root:db.root + 1], axis=0).max()) < 1e-3:
-        return (f"no bone moves in its clip {clip.name!r} (check that its keys reach the bones: "
-                f"constraints or drivers the reading did not evaluate, muted curves)")
     return ""
 
 
