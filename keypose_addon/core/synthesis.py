@@ -41,6 +41,7 @@ from .contacts import blend_contacts, close_gaps, foot_contacts
 from .database import _quat_matrices, forward_kinematics
 from .footik import lock_feet
 from .inertialize import inertialize
+from .placement import key_pose_floor_pose, warp_root
 from .quality import motion_quality
 
 # Transition blending: Kovar's cross-fade, or inertialization (core/inertialize.py).
@@ -316,13 +317,14 @@ def _label(db, k):
     return kp.label or kp.type
 
 
-def synthesize(db, graph, paths, *, blend=None, blend_mode=None, foot_lock=True) -> Motion:
+def synthesize(db, graph, paths, *, blend=None, blend_mode=None, foot_lock=True, placement=None) -> Motion:
     """One motion from one PathResult or a list of consecutive ones (each
     starting at the previous one's end key pose).  ``blend``: frames of each
     transition blend, default ``graph.window`` (at most the window).
     ``blend_mode``: "crossfade" or "inertialize" (None: DEFAULT_BLEND_MODE).
     ``foot_lock``: hold planted feet (core/footik.py); the requested key
-    poses keep their exact pose."""
+    poses keep their exact pose.  ``placement``: a core.placement.Placement
+    (where the motion starts, end targets reached by the root warp)."""
     # Over 80 lines: one pass over the segments carrying the root placement and the blend state from piece to piece.
     mode = DEFAULT_BLEND_MODE if blend_mode is None else str(blend_mode).lower()
     if mode not in BLEND_MODES:
@@ -344,7 +346,7 @@ def synthesize(db, graph, paths, *, blend=None, blend_mode=None, foot_lock=True)
     alpha = blend_weights(k, blend_k)
     rig = _Rig(db)
     up = db.up
-    place = _Placement(up)
+    place = _Placement(up) if placement is None else _Placement.from_align(up, *placement.start)
     blended = (alpha > 0.0) & (alpha < 1.0)
     cut = np.flatnonzero((alpha[:-1] == 1.0) & (alpha[1:] == 0.0))   # hard cut (blend 1)
     blended[cut] = blended[cut + 1] = True
@@ -412,10 +414,17 @@ def synthesize(db, graph, paths, *, blend=None, blend_mode=None, foot_lock=True)
             kp_list = kp_list[1:]
         passed.extend(kp_list)
     frames = _Frames.concat(runs)
+    point_contacts = close_gaps(np.concatenate(touches))
+    if placement is not None:   # end targets: the root warp (core/placement.py), before foot locking
+        ends = [(rig.clip_frames(db.key_poses[p.end].clip, db.key_poses[p.end].row,
+                                 db.key_poses[p.end].row + 1).root_rot[0], key_pose_floor_pose(db, p.end))
+                for p in paths]
+        frames.root_rot, frames.root_pos, place_report = warp_root(db, frames.root_rot, frames.root_pos,
+                                                                   key_pose_frames, ends, placement,
+                                                                   planted=fc.feet(point_contacts))
     rotations, translations = rig.solve_root(frames)
     rotations = _continuous(rotations)
     transition_frames = np.concatenate(masks)
-    point_contacts = close_gaps(np.concatenate(touches))
     lock_info = {"foot_lock": False}
     if foot_lock:
         rotations, translations, lock_info = lock_feet(db, rotations, translations, point_contacts,
@@ -447,6 +456,8 @@ def synthesize(db, graph, paths, *, blend=None, blend_mode=None, foot_lock=True)
         "planted_foot_frames": [int(n) for n in fc.feet(point_contacts).sum(axis=0)],
     }
     report.update(lock_info)
+    if placement is not None:
+        report["placement"] = place_report
     if lock_info.get("foot_lock_warning"):
         report.setdefault("warnings", []).append(lock_info["foot_lock_warning"])
     report.update(motion_quality(db, positions, transition_frames, fps, reference_steps=reference))

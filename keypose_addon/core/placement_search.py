@@ -1,0 +1,260 @@
+"""The path to a key pose whose natural end is closest to a target in the scene.
+
+Among the walks that meet the search's other rules (no more unrequested
+types nor key poses than the rules' optimum, ``search.find_path``; for a
+timed segment a natural length as close to the requested frames as the
+timed optimum's, or within ``TIMED_SLACK`` of them) we take the one whose
+end, placed by the start transform and its transitions' alignments
+(``core.placement``), is closest to the target, measured in frames of
+full-rate warp (``placement.needed_frames``: the larger of distance / 2 cm
+and turn / 2 degrees), preferring walks whose error the warp can remove
+within its per-frame bound, then the lighter walk (search weight).
+
+Candidates: a bounded k-best search over single detours.  One Dijkstra from
+the start piece's node and one to the end piece's node (the rules' weights
+and allowed edges) give a shortest-path tree each; the floor transform,
+length and foreign key poses along every tree path are accumulated by
+pointer doubling (log depth steps, vectorised over the nodes).  Every
+allowed edge u -> w then makes one candidate walk, shortest to u, the edge,
+shortest from w, scored all at once; walks longer than ``MAX_ROUTE_FACTOR``
+times the rules' optimum plus ``MAX_ROUTE_EXTRA_S`` seconds are left out.
+The rules' optimum itself (and the direct piece of a clip) are candidates
+too, so without a reachable improvement the search returns that.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import csgraph
+
+from . import placement as pl
+from .contacts import foot_contacts
+from .graph import TRANSITION_EDGE
+from .search import _make_result, find_path, plan_sequence
+from .walks import Query, dedup
+
+MAX_ROUTE_FACTOR = 3.0
+MAX_ROUTE_EXTRA_S = 2.0
+TIMED_SLACK = 0.1
+
+
+def edge_air(graph, db):
+    """Per edge: the frames it plays weighted by the share of feet in the air
+    (a blended frame is in the air only where neither take plants the foot),
+    and the air of every source row (global frame order); cached on the graph."""
+    cached = getattr(graph, "_placement_air", None)
+    if cached is not None and cached[0] is db:
+        return cached[1], cached[2]
+    fc = foot_contacts(db)
+    planted = np.concatenate([fc.feet(c) for c in fc.clips]).astype(np.float64)
+    air_rows = 1.0 - planted.mean(axis=1) if planted.shape[1] else np.zeros(len(planted))
+    csum = np.concatenate([[0.0], np.cumsum(air_rows)])
+    off = db.clip_offsets
+    g0 = off[graph.edge_clip] + graph.edge_start
+    air = csum[off[graph.edge_clip] + graph.edge_end] - csum[g0]
+    tr = np.flatnonzero(graph.edge_kind == TRANSITION_EDGE)
+    if len(tr) and planted.shape[1]:
+        k = int(graph.window)
+        rows_a = g0[tr, None] + np.arange(k)
+        rows_b = off[graph.edge_to_clip[tr]][:, None] + graph.edge_to_frame[tr, None] - k + 1 + np.arange(k)
+        both = np.maximum(planted[rows_a], planted[rows_b])
+        air[tr] = (1.0 - both.mean(axis=2)).sum(axis=1)
+    try:
+        graph._placement_air = (db, air, air_rows)
+    except AttributeError:  # pragma: no cover - slotted graph types
+        pass
+    return air, air_rows
+
+
+def _capacity(frames, air_frames, goal=None):
+    """Estimated full-rate frames of warp a walk of ``frames`` (``air_frames``
+    of them with a foot in the air) holds, after retiming to ``goal``."""
+    frames = np.asarray(frames, dtype=np.float64)
+    air = np.asarray(air_frames, dtype=np.float64)
+    if goal:
+        air = air * goal / np.maximum(frames, 1.0)
+        frames = np.full_like(frames, float(goal))
+    steps = np.maximum(frames - 1.0, 0.0)
+    peak = pl.AIR_FLOOR + 0.5
+    return np.maximum((steps * pl.AIR_FLOOR + air) / peak - pl.RAMP_FRAMES, 0.0)
+
+
+def _tree(n, root, pred, per_node, forward):
+    """Sums along shortest-path tree paths by pointer doubling.  ``pred``: the
+    tree's next node toward ``root`` (-1 unreached), ``per_node`` (n, 4 + m):
+    each node's link (floor transform (3,), additive values); forward trees
+    compose root->node, backward trees node->root."""
+    acc = per_node.copy()
+    anc = np.where(pred >= 0, pred, -1)
+    anc[root] = -1
+    while np.any(anc >= 0):
+        m = np.flatnonzero(anc >= 0)
+        up = anc[m]
+        new = acc.copy()
+        if forward:
+            new[m, :3] = pl.compose(acc[up, :3], acc[m, :3])
+        else:
+            new[m, :3] = pl.compose(acc[m, :3], acc[up, :3])
+        new[m, 3:] = acc[m, 3:] + acc[up, 3:]
+        acc = new
+        anc[m] = anc[up]
+    return acc
+
+
+def _tree_values(graph, q, keep, keys, root, pred, forward, air):
+    n = graph.n_nodes
+    node = np.arange(n)
+    reached = (pred >= 0)
+    src_nodes = np.where(reached, np.where(forward, pred, node), -1)
+    dst_nodes = np.where(reached, np.where(forward, node, pred), -1)
+    vals = np.zeros((n, 7))
+    ids = np.full(n, -1, dtype=np.int64)
+    if reached.any():
+        pair = src_nodes[reached].astype(np.int64) * n + dst_nodes[reached]
+        e = keep[np.searchsorted(keys, pair)]
+        ids[reached] = e
+        vals[reached, :3] = graph.edge_align[e]
+        vals[reached, 3] = graph.edge_length[e]
+        vals[reached, 4] = q.count[e]
+        vals[reached, 5] = q.weight[e]
+        vals[reached, 6] = air[e]
+    return _tree(n, root, pred, vals, forward), ids
+
+
+def _tree_path(ids, pred, root, node, graph, forward):
+    """Edges of the tree path between ``root`` and ``node``, in play order."""
+    out = []
+    v = node
+    while v != root:
+        e = int(ids[v])
+        out.append(e)
+        v = int(graph.edge_src[e]) if forward else int(graph.edge_dst[e])
+    return out[::-1] if forward else out
+
+
+def placed_path(graph, db, start, end, target, *, start_transform=None, avoid_unspecified=True, frames=None,
+                transition_cost=None, max_step=pl.MAX_STEP_M, max_turn=np.radians(pl.MAX_TURN_DEG)):
+    """``find_path`` whose walk ends closest to ``target`` (core.placement.Target)
+    once placed by ``start_transform`` (floor transform, default identity).
+    Returns (PathResult, info dict: candidates, predicted error)."""
+    # Over 80 lines: one vectorised scoring of all detour candidates, with the rules' filters beside it.
+    base = find_path(graph, db, start, end, avoid_unspecified=avoid_unspecified, frames=frames,
+                     transition_cost=transition_cost)
+    if target is None or target.empty:
+        return base, {"candidates": 1}
+    T0 = pl.IDENTITY if start_transform is None else np.asarray(start_transform, dtype=np.float64)
+    end_src = pl.key_pose_floor_pose(db, base.end)
+    goal = base.target_frames
+
+    air, air_rows = edge_air(graph, db)
+    off = db.clip_offsets
+
+    def rows_air(piece):
+        c, r0, r1 = piece
+        return float(air_rows[off[c] + r0:off[c] + r1].sum())
+
+    def score(G, length, air_frames):
+        d, a = pl.end_error(pl.apply(pl.compose(T0, G), end_src), target)
+        return pl.needed_frames(d, a, max_step, max_turn), _capacity(length, air_frames, goal)
+
+    base_G = np.zeros(3)
+    base_air = 0.0
+    for sg in base.segments:
+        if sg.kind == "transition":
+            base_G = pl.compose(base_G, np.asarray(sg.align))
+            base_air += float(air[sg.edge])
+        else:
+            base_air += rows_air((sg.clip, sg.start, sg.end))
+    base_need, base_cap = score(base_G, base.frames, base_air)
+    info = {"candidates": 1, "predicted_need_frames": float(base_need), "capacity_frames": float(base_cap)}
+    if base.frames <= 1:
+        return base, info
+    q = Query(graph, db, base.start, base.end, bool(avoid_unspecified), base.info["transition_cost"])
+    if not q.walkable:
+        return base, info
+    if q.avoid:
+        q.restrict(set(base.unspecified_types))
+    mat, keys, keep = dedup(graph, q.weight, q.allowed)
+    _, pred_f = csgraph.dijkstra(mat, directed=True, indices=q.src, return_predecessors=True)
+    _, pred_b = csgraph.dijkstra(mat.T.tocsr(), directed=True, indices=q.dst, return_predecessors=True)
+    fwd, ids_f = _tree_values(graph, q, keep, keys, q.src, pred_f, True, air)
+    bwd, ids_b = _tree_values(graph, q, keep, keys, q.dst, pred_b, False, air)
+    reach_f = (pred_f >= 0) | (np.arange(graph.n_nodes) == q.src)
+    reach_b = (pred_b >= 0) | (np.arange(graph.n_nodes) == q.dst)
+    e = np.flatnonzero(q.allowed)
+    u, w = graph.edge_src[e], graph.edge_dst[e]
+    ok = reach_f[u] & reach_b[w]
+    e, u, w = e[ok], u[ok], w[ok]
+    G = pl.compose(pl.compose(fwd[u, :3], graph.edge_align[e]), bwd[w, :3])
+    ends = q.ends_length()
+    length = fwd[u, 3] + graph.edge_length[e] + bwd[w, 3] + ends
+    count = fwd[u, 4] + q.count[e] + bwd[w, 4] + q.head_count + q.tail_count
+    weight = fwd[u, 5] + q.weight[e] + bwd[w, 5]
+    air_frames = fwd[u, 6] + air[e] + bwd[w, 6] + rows_air(q.head) + rows_air(q.tail)
+    limit = MAX_ROUTE_FACTOR * base.frames + MAX_ROUTE_EXTRA_S * float(db.clips[0].fps)
+    keep_c = (count <= base.unspecified_key_poses + 0.5) & (length <= limit)
+    if goal:
+        slack = max(abs(base.frames - goal), TIMED_SLACK * goal)
+        keep_c &= np.abs(length - goal) <= slack
+    e, u, w, G, length, weight, air_frames = (x[keep_c] for x in (e, u, w, G, length, weight, air_frames))
+    info["candidates"] = int(len(e)) + 1
+    if not len(e):
+        return base, info
+    need, cap = score(G, length, air_frames)
+    unreach = need > cap
+    # lexicographic: reachable, closest (whole frames of warp), lightest; the base wins ties
+    order = np.lexsort((weight, np.floor(np.where(unreach, need - cap, need)), unreach))
+    best = int(order[0])
+    b_unreach = bool(base_need > base_cap)
+    b_key = (b_unreach, np.floor(base_need - base_cap if b_unreach else base_need))
+    if (bool(unreach[best]), np.floor(need[best] - cap[best] if unreach[best] else need[best])) >= b_key:
+        return base, info
+    walk = (_tree_path(ids_f, pred_f, q.src, int(u[best]), graph, True) + [int(e[best])]
+            + _tree_path(ids_b, pred_b, q.dst, int(w[best]), graph, False))
+    res = _make_result(graph, db, q, walk, False, base.target_frames)
+    info.update(predicted_need_frames=float(need[best]), capacity_frames=float(cap[best]))
+    res.info["placement_search"] = info
+    return res, info
+
+
+def placed_sequence(graph, db, key_poses, placement, *, avoid_unspecified=True, frames=None,
+                    transition_cost=None):
+    """``plan_sequence`` with a core.placement.Placement: each targeted segment
+    searched by ``placed_path``; the next segment starts where this one is
+    predicted to end once warped (on the target, as far as the bound reaches)."""
+    seq = list(key_poses)
+    n_seg = len(seq) - 1
+    per = frames if isinstance(frames, (list, tuple)) else [frames] * max(n_seg, 0)
+    if n_seg < 1 or len(per) != n_seg:
+        return plan_sequence(graph, db, seq, avoid_unspecified=avoid_unspecified, frames=frames,
+                             transition_cost=transition_cost)
+    T = np.asarray(placement.start, dtype=np.float64)
+    paths = []
+    for i in range(n_seg):
+        target = placement.target(i)
+        res, _ = placed_path(graph, db, seq[i], seq[i + 1], target, start_transform=T,
+                             avoid_unspecified=avoid_unspecified, frames=per[i], transition_cost=transition_cost,
+                             max_step=placement.max_step, max_turn=placement.max_turn)
+        G = np.zeros(3)
+        for sg in res.segments:
+            if sg.kind == "transition":
+                G = pl.compose(G, np.asarray(sg.align))
+        T = pl.compose(T, G)
+        if target is not None:
+            end_src = pl.key_pose_floor_pose(db, res.end)
+            T = pl.compose(_predicted_correction(pl.apply(T, end_src), target, res.output_frames - 1,
+                                                 placement), T)
+        paths.append(res)
+    return paths
+
+
+def _predicted_correction(end_pose, target, steps, placement):
+    """Floor transform that moves ``end_pose`` towards ``target`` as far as the warp's bound allows."""
+    cap = pl.capacity(steps)
+    d, a = pl.end_error(end_pose, target)
+    a = float(np.clip(a, -cap * placement.max_turn, cap * placement.max_turn))
+    goal = np.array(end_pose[1:], dtype=np.float64)
+    if target.position is not None:
+        miss = np.asarray(target.position) - goal
+        dist = float(np.linalg.norm(miss))
+        goal = goal + miss * (min(1.0, cap * placement.max_step / dist) if dist > 0 else 0.0)
+    return pl.transform_to(end_pose, np.array([end_pose[0] + a, *goal]))
