@@ -46,7 +46,8 @@ from . import register as register_addon  # noqa: E402
 # The rest of the add-on imports scipy / scikit-learn: only once they pass the
 # check, so that run() can report a broken stack as one line.
 if dependencies.problem() is None:
-    from . import bvh_import, compat, gapfill_ops, pipeline, scene_read, suggest_ops  # noqa: E402
+    from . import bvh_import, compat, gapfill_ops, pipeline, placement_scene, scene_read, suggest_ops  # noqa: E402
+    from .core.placement import Target  # noqa: E402
     from .core import pictures  # noqa: E402
     from .core.search import DEFAULT_TRANSITION_COST  # noqa: E402
     from .core.synthesis import BLEND_MODES, DEFAULT_BLEND_MODE  # noqa: E402
@@ -124,6 +125,15 @@ def _parser():
     sp.add_argument("--to-frame", metavar="ACTION:FRAME",
                     help="end on the pose of this frame of any action (a later frame of the --from-frame "
                          "action: fill the frames between, --frames defaults to all of them)")
+    pg = sp.add_argument_group("placement")
+    pg.add_argument("--start-at", choices=("here", "source"), default=None,
+                    help="start where the armature stands at the current frame, or where the start key pose "
+                         "was captured (default: the panel's setting, source)")
+    pg.add_argument("--target-empty", metavar="NAME",
+                    help="reach the end key pose at this object (its origin; its X axis: the facing)")
+    pg.add_argument("--target", nargs="+", type=float, metavar="X Y [HEADING_DEG]",
+                    help="reach the end key pose at floor point X Y, facing HEADING_DEG (counter-clockwise "
+                         "from +X) when given")
     gen_opts(sp)
     common(sp)
 
@@ -278,8 +288,32 @@ def _first_reachable(entry, kind):
     return kind
 
 
+def _cli_target(args, db):
+    """The end target of --target-empty / --target (None: the panel's)."""
+    if args.target_empty and args.target:
+        raise CLIError("give --target-empty or --target, not both")
+    if args.target_empty:
+        ob = bpy.data.objects.get(args.target_empty)
+        if ob is None:
+            names = ", ".join(o.name for o in bpy.data.objects if o.type == 'EMPTY')[:200]
+            raise CLIError(f"no object named {args.target_empty!r} (Empties: {names or 'none'})")
+        return placement_scene.target_from_matrix(db, ob.matrix_world, 'BOTH', ob.name)
+    if args.target:
+        if len(args.target) not in (2, 3):
+            raise CLIError(f"--target takes X Y [HEADING_DEG], not {len(args.target)} numbers")
+        try:
+            return Target.make(args.target[:2], args.target[2] if len(args.target) == 3 else None, name="--target")
+        except ValueError as exc:
+            raise CLIError(str(exc)) from None
+    return None
+
+
 def _generate(args, obj, entry, report):
     scene = bpy.context.scene
+    end_target = _cli_target(args, entry.db)
+    if (end_target or args.start_at) and (args.all_pairs or args.from_frame or args.to_frame):
+        raise CLIError("--start-at/--target/--target-empty work with --from/--to (not --all-pairs, --from-frame, "
+                       "--to-frame)")
     mode = (args.output_mode or ("nla" if args.all_pairs else "active")).upper()
     motions = report.setdefault("motions", [])
     if args.all_pairs:
@@ -317,7 +351,7 @@ def _generate(args, obj, entry, report):
             action, rep, _ = pipeline.generate_for_scene(
                 scene, keys, obj=obj, frames=args.frames, avoid_unspecified=not args.shortest, mode=mode,
                 start_frame=start, transition_cost=args.transition_cost, foot_lock=args.foot_lock,
-                blend_mode=args.blend_mode)
+                blend_mode=args.blend_mode, start_at=args.start_at, end_target=end_target)
         except ValueError as exc:
             if not args.all_pairs:
                 raise CLIError(str(exc).splitlines()[0]) from None

@@ -14,7 +14,7 @@ def motion_entry(report):
                         **({"transition": True} if s.get("transition") else {})} for s in report.get("segments", [])]
     out["key_poses_passed"] = [p["label"] if isinstance(p, dict) else p for p in report.get("key_poses_passed", [])]
     for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m", "transition_cost",
-              "foot_lock_warning"):
+              "foot_lock_warning", "placement"):
         if k in report:
             out[k] = report[k]
     return out
@@ -51,6 +51,12 @@ def summary(report, command):
         lines.append(f"  {mo['from']}{via} > {mo['to']}: {mo['frames']} frames, {mo['transitions']} transitions, "
                      f"max joint jump {mo['max_joint_jump_m']:.3f} m, foot skate {mo['foot_skate_m_s']:.3f} m/s"
                      f"{extra}  [{mo.get('action', '')}]")
+        pl = mo.get("placement") or {}
+        if pl.get("target"):
+            c = pl.get("correction") or {}
+            lines.append(f"    placed: {'UNREACHABLE within the bound, ' if pl.get('unreachable') else ''}"
+                         f"corrected {c.get('distance_cm', 0):.1f} cm, {c.get('turn_deg', 0):.1f} deg "
+                         f"(largest {c.get('largest_step_cm', 0):.2f} cm, {c.get('largest_turn_deg', 0):.2f} deg a frame)")
     if len(report.get("motions", [])) > 10:
         lines.append(f"  ... {len(report['motions']) - 10} more motions")
     t = report.get("timings_s", {})

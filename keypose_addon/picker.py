@@ -18,7 +18,7 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty, FloatProperty
 
-from . import drawing, posing, sequence, state
+from . import drawing, posing, route_view, sequence, state
 from .core.latent import MapView
 
 HINT = ("KeyPose: move over the map to preview  \u2022  Click: {mode}  \u2022  Shift+Click: append  "
@@ -292,6 +292,7 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
         if state.last_pixels(state.MAP_IMAGE)[1] is None:
             state.refresh_images(scene)
         self._frame = scene.frame_current
+        route_view.begin_picking(scene)   # 'Start At: Here' is where the armature stands now
         arm = scene.keypose.armature
         self._pose = posing.save_pose(arm) if arm is not None and arm.type == 'ARMATURE' else None
         self._hover = scene.keypose.hover_marker
@@ -319,6 +320,7 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
                         texture_version=-1)
         scene = context.scene
         scene.keypose.hover_marker = ""
+        route_view.end_picking()
         # undo the preview: back to the frame, re-evaluate the animation, and
         # put back channels that no animation drives
         scene.frame_set(self._frame)

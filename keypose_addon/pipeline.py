@@ -17,7 +17,8 @@ import time
 import bpy
 import numpy as np
 
-from . import cache, nla, scene_read, scene_write
+from . import cache, nla, placement_scene, scene_read, scene_write
+from .core.placement_search import placed_motion
 from .core.search import plan_sequence
 from .core.synthesis import synthesize
 
@@ -68,10 +69,11 @@ def scene_frame(entry, clip, row) -> float:
 
 
 def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, transition_cost=None,
-             foot_lock=True, blend_mode=None):
+             foot_lock=True, blend_mode=None, placement=None):
     """Search and synthesise the motion through ``keys`` (marker labels,
     types or indices; at least two).  Returns ``(motion, paths, timings)``;
-    raises ValueError (core PathError included) with the user-facing reason."""
+    raises ValueError (core PathError included) with the user-facing reason.
+    ``placement``: core.placement.Placement (start, end targets; the report gains ``placement``)."""
     indices = [resolve_key(entry, k) for k in keys]
     if len(indices) < 2:
         raise ValueError("Pick at least two key poses (a start and an end)")
@@ -82,6 +84,12 @@ def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, tr
             raise ValueError(f"{int(n)} frames for one segment is more than the {MAX_SEGMENT_FRAMES} "
                              f"this add-on generates at once; split the request into a sequence")
     timings = {}
+    if placement is not None:
+        paths, motion = placed_motion(entry.db, entry.graph, indices, placement, frames=frames,
+                                      avoid_unspecified=avoid_unspecified, transition_cost=transition_cost,
+                                      blend=blend, blend_mode=blend_mode, foot_lock=foot_lock, timings=timings)
+        entry.last_paths, entry.last_motion = paths, motion
+        return motion, paths, timings
     t = time.perf_counter()
     paths = plan_sequence(entry.graph, entry.db, indices, avoid_unspecified=avoid_unspecified, frames=frames,
                           transition_cost=transition_cost)
@@ -96,9 +104,10 @@ def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, tr
 
 def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=None, blend=None, mode=None,
                        start_frame=None, progress=None, name=None, transition_cost=None, foot_lock=None,
-                       blend_mode=None):
+                       blend_mode=None, start_at=None, end_target=None):
     """Build if needed, search, synthesise and write the result action.
-    Returns ``(action, report, entry)``."""
+    ``start_at`` ('source' / 'here') and ``end_target`` (core.placement.Target)
+    override the panel's placement.  Returns ``(action, report, entry)``."""
     settings = scene.keypose
     entry = build_for_scene(scene, obj, progress=progress)
     obj = bpy.data.objects[entry.armature]
@@ -108,8 +117,12 @@ def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=
     cost = settings.transition_cost if transition_cost is None else float(transition_cost)
     lock = settings.foot_lock if foot_lock is None else bool(foot_lock)
     mixing = (settings.blend_mode if blend_mode is None else str(blend_mode)).lower()
+    indices = [resolve_key(entry, k) for k in keys]
+    placement = placement_scene.placement_for(
+        scene, entry.db, indices, start_at=start_at, end_target=end_target,
+        item_targets=[it.marker for it in settings.sequence] == [str(k) for k in keys]) if len(indices) >= 2 else None
     motion, paths, timings = generate(entry, keys, frames=frames, avoid_unspecified=avoid, blend=blend,
-                                      transition_cost=cost, foot_lock=lock, blend_mode=mixing)
+                                      transition_cost=cost, foot_lock=lock, blend_mode=mixing, placement=placement)
     report = dict(motion.report)
     report["transition_cost"] = cost
     t = time.perf_counter()

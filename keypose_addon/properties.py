@@ -18,6 +18,10 @@ def _is_armature(_self, obj):
     return obj.type == 'ARMATURE'
 
 
+def _is_empty(_self, obj):
+    return obj.type == 'EMPTY'
+
+
 def _redraw_map(_self, context):
     state.refresh_images(context.scene, graph=False)
     state.tag_redraw(context)
@@ -36,6 +40,9 @@ class KEYPOSE_PG_pose_ref(bpy.types.PropertyGroup):
     marker: StringProperty(name="Key pose", description="Name of the timeline marker of the key pose")
     frames: IntProperty(name="Frames", default=0, min=0, soft_max=600,
                         description="Reach this key pose after exactly this many frames (0: as fast as possible)")
+    target: PointerProperty(type=bpy.types.Object, name="Target", poll=_is_empty,
+                            description="Empty where this key pose must be reached (its X axis: the facing); "
+                                        "none: wherever the motion arrives (the last key pose: the panel's target)")
 
 
 class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
@@ -69,6 +76,26 @@ class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
     ))
     blend_frames: IntProperty(name="Blend Frames", default=0, min=0, max=60,
                               description="Frames blended at each transition (0: the transition window)")
+    # placement (core/placement.py): where the motion starts and where its end key pose lands
+    start_at: EnumProperty(name="Start At", default='SOURCE', items=(
+        ('SOURCE', "Source", "The start key pose where it was captured"),
+        ('HERE', "Here", "Where the armature stands at the playhead, facing the way it faces"),
+    ))
+    place_target: EnumProperty(name="End Target", default='NONE', items=(
+        ('NONE', "None", "The motion ends wherever its path takes it"),
+        ('OBJECT', "Empty", "The end key pose is reached at the chosen Empty (its X axis: the facing)"),
+        ('CURSOR', "3D Cursor", "The end key pose is reached at the 3D cursor (its X axis: the facing)"),
+    ))
+    place_object: PointerProperty(type=bpy.types.Object, name="Target Empty", poll=_is_empty,
+                                  description="Empty where the end key pose must be reached")
+    place_use: EnumProperty(name="Match", default='BOTH', items=(
+        ('BOTH', "Both", "Reach the target's position and facing"),
+        ('POSITION', "Position", "Reach the target's position, facing as the path arrives"),
+        ('FACING', "Facing", "Face the target's direction, wherever the path arrives"),
+    ))
+    show_route: BoolProperty(name="Show Route", default=True,
+                             description="Draw the route the motion would take (root trajectory and a ghost of "
+                                         "the end pose) while picking")
     output_mode: EnumProperty(name="Output", default='ACTIVE', items=(
         ('ACTIVE', "Active Action", "Assign the generated action as the armature's active action"),
         ('NLA', "NLA Strip", "Add the generated action as a new NLA strip at the current frame"),

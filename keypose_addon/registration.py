@@ -18,11 +18,11 @@ def _modules():
         from . import dependency_panel   # here: only needed when the stack is broken
         return [dependency_panel]
     # here, not at the top: these modules import scipy / scikit-learn, which must pass the check first
-    from . import gapfill_ops, ghosts, gui, operators, picker, properties, selection, suggest_ops
+    from . import gapfill_ops, ghosts, gui, operators, picker, properties, route_view, selection, suggest_ops
     # Order matters: properties first (operators and panels read them),
     # operators before the UI, whose panels call them; the suggestions' and
-    # Continue and Fill panels are sub-panels of the main one, so after gui.
-    return [properties, operators, selection, gui, picker, ghosts, suggest_ops, gapfill_ops]
+    # Continue and Fill panels are sub-panels of the main one, so after gui (Placement: of Generate).
+    return [properties, operators, selection, gui, route_view, picker, ghosts, suggest_ops, gapfill_ops]
 
 
 def register():

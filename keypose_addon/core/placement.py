@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .database import forward_kinematics
 from .postures import character_frames
 
 # Largest root correction per frame (documented bound; the report states the largest applied).
@@ -248,7 +249,10 @@ def warp_root(db, root_rot, root_pos, key_frames, ends, placement, planted=None)
             turn = w * applied_turn
         phi[k0 + 1:k1 + 1] = phi[k0] + np.cumsum(turn)
         # the steps turned with the body (the rest of the motion follows rigidly)
-        bent = out[k0] + np.cumsum(np.einsum("nij,nj->ni", _rot2(phi[k0 + 1:k1 + 1]), steps[k0:k1]), axis=0)
+        if target is None and phi[k0] == 0.0 and np.array_equal(out[k0], p[k0]):
+            bent = p[k0 + 1:k1 + 1]         # untouched so far: exactly the motion as synthesised
+        else:
+            bent = out[k0] + np.cumsum(np.einsum("nij,nj->ni", _rot2(phi[k0 + 1:k1 + 1]), steps[k0:k1]), axis=0)
         if target is not None and n > 0:
             natural = out[k0] + _rot2(phi[k0]) @ steps[k0:k1].sum(axis=0)
             miss = np.asarray(target.position) - bent[-1] if target.position is not None else np.zeros(2)
@@ -273,16 +277,18 @@ def warp_root(db, root_rot, root_pos, key_frames, ends, placement, planted=None)
         end_heading = heading + (phi[k1] - phi[k0])
         rep["end"] = _pose_dict((end_heading, *out[k1]))
         seg_reports.append(rep)
-    if len(phi) > key_frames[-1] + 1:      # frames after the last key pose keep the last correction
+    if len(phi) > key_frames[-1] + 1 and (np.any(phi) or not np.array_equal(out, p)):      # frames after the last key pose keep the last correction
         k = int(key_frames[-1])
         phi[k + 1:] = phi[k]
         out[k + 1:] = out[k] + np.cumsum(np.einsum("nij,nj->ni", _rot2(phi[k + 1:]), steps[k:]), axis=0)
+    report = _summary(seg_reports, placement, largest)
+    if not np.any(phi) and np.array_equal(out, p):     # nothing targeted: the motion as it was
+        return root_rot, root_pos, report
     up = np.zeros(3)
     up[db.up] = 1.0
     new_rot = (Rotation.from_rotvec(phi[:, None] * up) * Rotation.from_quat(root_rot)).as_quat()
     new_pos = root_pos.copy()
     new_pos[:, fl] = out
-    report = _summary(seg_reports, placement, largest)
     return new_rot, new_pos, report
 
 
@@ -290,7 +296,13 @@ def _summary(seg_reports, placement, largest):
     """The ``placement`` report: the last targeted segment's figures, all segments, the bound."""
     targeted = [r for r in seg_reports if r["target"] is not None]
     last = targeted[-1] if targeted else seg_reports[-1] if seg_reports else {}
+    travel = None
+    if placement.start_pose is not None and seg_reports:
+        end = seg_reports[-1]["end"]
+        travel = {"distance_m": round(float(np.hypot(*(np.asarray(end["position"]) - placement.start_pose[1:]))), 4),
+                  "turn_deg": round(float(np.degrees(wrap(np.radians(end["heading_deg"]) - placement.start_pose[0]))), 2)}
     return {
+        "travel": travel,
         "start_mode": placement.start_mode,
         "start": None if placement.start_pose is None else _pose_dict(placement.start_pose),
         "end": last.get("end"),
@@ -308,3 +320,16 @@ def _summary(seg_reports, placement, largest):
 def _pose_dict(pose):
     return {"position": [round(float(v), 4) for v in pose[1:]],
             "heading_deg": round(float(np.degrees(wrap(pose[0]))), 2)}
+
+
+def route(db, motion):
+    """What the viewport previews of a generated motion: the root's floor
+    trajectory (F, 3) (vertical component at the end pose's lowest joint),
+    the end pose's world joint positions (J, 3), and the distance (m) and
+    turn (degrees) from the start key pose to the end key pose."""
+    pos = forward_kinematics(db.skeleton, motion.rotations, motion.translations)
+    track = pos[:, db.root].copy()
+    track[:, db.up] = pos[-1][:, db.up].min()
+    poses = floor_poses(db, pos[[0, -1]])
+    return track, pos[-1], float(np.hypot(*(poses[1, 1:] - poses[0, 1:]))), \
+        float(np.degrees(wrap(poses[1, 0] - poses[0, 0])))

@@ -23,6 +23,8 @@ too, so without a reachable improvement the search returns that.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from scipy.sparse import csgraph
 
@@ -30,6 +32,7 @@ from . import placement as pl
 from .contacts import foot_contacts
 from .graph import TRANSITION_EDGE
 from .search import _make_result, find_path, plan_sequence
+from .synthesis import synthesize
 from .walks import Query, dedup
 
 MAX_ROUTE_FACTOR = 3.0
@@ -258,3 +261,23 @@ def _predicted_correction(end_pose, target, steps, placement):
         dist = float(np.linalg.norm(miss))
         goal = goal + miss * (min(1.0, cap * placement.max_step / dist) if dist > 0 else 0.0)
     return pl.transform_to(end_pose, np.array([end_pose[0] + a, *goal]))
+
+
+def placed_motion(db, graph, key_poses, placement, *, frames=None, avoid_unspecified=True, transition_cost=None,
+                  blend=None, blend_mode=None, foot_lock=True, timings=None):
+    """Search and synthesise with a placement: the one path of the generator
+    and of the viewport preview (which plays it without foot locking: the
+    lock keeps the key poses and moves the pelvis only vertically).
+    ``timings`` (dict): gets the seconds of "search" and "synthesis".  Returns (paths, motion)."""
+    timings = {} if timings is None else timings
+    t = time.perf_counter()
+    seq = [int(k) for k in key_poses]
+    placement.start_pose = pl.apply(placement.start, pl.key_pose_floor_pose(db, seq[0])) if seq else None
+    paths = placed_sequence(graph, db, seq, placement, avoid_unspecified=avoid_unspecified, frames=frames,
+                            transition_cost=transition_cost)
+    timings["search"] = time.perf_counter() - t
+    t = time.perf_counter()
+    motion = synthesize(db, graph, paths, blend=blend, blend_mode=blend_mode, foot_lock=foot_lock,
+                        placement=placement)
+    timings["synthesis"] = time.perf_counter() - t
+    return paths, motion

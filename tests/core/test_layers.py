@@ -14,10 +14,10 @@ LAYERS = (
     ("core", ("core",)),
     ("compat, dependency check", ("compat", "dependencies")),
     ("scene read/write", ("nla", "scene_read", "scene_write", "bvh_armature", "bvh_import")),
-    ("pipeline", ("cache", "pipeline")),
+    ("pipeline", ("cache", "pipeline", "placement_scene")),
     ("view/state", ("state", "posing", "sequence", "drawing")),
     ("panels/picker/operators", ("properties", "operators", "selection", "ui_lists", "gui", "picker", "ghosts",
-                                 "dependency_panel", "suggest_ops", "gapfill_ops")),
+                                 "dependency_panel", "suggest_ops", "gapfill_ops", "route_view")),
     ("cli/registration", ("registration", "cli", "cli_report", "__init__")),
 )
 

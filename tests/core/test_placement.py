@@ -5,7 +5,7 @@ import pytest
 from keypose_addon.core import placement as pl
 from keypose_addon.core.database import forward_kinematics
 from keypose_addon.core.graph import build_motion_graph
-from keypose_addon.core.placement_search import placed_path, placed_sequence
+from keypose_addon.core.placement_search import placed_motion, placed_path, placed_sequence
 from keypose_addon.core.search import find_path
 from keypose_addon.core.synthesis import synthesize
 
@@ -144,7 +144,8 @@ def test_start_here_puts_the_start_key_pose_on_the_given_floor_pose(fight):
     # 'source' keeps today's behaviour: the same motion as without a placement
     m0 = synthesize(db, g, [find_path(g, db, 3, 40)])
     ms = synthesize(db, g, [find_path(g, db, 3, 40)], placement=pl.Placement())
-    assert np.allclose(m0.rotations, ms.rotations) and np.allclose(m0.translations, ms.translations)
+    assert np.array_equal(m0.rotations, ms.rotations) and np.array_equal(m0.translations, ms.translations)
+    assert ms.report["placement"]["travel"] is None and ms.report["placement"]["unreachable"] == []
 
 
 def test_sequence_via_targets(fight):
@@ -168,3 +169,17 @@ def test_sequence_via_targets(fight):
     moved = pl.apply(pl.transform_to(unwarped[0], placed[0]), unwarped)
     assert np.allclose(moved[:, 1:], placed[:, 1:], atol=1e-4)
     assert np.allclose(pl.wrap(moved[:, 0] - placed[:, 0]), 0.0, atol=1e-4)
+
+
+def test_placed_motion_reports_travel_and_route_matches_the_motion(fight):
+    db, g = fight
+    target = pl.Target.make(None, 90.0, use="FACING")
+    P = pl.Placement(targets=[target])
+    paths, m = placed_motion(db, g, [0, 60], P)
+    rep = m.report["placement"]
+    track, ghost, dist, turn = pl.route(db, m)
+    assert len(track) == m.n_frames
+    assert np.isclose(dist, rep["travel"]["distance_m"], atol=1e-3)
+    assert np.isclose(turn, rep["travel"]["turn_deg"], atol=0.02)
+    if not rep["unreachable"]:
+        assert abs(rep["end"]["heading_deg"] - 90.0) < 0.01
