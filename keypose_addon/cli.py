@@ -65,6 +65,18 @@ class _Parser(argparse.ArgumentParser):
         raise CLIError(f"{self.prog}: {message}")
 
 
+def _placement_opts(sp):
+    pg = sp.add_argument_group("placement")
+    pg.add_argument("--start-at", choices=("here", "source"), default=None,
+                    help="start where the armature stands at the current frame, or where the start key pose "
+                         "was captured (default: the panel's setting, source)")
+    pg.add_argument("--target-empty", metavar="NAME",
+                    help="reach the end key pose at this object (its origin; its X axis: the facing)")
+    pg.add_argument("--target", nargs="+", type=float, metavar="X Y [HEADING_DEG]",
+                    help="reach the end key pose at floor point X Y, facing HEADING_DEG (counter-clockwise "
+                         "from +X) when given")
+
+
 def _parser():
     p = _Parser(prog="keypose", description=__doc__.split("\n\n")[0],
                 epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -125,15 +137,7 @@ def _parser():
     sp.add_argument("--to-frame", metavar="ACTION:FRAME",
                     help="end on the pose of this frame of any action (a later frame of the --from-frame "
                          "action: fill the frames between, --frames defaults to all of them)")
-    pg = sp.add_argument_group("placement")
-    pg.add_argument("--start-at", choices=("here", "source"), default=None,
-                    help="start where the armature stands at the current frame, or where the start key pose "
-                         "was captured (default: the panel's setting, source)")
-    pg.add_argument("--target-empty", metavar="NAME",
-                    help="reach the end key pose at this object (its origin; its X axis: the facing)")
-    pg.add_argument("--target", nargs="+", type=float, metavar="X Y [HEADING_DEG]",
-                    help="reach the end key pose at floor point X Y, facing HEADING_DEG (counter-clockwise "
-                         "from +X) when given")
+    _placement_opts(sp)
     gen_opts(sp)
     common(sp)
 
