@@ -56,7 +56,8 @@ import numpy as np  # noqa: E402
 MOCAP = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "mocap"))
 FIGHT = MOCAP / "bandai_fight"
 LOCOMOTION = MOCAP / "bandai_locomotion"
-SECTIONS = ("graph", "reference", "query", "write", "map", "read", "import", "suggest", "quality", "gapfill")
+SECTIONS = ("graph", "reference", "query", "write", "map", "read", "import", "suggest", "quality", "gapfill",
+            "placement")
 SIZES_MIN = (1, 2, 4, 8, 12)
 FPS = 30
 
@@ -102,6 +103,10 @@ TARGETS = [
     ("gapfill_gain_45", "gap fill L2P gain vs interpolation, 45 f", ("gapfill", "by_length", "45", "gain"), ">=", 0.2),
     ("gapfill_steps", "gap fill largest step / source max", ("gapfill", "max_step_over_source_max"), "<=", 1.0),
     ("gapfill_end", "gap fill end error (mm)", ("gapfill", "max_end_error_mm"), "<=", 1.0),
+    ("placement_query", "search with an end target, median (ms)", ("placement", "search_median_ms"), "<", 100.0),
+    ("placement_skate", "foot skate placed / untargeted", ("placement", "skate_over_untargeted"), "<=", 1.2),
+    ("placement_unrequested", "placed motions with unrequested types", ("placement",
+                                                                       "motions_with_unrequested_types"), "<=", 0),
 ]
 
 
@@ -804,6 +809,9 @@ def print_tables(report):
     if report.get("gapfill"):
         import bench_gapfill
         bench_gapfill.print_table(report["gapfill"])
+    if report.get("placement"):
+        import bench_placement
+        bench_placement.print_table(report["placement"])
     print("\nTargets")
     for t in report.get("targets", []):
         v = t["value"]
@@ -908,6 +916,10 @@ def main(argv=None):
     if "gapfill" in only:
         import bench_gapfill
         step("gapfill", lambda: bench_gapfill.section(report))
+
+    if "placement" in only:
+        import bench_placement
+        step("placement", lambda: bench_placement.section(report))
 
     check_targets(report)
     report["runtime_s"] = time.perf_counter() - t_start

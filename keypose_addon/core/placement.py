@@ -92,9 +92,14 @@ def floor_poses(db, positions):
 
 
 def key_pose_floor_pose(db, k):
-    """Floor pose (3,) of key pose ``k`` where it was captured."""
-    kp = db.key_poses[int(k)]
-    return floor_poses(db, db.positions(kp.clip)[kp.row][None])[0]
+    """Floor pose (3,) of key pose ``k`` where it was captured (all key poses
+    computed once, kept on the database like its positions)."""
+    cached = db.__dict__.get("_key_pose_floor_poses")
+    if cached is None or len(cached) != len(db.key_poses):
+        frames = np.stack([db.positions(kp.clip)[kp.row] for kp in db.key_poses]) if len(db.key_poses) else \
+            np.zeros((0, db.skeleton.n_joints, 3))
+        cached = db.__dict__["_key_pose_floor_poses"] = floor_poses(db, frames)
+    return cached[int(k)].copy()
 
 
 @dataclass(frozen=True)
