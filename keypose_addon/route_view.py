@@ -25,7 +25,8 @@ from .core.placement_search import placed_motion
 
 ROUTE_COLOUR = (1.0, 0.55, 0.1, 0.95)     # the floor trajectory
 GHOST_COLOUR = (0.2, 0.85, 1.0, 0.9)      # the end pose where the motion would end
-_STATE = {"here": None, "key": None, "route": None, "error": ""}
+_STATE = {"here": None, "routes": {}, "error": ""}
+CACHED_ROUTES = 8      # the hovered routes and the panel's own, without replanning on every redraw
 _HANDLES = {}
 
 
@@ -90,9 +91,13 @@ def route(scene, names=None):
            tuple(round(v, 5) for row in scene.cursor.matrix for v in row), tuple(items),
            None if here is None else tuple(np.round(here, 6)), s.avoid_unspecified, s.transition_cost,
            s.blend_frames, s.blend_mode, tuple(it.frames for it in s.sequence))
-    if _STATE["key"] == key:
-        return _STATE["route"]
-    _STATE.update(key=key, route=None, error="")
+    routes = _STATE["routes"]
+    if key in routes:
+        found, _STATE["error"] = routes[key]
+        return found
+    if len(routes) >= CACHED_ROUTES:
+        routes.pop(next(iter(routes)))
+    _STATE["error"] = ""
     try:
         indices = [view.key_pose_index(n) for n in names]
         if any(i is None or i < 0 for i in indices):
@@ -106,11 +111,12 @@ def route(scene, names=None):
                                   avoid_unspecified=s.avoid_unspecified, transition_cost=s.transition_cost,
                                   blend=s.blend_frames or None, blend_mode=s.blend_mode.lower(), foot_lock=False)
     except (PathError, ValueError) as exc:
+        routes[key] = (None, str(exc))
         _STATE["error"] = str(exc)
         return None
     track, ghost, dist, turn = pl.route(view.db, motion)
-    _STATE["route"] = Route(names, track, ghost, dist, turn, motion.report.get("placement") or {})
-    return _STATE["route"]
+    routes[key] = (Route(names, track, ghost, dist, turn, motion.report.get("placement") or {}), "")
+    return routes[key][0]
 
 
 def last_error():

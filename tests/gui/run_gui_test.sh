@@ -69,7 +69,7 @@ BLENDER_PID=$!
 
 # The driver: perform each request Blender writes, in order, until it finishes.
 n=1
-deadline=$((SECONDS + 300))
+deadline=$((SECONDS + 600))   # a loaded machine (shared cores) takes over 5 minutes
 while kill -0 "$BLENDER_PID" 2>/dev/null && [[ ! -e "$TMP/hs/finished" ]]; do
   if ((SECONDS > deadline)); then echo "run_gui_test: FAILED: timed out" >&2; break; fi
   req="$TMP/hs/req_$n.json"

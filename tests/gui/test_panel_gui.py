@@ -17,6 +17,8 @@ Checked from Blender's state:
   previews it (hover marker, armature in A's posture), a click sets the
   start to A, Ctrl+click the end to B, Esc ends the picker and restores
   the frame;
+* hovering two other key poses draws two different routes (the root's
+  trajectory and the end-pose ghost; route_check.py), each the generator's;
 * Generate writes a new action whose first and last frames are postures A
   and B (nearest key pose by the posture distance);
 * the detail query draws its ghosts.
@@ -355,6 +357,13 @@ def scenario():
     yield from request("click", bx, by, mods=["ctrl"])
     check("ctrl+click sets the end", sequence.end_name(scene) == name_b,
           f"sequence={sequence.sequence_names(scene)}")
+    # the route preview follows the hover (tests/gui/route_check.py)
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+    import route_check
+    yield from route_check.route_step(dict(
+        bpy=bpy, request=request, redraw=redraw, screenshot=screenshot, check=check, target=target, view=view,
+        lmap=lmap, a=a, b=b, result=RESULT, route_view=importlib.import_module(MODULE + ".route_view")))
+    yield from request("move", bx, by)      # back on B: the zoom below keeps it under the pointer
     # zoom with the keyboard about the pointer (on B): B stays under it, and
     # hovering goes through the zoomed view
     yield from request("key", key="KP_Add")
