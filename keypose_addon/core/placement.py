@@ -24,7 +24,8 @@ more than the source (about the root, and each step of the root is turned
 with it, so the rest of the motion follows the new facing) and the root
 steps at most ``MAX_STEP_M`` further than the source's step so turned.  The
 corrections rise over ``RAMP_FRAMES`` frames, hold, and fall again (no jolt
-at the key poses), the start frame never moves, and a segment without a
+at the key poses); the root's shift goes mostly to frames where a foot is in
+the air (``AIR_FLOOR``), the turn to every frame; the start frame never moves, and a segment without a
 target continues rigidly.  A target that needs more than the bound allows
 is corrected as far as the bound goes and reported unreachable.  The warp
 acts on the root's world transform before foot locking, so planted feet
@@ -249,9 +250,10 @@ def warp_root(db, root_rot, root_pos, key_frames, ends, placement, planted=None)
         rep = {"segment": s, "target": None, "reachable": True}
         if target is not None and n > 0:
             d_turn = wrap(target.heading - heading) if target.heading is not None else 0.0
-            cap_turn = placement.max_turn / w.max()
+            wt = ramp(n)        # turning in place skates little: spread over every step
+            cap_turn = placement.max_turn / wt.max()
             applied_turn = float(np.clip(d_turn, -cap_turn, cap_turn))
-            turn = w * applied_turn
+            turn = wt * applied_turn
         phi[k0 + 1:k1 + 1] = phi[k0] + np.cumsum(turn)
         # the steps turned with the body (the rest of the motion follows rigidly)
         if target is None and phi[k0] == 0.0 and np.array_equal(out[k0], p[k0]):

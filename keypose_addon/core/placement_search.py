@@ -156,8 +156,13 @@ def placed_path(graph, db, start, end, target, *, start_transform=None, avoid_un
         return float(air_rows[off[c] + r0:off[c] + r1].sum())
 
     def score(G, length, air_frames):
+        """(frames of warp needed, how far beyond reach: > 0 unreachable); the shift's
+        capacity counts the frames with a foot in the air, the turn's every frame."""
         d, a = pl.end_error(pl.apply(pl.compose(T0, G), end_src), target)
-        return pl.needed_frames(d, a, max_step, max_turn), _capacity(length, air_frames, goal)
+        steps = np.maximum((goal if goal else np.asarray(length, dtype=np.float64)) - 1.0, 0.0)
+        cap_turn = np.maximum(steps - pl.RAMP_FRAMES, 0.0)
+        over = np.maximum(d / max_step - _capacity(length, air_frames, goal), np.abs(a) / max_turn - cap_turn)
+        return pl.needed_frames(d, a, max_step, max_turn), over
 
     base_G = np.zeros(3)
     base_air = 0.0
@@ -167,8 +172,8 @@ def placed_path(graph, db, start, end, target, *, start_transform=None, avoid_un
             base_air += float(air[sg.edge])
         else:
             base_air += rows_air((sg.clip, sg.start, sg.end))
-    base_need, base_cap = score(base_G, base.frames, base_air)
-    info = {"candidates": 1, "predicted_need_frames": float(base_need), "capacity_frames": float(base_cap)}
+    base_need, base_over = score(base_G, base.frames, base_air)
+    info = {"candidates": 1, "predicted_need_frames": float(base_need), "beyond_reach_frames": float(base_over)}
     if base.frames <= 1:
         return base, info
     q = Query(graph, db, base.start, base.end, bool(avoid_unspecified), base.info["transition_cost"])
@@ -202,19 +207,19 @@ def placed_path(graph, db, start, end, target, *, start_transform=None, avoid_un
     info["candidates"] = int(len(e)) + 1
     if not len(e):
         return base, info
-    need, cap = score(G, length, air_frames)
-    unreach = need > cap
+    need, over = score(G, length, air_frames)
+    unreach = over > 0
     # lexicographic: reachable, closest (whole frames of warp), lightest; the base wins ties
-    order = np.lexsort((weight, np.floor(np.where(unreach, need - cap, need)), unreach))
+    order = np.lexsort((weight, np.floor(np.where(unreach, over, need)), unreach))
     best = int(order[0])
-    b_unreach = bool(base_need > base_cap)
-    b_key = (b_unreach, np.floor(base_need - base_cap if b_unreach else base_need))
-    if (bool(unreach[best]), np.floor(need[best] - cap[best] if unreach[best] else need[best])) >= b_key:
+    b_unreach = bool(base_over > 0)
+    b_key = (b_unreach, np.floor(base_over if b_unreach else base_need))
+    if (bool(unreach[best]), np.floor(over[best] if unreach[best] else need[best])) >= b_key:
         return base, info
     walk = (_tree_path(ids_f, pred_f, q.src, int(u[best]), graph, True) + [int(e[best])]
             + _tree_path(ids_b, pred_b, q.dst, int(w[best]), graph, False))
     res = _make_result(graph, db, q, walk, False, base.target_frames)
-    info.update(predicted_need_frames=float(need[best]), capacity_frames=float(cap[best]))
+    info.update(predicted_need_frames=float(need[best]), beyond_reach_frames=float(over[best]))
     res.info["placement_search"] = info
     return res, info
 
