@@ -119,6 +119,8 @@ class KEYPOSE_PG_settings(bpy.types.PropertyGroup):
                                     description="Map point (u, v) at the centre of the zoomed view")
     key_pose_index: IntProperty(name="Key Pose", default=0)
     hover_marker: StringProperty(default="", options={'SKIP_SAVE'})
+    # the key pose last shown from the key-pose list: its route is previewed as a pick would make it
+    route_candidate: StringProperty(default="", options={'SKIP_SAVE'})
 
     # detail
     mark_type: StringProperty(name="Type", default="punch",

@@ -1,8 +1,8 @@
 """Where the motion would go, shown before Generate, and the Placement sub-panel.
 
 While picking, the route of the motion that a click would ask for (the
-panel's sequence with the key pose under the picker's cursor put in as the
-pick mode says) is planned and played by the generator's own core function
+panel's sequence with the key pose under the picker's cursor, or the one
+last shown from the key-pose list, put in as the pick mode says) is planned and played by the generator's own core function
 (``core.placement_search.placed_motion``, without foot locking, which keeps
 the key poses and moves the pelvis only vertically); the viewport draws its
 root's floor trajectory from the start and a ghost of the end pose where
@@ -42,10 +42,11 @@ class Route:
 
 def preview_names(scene):
     """Marker names of the route to preview: the sequence, with the key pose
-    under the picker's cursor applied as a click in the pick mode would."""
+    under the picker's cursor (else the one last shown from the key-pose
+    list) applied as a click in the pick mode would."""
     s = scene.keypose
     names = list(sequence.sequence_names(scene))
-    hover = s.hover_marker
+    hover = s.hover_marker or s.route_candidate
     if hover:
         if s.pick_mode == 'START':
             names = [hover] + names[1:]
@@ -126,7 +127,8 @@ def last_error():
 def _draw_route():
     gpu, _, batch_for_shader = drawing.gpu_modules()
     scene = bpy.context.scene
-    if scene is None or not scene.keypose.show_route or not scene.keypose.hover_marker:
+    if scene is None or not scene.keypose.show_route or not (scene.keypose.hover_marker
+                                                              or scene.keypose.route_candidate):
         return
     r = route(scene)
     if r is None:

@@ -235,6 +235,7 @@ class KEYPOSE_OT_select_key_pose(bpy.types.Operator):
             self.report({'ERROR'}, f"No timeline marker named {self.marker!r}")
             return {'CANCELLED'}
         scene.keypose.key_pose_index = i
+        scene.keypose.route_candidate = self.marker     # the viewport previews its route (route_view.py)
         view = state.current_build(scene)
         k = view.key_pose_index(self.marker) if view is not None else None
         if k is not None:

@@ -79,6 +79,13 @@ def test_route_preview_equals_the_generated_motion(clean_scene, mods, fight_dir)
     assert abs(r.distance - pl["travel"]["distance_m"]) < 1e-3
     # the source actions are untouched: a new action
     assert obj.animation_data.action.name.startswith("KP ")
+    # a key pose shown from the key-pose list is previewed as a pick (mode End) would make it
+    s.pick_mode = 'END'
+    other = label("punch")
+    assert bpy.ops.keypose.select_key_pose(marker=other) == {'FINISHED'}
+    names = mods["route_view"].preview_names(scene)
+    assert names == [label("stance"), other]
+    assert mods["route_view"].route(scene) is not None
 
 
 def test_via_target_of_a_sequence_item_and_source_start(clean_scene, mods, fight_dir):
