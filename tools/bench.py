@@ -59,7 +59,8 @@ import numpy as np  # noqa: E402
 MOCAP = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "mocap"))
 FIGHT = MOCAP / "bandai_fight"
 LOCOMOTION = MOCAP / "bandai_locomotion"
-SECTIONS = ("graph", "reference", "query", "write", "map", "read", "import", "suggest", "quality", "gapfill", "hour")
+SECTIONS = ("graph", "reference", "query", "write", "map", "read", "import", "suggest", "quality", "gapfill", "hour",
+            "placement")
 SIZES_MIN = (1, 2, 4, 8, 12)
 FPS = 30
 
@@ -113,6 +114,10 @@ TARGETS = [
     ("hour_unrequested", "hour: unrequested types, answered pairs", ("hour", "all_pairs", "mean_unrequested_types"),
      "<=", 0.1),
     ("hour_map_s", "hour: MDS map of 1,851 key poses (s)", ("hour", "stages", "map", "seconds"), "<", 5.0),
+    ("placement_query", "search with an end target, median (ms)", ("placement", "search_median_ms"), "<", 100.0),
+    ("placement_skate", "foot skate placed / untargeted", ("placement", "skate_over_untargeted"), "<=", 1.2),
+    ("placement_unrequested", "placed motions with unrequested types", ("placement",
+                                                                       "motions_with_unrequested_types"), "<=", 0),
 ]
 
 
@@ -820,6 +825,9 @@ def print_tables(report):
     if report.get("hour"):
         import bench_hour
         bench_hour.print_table(report["hour"])
+    if report.get("placement"):
+        import bench_placement
+        bench_placement.print_table(report["placement"])
     print("\nTargets")
     for t in report.get("targets", []):
         v = t["value"]
@@ -927,6 +935,10 @@ def main(argv=None):
     if "hour" in only:
         import bench_hour
         step("hour", lambda: bench_hour.run(report))
+
+    if "placement" in only:
+        import bench_placement
+        step("placement", lambda: bench_placement.section(report))
 
     check_targets(report)
     report["runtime_s"] = time.perf_counter() - t_start
