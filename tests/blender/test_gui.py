@@ -356,7 +356,7 @@ def test_draw_last_report(clean_scene, mods):
     out = labels(draw_all(mods.gui)["KEYPOSE_PT_generate"])
     assert "Duration: 45 frames (1.50 s)" in out
     assert "Path: punch \u2192 guard" in out
-    assert "Unrequested: kick" in out
+    assert "Unrequested: kick (no path avoids it)" in out
     assert "Max jump: 0.012 m" in out
     assert "Transitions: 2" in out
     # the cost used is part of the line when it was not the default
