@@ -107,7 +107,7 @@ def with_bridges(db, window, cands, below, base, *, segment, per_pair: int = 8, 
     sorted best first; ``base`` the capped ones under the threshold).
     Returns the mask of candidates to use."""
     use = base.copy()
-    if len(db.clips) < 2 or not below.any() or not use.any():
+    if not below.any() or not use.any():
         return use
     ca, ti, cb, ts = cands
     seg = ca * (int(ti.max()) // max(1, int(segment)) + 1) + ti // max(1, int(segment))
