@@ -7,11 +7,35 @@ before stays, and the scene is as it was.
 ``h`` is that script's module (check, request, override, redraw, RESULT).
 """
 import importlib
+import threading
 import time
 
 import bpy
 
 COPIES = 4          # the sample's takes 4 times: 9,120 frames, about 9 s of building in 3.4
+HOLD_S = 120        # how long the worker thread waits for Esc at most
+
+
+def _hold_worker(progress, held):
+    """Make the build's worker thread wait, at its first block of the
+    distance or graph stage, until the build is cancelled (or HOLD_S).
+
+    Without it the test races the machine: on a fast one the worker finished
+    the whole build during the redraws before the Esc arrived (a CI run saw
+    the map stage at 100%).  The wait is inside the real ``Progress`` call,
+    so the cancel still travels the real way: Esc -> the modal operator ->
+    ``cancel()`` -> ``Cancelled`` raised in the worker."""
+    base = type(progress)
+
+    class Held(base):
+        def __call__(self, fraction):
+            if not held and self.name in ("distance", "graph") \
+                    and threading.current_thread() is not threading.main_thread():
+                held.append((self.name, time.time()))
+                self._cancel.wait(HOLD_S)
+            return base.__call__(self, fraction)
+
+    progress.__class__ = Held
 
 
 def _scene_state(scene):
@@ -52,6 +76,8 @@ def scenario(h):
     with h.override():
         res = bpy.ops.keypose.build_graph('INVOKE_DEFAULT')
     h.check("the panel's build runs modal", res == {'RUNNING_MODAL'}, str(res))
+    held = []
+    _hold_worker(build_job.current().progress, held)
     # this timer runs on the same main thread: it only ticks when the build
     # gives control back to the window between its steps
     t0 = last = time.time()
@@ -67,7 +93,7 @@ def scenario(h):
             h.check("the build is still under way", False, f"ended after {now - t0:.1f} s, stages {seen}")
         if not seen or seen[-1] != job.progress.name:
             seen.append(job.progress.name)
-        if job.progress.name in ("distance", "graph"):     # the worker thread computes
+        if held:                # the worker thread computes, and waits there for the Esc
             break
         if now - t0 > 150:
             h.check("the build reaches the distance stage", False, f"stages {seen} after {now - t0:.0f} s")
@@ -80,6 +106,8 @@ def scenario(h):
     yield from h.request("key", key="Escape")
     h.check("Esc cancels the build", build_job.current() is None and job.finished and job.entry is None,
             f"at {at_esc}")
+    h.check("the worker was still computing at the Esc", held and time.time() - held[0][1] < HOLD_S,
+            f"held {held[:1]}")
     stop = time.time()
     h.check("the worker thread stops", cache.wait_for_workers(30))
     stopped = time.time() - stop
@@ -89,7 +117,7 @@ def scenario(h):
     worst = max(gaps)
     longest = job.longest_step
     h.RESULT["build_cancel"] = {"frames": frames, "actions": len(s.actions), "stages_seen": seen,
-                                "esc_at": at_esc, "steps": job.steps, "longest_step": longest,
+                                "esc_at": at_esc, "held_in": held[0][0] if held else None, "steps": job.steps, "longest_step": longest,
                                 "max_tick_gap": worst, "ticks": len(gaps), "idle_tick_max_s": round(max(idle), 3),
                                 "thread_stop_s": round(stopped, 3)}
     # the build's own steps (reading on the main thread, handing over to the
