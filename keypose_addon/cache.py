@@ -23,7 +23,7 @@ from .core import timebase
 from .core.graph import build_motion_graph
 from .core.latent import build_latent_map
 from .core.lost import coverage_warnings
-from .core.progress import advance, drain, scaled, stage
+from .core.progress import advance, drain, scaled, scaled_steps, stage
 
 
 @dataclass
@@ -208,14 +208,15 @@ def _build_steps(scene, obj, settings, progress, force, actions, threaded):
     t = time.perf_counter()
     gs = graph_settings(settings)
     if actions is None:
-        actions = yield from _scaled_steps(scene_read.included_actions_steps(settings, obj), report, 0.0, 0.01)
-    key = yield from _scaled_steps(scene_fingerprint.scene_fingerprint_steps(scene, obj, settings, actions=actions,
-                                                                      extra=_extra(gs)), report, 0.01, 0.04)
+        actions = yield from scaled_steps(scene_read.included_actions_steps(settings, obj), 0.0, 0.01, report)
+    key = yield from scaled_steps(scene_fingerprint.scene_fingerprint_steps(scene, obj, settings, actions=actions,
+                                                                            extra=_extra(gs)),
+                                  0.01, 0.04, report)
     entry = _ENTRIES.get(obj.name)
     if entry is not None and entry.key == key and not force:
         return entry
-    data = yield from _scaled_steps(scene_read.read_scene_steps(scene, obj, settings, actions=actions),
-                                    report, 0.04, 0.1)
+    data = yield from scaled_steps(scene_read.read_scene_steps(scene, obj, settings, actions=actions),
+                                   0.04, 0.1, report)
     timings = {"read": time.perf_counter() - t}
     report(0.1)
     if not data.db.key_poses:
@@ -231,17 +232,6 @@ def _build_steps(scene, obj, settings, progress, force, actions, threaded):
     _ENTRIES[obj.name] = entry
     _STALE_MEMO.pop(obj.name, None)
     return entry
-
-
-def _scaled_steps(steps, report, lo, hi):
-    """Drive ``steps``, reporting its fractions onto ``lo..hi``; returns its result."""
-    while True:
-        try:
-            f = next(steps)
-        except StopIteration as stop:
-            return stop.value
-        report(lo + (hi - lo) * f)
-        yield f
 
 
 def _compute(db, gs, report, timings):

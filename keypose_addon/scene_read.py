@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation
 
 from . import compat, nla, scene_controls, scene_evaluate
 from .core.database import Clip, KeyPose, MotionDatabase, Skeleton, estimate_database_bytes, key_pose_type
-from .core.progress import drain
+from .core.progress import drain, scaled_steps
 
 REPORT_PROP = "keypose_report"          # custom property on generated actions
 REPLACED_PROP = "keypose_replaced_action"  # source action a generated one replaced as active
@@ -384,16 +384,6 @@ def read_clips_steps(scene, obj, actions, window=10):
     return skeleton, clips, reasons, evaluated
 
 
-def _scaled(steps, share):
-    """Run the generator ``steps``, yielding its fractions times ``share``;
-    returns what it returns."""
-    while True:
-        try:
-            yield share * next(steps)
-        except StopIteration as stop:
-            return stop.value
-
-
 def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
     """Read ``obj``'s included source actions and key-pose markers.
 
@@ -416,7 +406,7 @@ def read_scene_steps(scene, obj, settings=None, *, actions=None):
     if not actions:
         raise ValueError(f"No source actions: no included action animates the bones of {obj.name!r}")
     window = int(getattr(settings, "window", 10) or 10)
-    skeleton, clips, reasons, evaluated = yield from _scaled(read_clips_steps(scene, obj, actions, window), 0.8)
+    skeleton, clips, reasons, evaluated = yield from scaled_steps(read_clips_steps(scene, obj, actions, window), 0.0, 0.8)
     warnings = []
     clip_of = {a.name: i for i, a in enumerate(actions)}
     usable = set(actions)

@@ -15,58 +15,58 @@ gets no bridge at all (the fight set: the caps' graph is one island).
 from __future__ import annotations
 
 import numpy as np
-from scipy import sparse
-from scipy.sparse import csgraph
 
-from .pruning import assemble, key_poses_on_clip_edges, prune
+from .pruning import assemble, key_poses_on_clip_edges, prune, strong_labels
 from .transitions import rank_within
 
 
-def island_of(db, window, cands, use, subset):
+def places(db, window, cands):
+    """Each candidate's leaving point ``(A, i)`` and arriving point ``(B, s + k)``
+    as indices into a table over every (clip, row) with one spare row per clip
+    (row ``n_frames``, where a window that ends with its take arrives).
+    Returns ``(leave, arrive, offset)``; ``offset[-1]`` is the table's size."""
+    ca, ti, cb, ts = cands
+    offset = np.r_[0, np.cumsum(np.diff(db.clip_offsets) + 1)]
+    return offset[ca] + ti, offset[cb] + ts + int(window), offset
+
+
+def island_of(db, window, cands, use, subset, at=None):
     """For the candidates ``subset`` (indices): the island (strongly connected component holding
     a transition, of the graph of the candidates ``use``) that reaches its
     leaving point and the one its arriving point reaches, -1 where none.
     Along a take the motion only plays forward, so a leaving point is
     reached from the island of the last node before it on its clip (any
     node, the clip edges run on from there), and an arriving point reaches
-    the island of the first node after it."""
+    the island of the first node after it.  ``at``: ``places(db, window,
+    cands)`` when the caller asks many times.  Returns ``(leaving island,
+    arriving island, node labels, the largest component's label)``."""
     ca, ti, cb, ts = cands
+    leave, arrive, offset = places(db, window, cands) if at is None else at
     rows = np.flatnonzero(use)
     node_clip, node_frame, clip_src, clip_dst, t_src, t_dst = assemble(
         db, window, ca[rows], ti[rows], cb[rows], ts[rows])
     n = len(node_clip)
-    adj = sparse.csr_matrix((np.ones(len(clip_src) + len(t_src)),
-                             (np.r_[clip_src, t_src], np.r_[clip_dst, t_dst])), shape=(n, n))
-    _, labels = csgraph.connected_components(adj, directed=True, connection="strong")
+    labels = strong_labels(n, np.r_[clip_src, t_src], np.r_[clip_dst, t_dst])
     sizes = np.bincount(labels)
     island = np.where(sizes[labels] > 1, labels, -1)
-    # dense tables over every (clip, frame): the island of the last island
-    # node at or before it on its clip, and of the first at or after it
-    lengths = np.array([c.n_frames for c in db.clips], dtype=np.int64)
-    offset = np.r_[0, np.cumsum(lengths + 1)]
+    # per place of the table: the island of the last island node at or before
+    # it on its clip, and of the first at or after it (-1: none on that clip)
+    size = int(offset[-1])
     spot = offset[node_clip] + node_frame
     on = island >= 0
-    last = np.full(offset[-1], -1, dtype=np.int64)
+    label_at = np.full(size + 1, -1, dtype=np.int64)
+    label_at[spot[on]] = island[on]
+    clip_of = np.repeat(np.arange(len(offset) - 1), np.diff(offset))
+    last = np.full(size, -1, dtype=np.int64)
     last[spot[on]] = spot[on]
     last = np.maximum.accumulate(last)
-    first = np.full(offset[-1], offset[-1], dtype=np.int64)
+    from_here = np.where((last >= 0) & (clip_of[np.maximum(last, 0)] == clip_of), label_at[last], -1)
+    first = np.full(size, size, dtype=np.int64)
     first[spot[on]] = spot[on]
     first = np.minimum.accumulate(first[::-1])[::-1]
-    label_at = np.full(offset[-1] + 1, -1, dtype=np.int64)
-    label_at[spot[on]] = island[on]
-    clip_of = np.repeat(np.arange(len(lengths)), lengths + 1)
-
-    def reached_from(clip, frame):
-        g = last[offset[clip] + frame]
-        return np.where((g >= 0) & (clip_of[np.clip(g, 0, None)] == clip), label_at[g], -1)
-
-    def reaching(clip, frame):
-        g = first[offset[clip] + frame]
-        return np.where(clip_of[np.minimum(g, offset[-1] - 1)] == clip, label_at[g], -1)
-
+    to_here = np.where(clip_of[np.minimum(first, size - 1)] == clip_of, label_at[first], -1)
     main = labels[np.argmax(sizes[labels])] if n else -1        # the largest component (by nodes)
-    return (reached_from(ca[subset], ti[subset]), reaching(cb[subset], ts[subset] + int(window)),
-            labels, main)
+    return from_here[leave[subset]], to_here[arrive[subset]], labels, main
 
 
 def graph_use(db, window, cands, below, uncapped, segment):
@@ -111,9 +111,10 @@ def with_bridges(db, window, cands, below, base, *, segment, per_pair: int = 8, 
         return use
     ca, ti, cb, ts = cands
     seg = ca * (int(ti.max()) // max(1, int(segment)) + 1) + ti // max(1, int(segment))
+    at = places(db, window, cands)
     for _ in range(rounds):
         idx = np.flatnonzero(below & ~use)
-        la, lb, labels, _ = island_of(db, window, cands, use, idx)
+        la, lb, labels, _ = island_of(db, window, cands, use, idx, at)
         ok = (la >= 0) & (lb >= 0) & (la != lb)
         idx, la, lb = idx[ok], la[ok], lb[ok]
         if len(idx) == 0:
@@ -122,11 +123,11 @@ def with_bridges(db, window, cands, below, base, *, segment, per_pair: int = 8, 
         first = rank_within(seg[idx] * n_lab + lb) == 0        # one per run of frames and island
         idx, la, lb = idx[first], la[first], lb[first]
         use[idx[rank_within(la.astype(np.int64) * n_lab + lb) < per_pair]] = True
-    _anchor_key_poses(db, window, cands, below, use)
+    _anchor_key_poses(db, window, cands, below, use, at)
     return use
 
 
-def _anchor_key_poses(db, window, cands, below, use):
+def _anchor_key_poses(db, window, cands, below, use, at=None):
     """For each key pose off the main island: the best candidate arriving
     on its clip at or before it from the island and the best leaving after
     it back to the island (both, or neither).  On short takes (a raise of
@@ -143,7 +144,7 @@ def _anchor_key_poses(db, window, cands, below, use):
     if not lost_clip.any():
         return
     idx = np.flatnonzero(below & ~use & (lost_clip[ca] | lost_clip[cb]))
-    la, lb, _, main = island_of(db, window, cands, use, idx)
+    la, lb, _, main = island_of(db, window, cands, use, idx, at)
     arrive = idx[(la == main) & lost_clip[cb[idx]]]       # best first, like ``idx``
     leave = idx[(lb == main) & lost_clip[ca[idx]]]
     arrive = arrive[np.argsort(cb[arrive], kind="stable")]

@@ -68,17 +68,24 @@ def explain_lost(db, window, cands, distance, uncapped, blend_ok, threshold, *, 
         return []
     window = int(window)
     ca, ti, cb, ts = cands
-    under = (distance <= threshold) & blend_ok
+    under = np.flatnonzero((distance <= threshold) & blend_ok)
+    # per clip: the earliest row a transition under the threshold arrives at,
+    # and the latest it leaves from (one pass over the candidates)
+    n_clips = len(db.clips)
+    arrive_first = np.full(n_clips, np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(arrive_first, cb[under], ts[under].astype(np.int64) + window)
+    leave_last = np.full(n_clips, -1, dtype=np.int64)
+    np.maximum.at(leave_last, ca[under], ti[under].astype(np.int64))
     out = []
-    for q in lost:                         # lost key poses are few; each test is vectorised over candidates
+    for q in lost:                         # lost key poses are few
         kp = db.key_poses[q]
         entry = dict(key_pose=q, label=kp.label or kp.type, clip=kp.clip, row=kp.row, window=None, threshold=None,
                      searched=False)
         if at_clip_end(db.clips[kp.clip].n_frames, kp.row, window, stride_of(window)):
             entry.update(reason=CLIP_END, window=_window_keeping(db, kp, window, stride_of))
         else:
-            arrives = np.any(under & (cb == kp.clip) & (ts + window <= kp.row))
-            leaves = np.any(under & (ca == kp.clip) & (ti > kp.row))
+            arrives = arrive_first[kp.clip] <= kp.row
+            leaves = leave_last[kp.clip] > kp.row
             entry["reason"] = PRUNED if arrives and leaves else NO_TRANSITION
         out.append(entry)
     todo = [e for e in out if e["reason"] != CLIP_END]

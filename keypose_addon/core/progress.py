@@ -11,7 +11,8 @@ name)`` names a new stage only when the callable has stages.
 
 ``drain(steps)`` runs a generator of steps (one that yields fractions and
 returns its result, like ``scene_read.read_scene_steps``) to the end;
-``advance(steps, budget)`` runs it for a time slice (a modal operator's tick).
+``advance(steps, budget)`` runs it for a time slice (a modal operator's tick);
+``scaled_steps`` runs one inside another's share of the fraction.
 """
 from __future__ import annotations
 
@@ -124,6 +125,24 @@ def advance(steps, budget):
             return True, stop.value
         if value is None or time.perf_counter() >= end:
             return False, None
+
+
+def scaled_steps(steps, lo=0.0, hi=1.0, report=None):
+    """Drive the generator of steps ``steps``, yielding its fractions mapped
+    onto ``lo..hi`` (and passing them to ``report``, when given); a None
+    ("waiting on other work") passes through.  Returns what it returns."""
+    while True:
+        try:
+            f = next(steps)
+        except StopIteration as stop:
+            return stop.value
+        if f is None:
+            yield None
+            continue
+        f = lo + (hi - lo) * f
+        if report is not None:
+            report(f)
+        yield f
 
 
 def drain(steps):

@@ -37,11 +37,17 @@ def assemble(db, window, trans_a, trans_i, trans_b, trans_s):
     return node_clip, node_frame, clip_src, clip_dst, t_src, t_dst
 
 
+def strong_labels(n_nodes, src, dst):
+    """The strongly connected component of each node (``csgraph`` labels)."""
+    adj = sparse.csr_matrix((np.ones(len(src)), (src, dst)), shape=(n_nodes, n_nodes))
+    return csgraph.connected_components(adj, directed=True, connection="strong")[1]
+
+
 def largest_scc(n_nodes, src, dst):
     """Boolean mask of the nodes in the largest strongly connected component
     (ties: the component holding the lowest node index)."""
-    adj = sparse.csr_matrix((np.ones(len(src)), (src, dst)), shape=(n_nodes, n_nodes))
-    n_comp, labels = csgraph.connected_components(adj, directed=True, connection="strong")
+    labels = strong_labels(n_nodes, src, dst)
+    n_comp = int(labels.max()) + 1 if n_nodes else 0
     sizes = np.bincount(labels, minlength=n_comp)
     first = np.full(n_comp, n_nodes, dtype=np.int64)
     np.minimum.at(first, labels, np.arange(n_nodes))

@@ -17,6 +17,7 @@ from .bridges import checked_graph_use
 from .progress import check
 from .pruning import coverage as graph_coverage
 from .pruning import key_poses_on_clip_edges, prune
+from .type_spans import TypeSpans
 
 
 def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
@@ -29,15 +30,11 @@ def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
     poses (see ``structurally_reachable``); with many key poses only
     ``max_targets`` evenly spread ``b`` are asked (one reverse BFS each per
     other type)."""
-    types = sorted({kp.type for kp in db.key_poses})
-    if len(types) < 2 or pruned is None:
+    spans = TypeSpans(db)
+    if len(spans.types) < 2 or pruned is None:
         return 0, 0
     window = int(window)
-    bit = {t: 1 << n for n, t in enumerate(types)}
-    kp_c = np.array([kp.clip for kp in db.key_poses])
-    kp_f = np.array([kp.row for kp in db.key_poses])
-    kp_b = np.array([bit[kp.type] for kp in db.key_poses], dtype=np.int64)
-    kp_t = np.array([types.index(kp.type) for kp in db.key_poses])
+    kp_c, kp_f, kp_t, kp_b = spans.kp_clip, spans.kp_row, spans.kp_type, spans.kp_bit
     possible = structurally_reachable(db, window)
     nc, nf, in_scc = pruned["node_clip"], pruned["node_frame"], pruned["in_scc"]
     new_id = np.cumsum(in_scc) - 1
@@ -47,67 +44,57 @@ def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
     src = new_id[np.r_[cs, ts_]]
     dst = new_id[np.r_[cd, td_]]
     e_clip, e_start, e_end = nc[cs], nf[cs], nf[cd]
-    mask = np.r_[_types_within(db, kp_c, kp_f, kp_t, bit, types, e_clip, e_start, e_end),
-                 _types_within(db, kp_c, kp_f, kp_t, bit, types, ca, ti, ti + window)
-                 | _types_within(db, kp_c, kp_f, kp_t, bit, types, cb, tsr, tsr + window)]
+    mask = np.r_[spans.within(e_clip, e_start, e_end),
+                 spans.within(ca, ti, ti + window) | spans.within(cb, tsr, tsr + window)]
     holder = key_poses_on_clip_edges(db, pruned)
+    held = np.flatnonzero(holder >= 0)
     head = np.zeros(len(kp_c), dtype=np.int64)   # types passed from the key pose to its edge's end
     tail = np.zeros(len(kp_c), dtype=np.int64)   # ... from its edge's start to the key pose
-    for q in np.flatnonzero(holder >= 0):
-        e = holder[q]
-        same = kp_c == kp_c[q]
-        head[q] = np.bitwise_or.reduce(kp_b[same & (kp_f > kp_f[q]) & (kp_f < e_end[e])], initial=0)
-        tail[q] = np.bitwise_or.reduce(kp_b[same & (kp_f >= e_start[e]) & (kp_f < kp_f[q])], initial=0)
+    head[held] = spans.within(kp_c[held], kp_f[held] + 1, e_end[holder[held]])
+    tail[held] = spans.within(kp_c[held], e_start[holder[held]], kp_f[held])
     # targets: every key pose (at most ``max_targets``, evenly spread)
     targets = np.flatnonzero((holder >= 0) & possible)
     if len(targets) > max_targets:
         targets = targets[np.linspace(0, len(targets) - 1, max_targets).astype(np.int64)]
-    counts = np.bincount(kp_t[possible], minlength=len(types))
-    asked = int(sum(counts[kp_t[b]] * 0 + (counts.sum() - counts[kp_t[b]]) for b in targets))
+    counts = np.bincount(kp_t[possible], minlength=len(spans.types))
+    asked = int((counts.sum() - counts[kp_t[targets]]).sum())
     yes = 0
-    for tb in range(len(types)):
+    for tb in range(len(spans.types)):
         b_all = targets[kp_t[targets] == tb]
-        for ta in range(len(types)):
+        for ta in range(len(spans.types)):
             if ta == tb or len(b_all) == 0:
                 continue
-            allowed = bit[types[ta]] | bit[types[tb]]
-            ok = (mask & ~allowed) == 0
-            rev = sparse.csr_matrix((np.ones(int(ok.sum())), (dst[ok], src[ok])), shape=(n, n))
+            allowed = spans.bits[ta] | spans.bits[tb]
             a_idx = np.flatnonzero((kp_t == ta) & (holder >= 0) & possible)
             a_idx = a_idx[(head[a_idx] & ~allowed) == 0]
-            a_node = dst[holder[a_idx]]
-            for b in b_all:
-                if tail[b] & ~allowed:
-                    continue
-                reach = np.zeros(n, dtype=bool)
-                reach[csgraph.breadth_first_order(rev, int(src[holder[b]]), directed=True,
-                                                  return_predecessors=False)] = True
-                hit = reach[a_node]
-                # or straight along one clip, a before b with nothing foreign between
-                same = (kp_c[a_idx] == kp_c[b]) & (kp_f[a_idx] <= kp_f[b])
-                for q in np.flatnonzero(same & ~hit):
-                    between = (kp_c == kp_c[b]) & (kp_f > kp_f[a_idx[q]]) & (kp_f < kp_f[b])
-                    hit[q] = not (np.bitwise_or.reduce(kp_b[between], initial=0) & ~allowed)
-                yes += int(hit.sum())
+            bs = b_all[(tail[b_all] & ~allowed) == 0]
+            if len(a_idx) == 0 or len(bs) == 0:
+                continue
+            ok = (mask & ~allowed) == 0
+            rev = sparse.csr_matrix((np.ones(int(ok.sum())), (dst[ok], src[ok])), shape=(n, n))
+            yes += _pairs_joined(rev, spans, allowed, a_idx, dst[holder[a_idx]], bs, src[holder[bs]])
     return yes, asked
 
 
-def _types_within(db, kp_c, kp_f, kp_t, bit, types, clip, start, end):
-    """Bit mask of the key-pose types with a key pose in rows ``start ..
-    end-1`` of ``clip`` (arrays, one entry per span): per type, a running
-    count over every (clip, row), differenced at the span's ends."""
-    lengths = np.array([c.n_frames for c in db.clips], dtype=np.int64)
-    offset = np.r_[0, np.cumsum(lengths + 1)]
-    at = offset[kp_c] + kp_f
-    lo = offset[clip] + np.clip(start, 0, lengths[clip])
-    hi = offset[clip] + np.clip(end, 0, lengths[clip])
-    mask = np.zeros(len(clip), dtype=np.int64)
-    for t in np.unique(kp_t):              # types are few; each is one pass over the spans
-        count = np.zeros(offset[-1] + 1, dtype=np.int64)
-        np.add.at(count, at[kp_t == t] + 1, 1)
-        count = np.cumsum(count)
-        mask[count[hi] > count[lo]] |= bit[types[t]]
-    return mask
+def _pairs_joined(rev, spans, allowed, a_idx, a_node, b_idx, b_node) -> int:
+    """How many (a, b) pairs have a walk from a's node to b's node (``rev``:
+    the allowed graph reversed, so a search from each b finds every a), or a
+    run straight along one clip from a to b with no foreign type between.
+    One breadth-first search per b (a C loop over the edges; a batched
+    shortest_path is several times slower for the same answer)."""
+    kp_c, kp_f = spans.kp_clip, spans.kp_row
+    n = rev.shape[0]
+    hit = np.zeros((len(b_idx), len(a_idx)), dtype=bool)
+    for j, node in enumerate(b_node):
+        reach = np.zeros(n, dtype=bool)
+        reach[csgraph.breadth_first_order(rev, int(node), directed=True, return_predecessors=False)] = True
+        hit[j] = reach[a_node]
+    same = (kp_c[a_idx][None, :] == kp_c[b_idx][:, None]) & (kp_f[a_idx][None, :] <= kp_f[b_idx][:, None]) & ~hit
+    bi, ai = np.nonzero(same)
+    if len(bi):
+        between = spans.within(kp_c[b_idx][bi], kp_f[a_idx][ai] + 1, kp_f[b_idx][bi])
+        hit[bi, ai] = (between & ~allowed) == 0
+    return int(hit.sum())
 
 
 def structurally_reachable(db, window: int) -> np.ndarray:
