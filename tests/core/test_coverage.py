@@ -153,3 +153,24 @@ def test_graph_without_key_poses_builds(fight_db, threshold):
     g = build_motion_graph(bare, threshold=threshold)
     assert g.stats["frames_kept"] > 0.5 * bare.n_frames and g.stats["lost"] == []
     assert coverage_warnings(bare, g) == []
+
+
+def test_type_spans_answer_like_a_scan_of_the_key_poses(fight_db):
+    """The running-count lookup the threshold's type connectivity uses gives,
+    for random spans (empty, reversed, past the clip's ends included), the
+    same types as checking every key pose."""
+    from keypose_addon.core.type_spans import TypeSpans
+
+    spans = TypeSpans(fight_db)
+    rng = np.random.default_rng(3)
+    n = 4000
+    clip = rng.integers(0, len(fight_db.clips), n)
+    lengths = np.array([c.n_frames for c in fight_db.clips])
+    start = rng.integers(-20, lengths[clip] + 20)
+    end = start + rng.integers(-5, 400, n)
+    got = spans.within(clip, start, end, block=777)          # several blocks
+    kp_c, kp_r = spans.kp_clip, spans.kp_row
+    inside = (kp_c[None, :] == clip[:, None]) & (kp_r[None, :] >= start[:, None]) & (kp_r[None, :] < end[:, None])
+    want = np.bitwise_or.reduce(np.where(inside, spans.kp_bit[None, :], 0), axis=1)
+    assert np.array_equal(got, want)
+    assert (got != 0).mean() > 0.3 and len(set(got.tolist())) > 10      # the spans hold types, and many mixes
