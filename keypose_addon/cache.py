@@ -25,6 +25,11 @@ from .core.latent import build_latent_map
 from .core.lost import coverage_warnings
 from .core.progress import advance, drain, scaled, scaled_steps, stage
 
+# A build without key poses makes the graph only (no map, nothing to generate)
+NO_KEY_POSES = ("No key poses: the motion graph is built, but generating needs key poses: mark poses "
+                "with timeline markers named by type (punch, kick.001, ...) or pose markers in the source "
+                "actions, then build again")
+
 
 @dataclass
 class Entry:
@@ -45,7 +50,8 @@ class Entry:
     @property
     def warnings(self):
         """The scene's reading warnings, then the graph's lost key poses."""
-        return list(self.data.warnings) + coverage_warnings(self.db, self.graph)
+        head = [] if self.db.key_poses else [NO_KEY_POSES]
+        return head + list(self.data.warnings) + coverage_warnings(self.db, self.graph)
 
 
 _ENTRIES: dict = {}      # armature name -> Entry
@@ -219,9 +225,6 @@ def _build_steps(scene, obj, settings, progress, force, actions, threaded):
                                    0.04, 0.1, report)
     timings = {"read": time.perf_counter() - t}
     report(0.1)
-    if not data.db.key_poses:
-        raise ValueError("No key poses: mark poses with timeline markers named by type "
-                         "(punch, kick.001, ...) or pose markers in the source actions")
     if threaded:
         graph, lm = yield from _in_thread(lambda: _compute(data.db, gs, report, timings))
     else:
@@ -244,7 +247,7 @@ def _compute(db, gs, report, timings):
     timings["graph"] = total - timings["distance"]
     stage(report, "map")
     t = time.perf_counter()
-    lm = build_latent_map(db)
+    lm = build_latent_map(db) if db.key_poses else None      # a graph only: nothing to map yet
     timings["map"] = time.perf_counter() - t
     report(1.0)
     end = getattr(report, "end", None)

@@ -30,6 +30,7 @@ import json
 import os
 import sys
 import time
+import traceback
 
 if __package__ in (None, ""):
     # run as a script (blender --python keypose_addon/cli.py): import the package
@@ -258,18 +259,7 @@ def _build(obj, report, quiet=False):
     progress = Progress(on_stage=None if quiet else cli_report.progress_line)
     entry = pipeline.build_for_scene(bpy.context.scene, obj, progress=progress)
     progress.end()
-    st = entry.graph.stats
-    report["graph"] = {k: (float(st[k]) if k == "threshold" else int(st[k]))
-                       for k in ("frames", "frames_kept", "nodes", "edges", "transitions", "key_poses",
-                                 "key_poses_reachable", "threshold", "window")}
-    report["graph"]["types"] = entry.db.types
-    report["graph"]["lost_key_poses"] = [entry.db.key_poses[k].label for k in entry.graph.lost_key_poses]
-    report["graph"]["lost"] = [{k: e[k] for k in ("label", "reason", "window", "threshold")}
-                               for e in st.get("lost", [])]
-    report["graph"]["coverage_goal_met"] = bool(st.get("coverage_goal_met", True))
-    lm = entry.maps[None]
-    report["map"] = {"points": int(len(lm)), "stress": float(lm.stress)}
-    report["warnings"] = list(entry.warnings)
+    report.update(cli_report.build_entries(entry))
     report.setdefault("timings_s", {}).update({k: round(v, 4) for k, v in entry.timings.items()})
     return entry
 
@@ -445,9 +435,11 @@ def run(argv) -> int:
             entry = _build(obj, report, args.quiet)
             if args.command == "generate":
                 _action, failures = _generate(args, obj, entry, report)
-            if args.map:
-                            pictures.write_png(args.map, pictures.render_map(entry.maps[None], entry.db, size=512,
-                                                             reachable=entry.graph))
+            if args.map and entry.maps[None] is None:
+                report.setdefault("warnings", []).append(f"--map: no key poses to map, {args.map} not written")
+            elif args.map:
+                pictures.write_png(args.map, pictures.render_map(entry.maps[None], entry.db, size=512,
+                                                                 reachable=entry.graph))
     if getattr(args, "out", None):
         os.makedirs(os.path.dirname(os.path.abspath(args.out)) or ".", exist_ok=True)
         try:
@@ -484,14 +476,16 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("keypose: interrupted", file=sys.stderr)
         return 130
+    except Exception:  # noqa: BLE001 - a bug: say so and exit (an exception left to bpy's exit hangs)
+        traceback.print_exc()
+        print("keypose: internal error (a bug; the traceback above says where)", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":
     code = main()
     sys.stdout.flush()
     sys.stderr.flush()
-    if bpy.app.background and not getattr(bpy.app, "binary_path", ""):
-        pass
     # Blender (blender --python) keeps running after the script: quit with the code.
     # bpy as a module can hang or crash in its exit handlers: leave at once.
     os._exit(code)

@@ -39,6 +39,21 @@ def add_timings(report, timings):
 
 
 
+def build_entries(entry) -> dict:
+    """The report's ``graph``, ``map`` and ``warnings`` of a built cache entry."""
+    st = entry.graph.stats
+    graph = {k: (float(st[k]) if k == "threshold" else int(st[k]))
+             for k in ("frames", "frames_kept", "nodes", "edges", "transitions", "key_poses",
+                       "key_poses_reachable", "threshold", "window")}
+    graph["types"] = entry.db.types
+    graph["lost_key_poses"] = [entry.db.key_poses[k].label for k in entry.graph.lost_key_poses]
+    graph["lost"] = [{k: e[k] for k in ("label", "reason", "window", "threshold")} for e in st.get("lost", [])]
+    graph["coverage_goal_met"] = bool(st.get("coverage_goal_met", True))
+    lm = entry.maps[None]
+    return {"graph": graph, "warnings": list(entry.warnings),
+            "map": {"points": int(len(lm)), "stress": float(lm.stress)} if lm is not None else {"points": 0}}
+
+
 def summary(report, command):
     lines = []
     imp = report.get("import")
@@ -58,8 +73,10 @@ def summary(report, command):
     if len(warnings) > 5:
         lines.append(f"  ... {len(warnings) - 5} more warnings in the report")
     m = report.get("map")
-    if m:
+    if m and m.get("stress") is not None:
         lines.append(f"map: {m['points']} points, stress {m['stress']:.3f}")
+    elif m:
+        lines.append("map: none (no key poses)")
     sg = report.get("suggest")
     if sg:
         lines.append(f"suggest: {sg['suggestions']} suggestions from {sg['marked']} marked key poses "

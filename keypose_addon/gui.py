@@ -143,7 +143,10 @@ class KEYPOSE_PT_source(Sidebar, bpy.types.Panel):
                   icon='CONSTRAINT_BONE' if data.evaluated else 'BONE_DATA')
         kp, reach = st.get("key_poses", 0), st.get("key_poses_reachable", 0)
         r = box.row()
-        if reach < kp:
+        if not kp:
+            r.alert = True
+            r.label(text="No key poses: mark some to generate (graph only)", icon='INFO')
+        elif reach < kp:
             r.alert = True
             r.label(text=f"Key poses reachable: {reach} of {kp}", icon='ERROR')
         else:

@@ -221,7 +221,8 @@ class KEYPOSE_OT_build_graph(bpy.types.Operator):
         st = entry.graph.stats
         times = ", ".join(f"{name} {seconds:.1f} s" for name, seconds in progress.seconds().items())
         self.report({'INFO'}, f"Motion graph: {st['nodes']} nodes, {st['transitions']} transitions, "
-                              f"{st['key_poses_reachable']}/{st['key_poses']} key poses reachable"
+                              + (f"{st['key_poses_reachable']}/{st['key_poses']} key poses reachable"
+                                 if st['key_poses'] else "no key poses (graph only)")
                               + (f" ({times})" if times else ""))
         state.refresh_images(context.scene)
         return {'FINISHED'}

@@ -198,8 +198,8 @@ class KEYPOSE_OT_map_zoom(bpy.types.Operator):
 
 def _latent_map(scene):
     view = state.current_build(scene)
-    if view is None:
-        return None, None
+    if view is None or not len(view.db.key_poses):
+        return view, None
     try:
         lmap = view.latent_map(state.map_types(scene))
     except ValueError:
@@ -283,8 +283,13 @@ class KEYPOSE_OT_pick_pose(bpy.types.Operator):
             self.report({'ERROR'}, "The map picker needs a 3D viewport (scripts: pass u and v)")
             return {'CANCELLED'}
         scene = context.scene
-        if state.current_build(scene) is None:
+        view = state.current_build(scene)
+        if view is None:
             self.report({'ERROR'}, "Build the motion graph first (KeyPose > Source > Build)")
+            return {'CANCELLED'}
+        if not len(view.db.key_poses):
+            self.report({'ERROR'}, "No key poses on the map: mark poses with timeline markers named by type "
+                                   "(punch, kick.001, ...), then build again")
             return {'CANCELLED'}
         if _OVERLAY["op"] is not None:
             self.report({'WARNING'}, "The map picker is already running")

@@ -56,6 +56,8 @@ def _source(scene, obj):
 def resolve_key(entry, key) -> int:
     """Key-pose index of a marker label, or of the first key pose of a type."""
     db = entry.db
+    if not db.key_poses:
+        raise ValueError(cache.NO_KEY_POSES)
     if isinstance(key, int):
         try:
             return db.key_pose_index(key)

@@ -117,6 +117,21 @@ def test_all_pairs_on_the_fight_set(fight_dir, tmp_path):
     print(f"all-pairs wall time {proc.seconds:.1f} s, timings {data['timings_s']}")
 
 
+def test_build_without_key_poses_makes_the_graph_and_says_so(fight_dir, tmp_path):
+    """``build`` on capture nobody has marked yet: the graph only, exit 0,
+    the warning in the report, and no map file (nothing to map)."""
+    report, png = tmp_path / "r.json", tmp_path / "map.png"
+    proc = run_cli("build", "--bvh-dir", fight_dir, "--report", report, "--map", png, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    data = json.loads(report.read_text())
+    g = data["graph"]
+    assert g["key_poses"] == 0 and g["transitions"] > 100 and g["frames_kept"] > 0.9 * g["frames"], g
+    assert data["map"] == {"points": 0} and not png.exists()
+    assert data["warnings"][0].startswith("No key poses: the motion graph is built, but generating needs key poses")
+    assert any("--map: no key poses to map" in w for w in data["warnings"])
+    assert "No key poses" in proc.stdout + proc.stderr        # the summary says it too
+
+
 def test_demo_writes_every_file(tmp_path):
     proc = run_cli("demo", "--out-dir", tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]

@@ -25,7 +25,7 @@ MM = 1e-3
 def mods(addon_module):
     base = addon_module.__name__
     return {m: importlib.import_module(f"{base}.{m}")
-            for m in ("compat", "scene_read", "cache", "pipeline", "bvh_import")}
+            for m in ("compat", "scene_read", "cache", "pipeline", "bvh_import", "state")}
 
 
 @pytest.fixture
@@ -139,9 +139,19 @@ def test_all_actions_excluded(scene, compat):
 # ---------------------------------------------------------------------------
 # markers
 # ---------------------------------------------------------------------------
-def test_no_markers(scene, compat):
-    walker(compat, markers=())
-    op_error(compat, bpy.ops.keypose.build_graph, match=r"No key poses: mark poses with timeline markers")
+def test_no_markers_builds_the_graph_only(scene, compat, mods):
+    """Build without key poses: the graph of the frames, a warning that says
+    generating needs key poses, and Generate refusing with that message."""
+    obj, _, _ = walker(compat, markers=())
+    op_ok(compat, bpy.ops.keypose.build_graph)
+    entry = entry_of(mods, obj)
+    assert not entry.db.key_poses and entry.maps[None] is None
+    st = entry.graph.stats
+    assert st["transitions"] > 0 and st["frames_kept"] > st["frames"] // 2, st
+    assert entry.warnings[0].startswith("No key poses: the motion graph is built, but generating needs key poses")
+    assert mods["state"].refresh_map(scene) is None       # nothing to draw on the map, and no error
+    op_error(compat, bpy.ops.keypose.generate, from_key="punch", to_key="kick",
+             match=r"No key poses: the motion graph is built, but generating needs key poses")
 
 
 def test_one_marker_builds_and_generates_a_loop_back_to_it(scene, compat, mods):
