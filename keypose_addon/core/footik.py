@@ -19,23 +19,20 @@ the foot's heading offset when one is given -- the toe moves rigidly with
 the ankle.
 
 Locking (``lock_feet``).  Per leg and per frame one contact point is the
-pivot: the toe when it is planted, else the ankle when it is.  While a point
-is the pivot its floor position (the two horizontal axes; height stays the
-pose's) is held, so the foot is moved by ``offset = locked - current``; a
-flat foot (ankle and toe planted) also holds its heading, the same way.  A
-pivot change inside a contact keeps the offset continuous.  When the foot
-lifts, the offset decays to zero with a smoothstep over
-``ease_frames(offset)`` frames (few for small offsets, more for large ones,
-so the foot never snaps), and a new contact locks the point where it is
-shown then, so it eases in without a jump.  Key-pose frames (the requested
-poses, endpoints included) keep their pose: a contact that holds one is
-locked where that frame shows the foot (offset zero there; the foot eases
-toward that spot before landing), and elsewhere the offset fades out
-toward a key-pose frame.  Offsets are limited softly (``MAX_OFFSET_M``): a
-foot the pose drags further slides along.  The pelvis is lowered only on
+pivot: the toe when it is planted, else the ankle when it is.  When and
+where each foot is held is planned by ``core.lockplan.plan_lock``: plants
+(a floor position held exactly: the two horizontal axes; height stays the
+pose's), slides between them and smooth eases in and out; a flat foot (ankle
+and toe planted) also holds its heading, the same way (at most ``MAX_YAW``
+off the pose's).  Key-pose frames (the requested poses, endpoints included)
+keep their pose.  A plant holds the foot at most ``MAX_OFFSET_M`` from where
+the pose has it; beyond, the foot re-plants.  The pelvis is lowered only on
 frames where a leg cannot reach its target (more than ``REACH`` of its
 length, or the pose's own reach if that is larger), by the smallest amount
-that lets it, smoothed over a few frames, at most ``MAX_DROP_M``.
+that lets it, smoothed over a few frames, at most ``MAX_DROP_M``.  A foot
+is *planted* on a frame when its contact flag says so and its lock is fully
+on there (``held``: a plant frame whose ankle reaches its target within
+``REACH_MISS_M``); the tests check those frames stay within 1 cm.
 """
 from __future__ import annotations
 
@@ -45,25 +42,18 @@ from scipy.spatial.transform import Rotation
 
 from .alignment import floor_axes
 from .database import forward_kinematics
+from .lockplan import REFERENCE_FPS, frames_at as _frames, plan_lock, smoothstep
 from .resample import nominal_fps
 
 # Frame counts below are frames at 30 fps (REFERENCE_FPS); at another rate
 # they cover the same time (``frame_scale``).
-REFERENCE_FPS = 30.0
-EASE_MIN = 4            # frames a lock takes to release, at least
-EASE_MAX = 20           # and at most
-EASE_SPEED_M = 0.015    # release speed budget: metres per frame of extra foot motion
 KEY_FRAMES = 6          # frames over which the lock fades out toward a key pose
 REACH = 0.98            # share of the leg length a lock may use before the pelvis is lowered
 PELVIS_SMOOTH = 4       # half-width (frames) of the pelvis drop's smoothing
-MAX_OFFSET_M = 0.3     # a lock holds the foot at most about this far from the pose (soft limit)
+MAX_OFFSET_M = 0.3      # a plant holds the foot at most this far from the pose (else it re-plants)
+REACH_MISS_M = 0.002    # an ankle further than this from its target is not held
 MAX_DROP_M = 0.06       # the pelvis comes down at most this far
-MAX_YAW = 0.25          # radians a flat foot's heading is held at most from the pose's (soft limit)
-
-
-def smoothstep(x):
-    x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
+MAX_YAW = 0.25          # radians a flat foot's heading is held at most from the pose's
 
 
 def _unit(v, eps=1e-12):
@@ -187,104 +177,6 @@ def frame_scale(fps) -> float:
     return nominal_fps(fps) / REFERENCE_FPS
 
 
-def _frames(n, scale) -> int:
-    return max(1, int(np.floor(n * scale + 0.5)))
-
-
-def ease_frames(offset, scale: float = 1.0) -> int:
-    """Frames to release a lock whose foot is ``offset`` metres off the pose
-    (``scale``: ``frame_scale`` of the motion's rate)."""
-    need = int(np.ceil(1.5 * float(offset) * scale / EASE_SPEED_M))
-    return int(min(max(need, _frames(EASE_MIN, scale)), _frames(EASE_MAX, scale)))
-
-
-def _runs(values):
-    """(start, end_exclusive, value) of the runs of equal values of a 1D array."""
-    v = np.asarray(values)
-    if not len(v):
-        return []
-    edges = np.flatnonzero(v[1:] != v[:-1]) + 1
-    starts = np.concatenate([[0], edges])
-    ends = np.concatenate([edges, [len(v)]])
-    return list(zip(starts.tolist(), ends.tolist(), v[starts].tolist()))
-
-
-def _hold(points, pivots, start):
-    """Offsets (n, 2) holding the pivot points of a contact from its first
-    frame on (offset ``start`` there), continuous across pivot changes."""
-    out = np.empty((len(points), 2))
-    prev = np.asarray(start, dtype=np.float64)
-    for s, e, piv in _runs(pivots):
-        # a new pivot is locked where it is shown: the offset carries on
-        out[s:e] = points[s, piv] + prev - points[s:e, piv]
-        prev = out[e - 1]
-    return out
-
-
-def lock_offsets(points, pivots, key_frames=(), limit=None, scale: float = 1.0):
-    """(F, 2) floor offsets of one foot.  ``points (F, P, 2)`` floor
-    positions of its contact points, ``pivots (F,)`` the planted point of
-    each frame (index into P) or -1; a contact holding a key-pose frame is
-    locked where that frame shows the foot (offset 0 there), and the foot
-    eases toward it before landing (see the module docstring).  ``scale``:
-    ``frame_scale`` of the motion's rate."""
-    pivots = np.asarray(pivots)
-    n = len(points)
-    out = np.zeros((n, 2))
-    keys = np.asarray(sorted(set(int(k) for k in key_frames if 0 <= int(k) < n)), dtype=np.int64)
-    anchors = []
-    release = None                           # (last locked frame, its offset) of the foot in the air
-
-    def released(t):
-        if release is None:
-            return np.zeros((len(t), 2))
-        t0, d0 = release
-        return d0 * (1.0 - smoothstep((t - t0) / ease_frames(np.linalg.norm(d0), scale)))[:, None]
-
-    prev_end = 0
-    for s, e, on in _runs(pivots >= 0):
-        if not on:
-            continue
-        gap = np.arange(prev_end, s)
-        out[gap] = released(gap)
-        inside = keys[(keys >= s) & (keys < e)]
-        if len(inside):                      # keyed contact: anchored on its first key-pose frame
-            a = int(inside[0])
-            anchors.append(a)
-            out[a:e] = _hold(points[a:e], pivots[a:e], np.zeros(2))
-            if a > s:
-                out[s:a + 1] = _hold(points[s:a + 1][::-1], pivots[s:a + 1][::-1], np.zeros(2))[::-1]
-            if len(gap):                     # ease onto the offset this contact starts with
-                miss = out[s] - out[s - 1]
-                gap_keys = keys[(keys >= prev_end) & (keys < s)]
-                t_lo = max(int(gap_keys[-1]) if len(gap_keys) else prev_end - 1,
-                           s - 1 - ease_frames(np.linalg.norm(miss), scale))
-                lift = np.arange(t_lo + 1, s)
-                out[lift] += miss * smoothstep((lift - t_lo) / float(s - t_lo))[:, None]
-        else:                                # landing, maybe while the last lock still releases
-            out[s:e] = _hold(points[s:e], pivots[s:e], released(np.array([s]))[0])
-        release = (e - 1, out[e - 1].copy())
-        prev_end = e
-    rest = np.arange(prev_end, n)
-    out[rest] = released(rest)
-    # key-pose frames no contact is anchored on: the offset fades out there
-    free = np.setdiff1d(keys, np.asarray(anchors, dtype=np.int64))
-    if len(free):
-        out = out * key_weights(n, free, _frames(KEY_FRAMES, scale))[:, None]
-    return soft_limit(out, MAX_OFFSET_M if limit is None else limit)
-
-
-def soft_limit(offsets, limit, knee=0.6):
-    """Offsets (n, 2) kept as they are up to ``knee * limit`` and compressed
-    smoothly above it, never beyond ``limit``: a foot the pose drags far from
-    its lock slides along instead of stretching the leg."""
-    size = np.linalg.norm(offsets, axis=-1, keepdims=True)
-    k = knee * limit
-    squeezed = k + (limit - k) * np.tanh((size - k) / (limit - k))
-    scale = np.where(size > k, squeezed / np.maximum(size, 1e-12), 1.0)
-    return offsets * scale
-
-
 def key_weights(n, key_frames, width=KEY_FRAMES):
     """(n,) 0 on the key-pose frames, rising smoothly to 1 ``width`` frames away."""
     if n == 0:
@@ -347,13 +239,39 @@ def _descendants(parents, root):
     return np.flatnonzero(below)
 
 
+def _drop_pelvis(db, translations, pos, wrot, legs, targets, weight, scale):
+    """``(translations, positions, drop (F,))`` with the pelvis lowered where a
+    leg cannot reach its target (smoothed, zero on key-pose frames: ``weight``,
+    at most ``MAX_DROP_M``); feet without a target stay where they were."""
+    sk = db.skeleton
+    drop = _pelvis_drop(pos, legs, targets, db.up)
+    if drop.max() <= 0:
+        return translations, pos, drop
+    width = 2 * _frames(PELVIS_SMOOTH, scale) + 1
+    drop = ndimage.uniform_filter1d(ndimage.maximum_filter1d(drop, width, mode="nearest"), width,
+                                    mode="nearest") * weight
+    drop = MAX_DROP_M * np.tanh(drop / MAX_DROP_M)
+    translations = lower_pelvis(sk, translations, wrot, db.root, drop, db.up)
+    low = drop > 0
+    for leg, target in zip(legs, targets):      # feet stay where they were while the pelvis drops
+        keep = low & ~np.all(np.isfinite(target), axis=1)
+        target[keep] = pos[keep, leg.ankle]
+    # the root and everything below it come down; rotations do not change
+    pos = pos.copy()
+    pos[:, _descendants(sk.parents, db.root), db.up] -= drop[:, None]
+    return translations, pos, drop
+
+
 def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contacts=None):
     """Foot-locked local channels of an output motion.
 
     ``point_contacts (F, P)``: planted contact points (``FootContacts.points``
     order) of every output frame; ``key_frames``: output frames that must
-    keep their pose.  Returns ``(rotations, translations, info)``; info is a
-    JSON-safe dict (locked frames, largest foot offset, pelvis drop)."""
+    keep their pose.  Returns ``(rotations, translations, info, held)``;
+    info is a JSON-safe dict (locked frames, largest foot offset, pelvis
+    drop), ``held (F, n_feet)`` the frames where a foot's lock is fully on
+    and its leg reaches (core/lockplan.py: ease and slide frames are not
+    held; with the contact flag, held frames are the *planted* ones)."""
     from .contacts import foot_contacts
 
     fc = contacts if contacts is not None else foot_contacts(db)
@@ -362,16 +280,15 @@ def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contac
     if not fc.legs or len(rotations) < 2:
         if fc.warning:
             info["foot_lock_warning"] = fc.warning
-        return rotations, translations, info
+        return rotations, translations, info, np.zeros((len(rotations), len(fc.legs)), dtype=bool)
     pc = np.asarray(point_contacts, dtype=bool)
     pos, wrot = forward_kinematics(sk, rotations, translations, return_rotations=True)
     a, b = floor_axes(db.up)
     n = len(pos)
     scale = frame_scale(db.clips[0].fps)
-    weight = key_weights(n, key_frames, _frames(KEY_FRAMES, scale))
     targets, locked = [], np.zeros(n, dtype=bool)
     largest = 0.0
-    turns = []
+    turns, held = [], np.zeros((n, len(fc.legs)), dtype=bool)
     for f, leg in enumerate(fc.legs):
         cols = np.flatnonzero(fc.point_leg == f)
         joints = fc.points[cols]
@@ -380,15 +297,15 @@ def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contac
         planted = pc[:, cols]
         order = np.arange(len(cols))[None, :]
         pivots = np.where(planted.any(axis=1), np.max(np.where(planted, order, -1), axis=1), -1)
-        off = lock_offsets(floor_xy, pivots, key_frames, scale=scale)
+        off, held[:, f] = plan_lock(floor_xy, pivots, key_frames, limit=MAX_OFFSET_M, scale=scale)
         turn = np.zeros(n)
         if len(cols) > 1:
             # a flat foot (both points planted) also keeps its heading
             toe_dir = floor_xy[:, 1] - floor_xy[:, 0]
             heading = np.unwrap(np.arctan2(toe_dir[:, 1], toe_dir[:, 0]))
             flat = np.where(planted.all(axis=1), 0, -1)
-            turn = lock_offsets(np.stack([heading, np.zeros(n)], axis=1)[:, None, :], flat, key_frames,
-                                limit=MAX_YAW, scale=scale)[:, 0]
+            turn = plan_lock(np.stack([heading, np.zeros(n)], axis=1)[:, None, :], flat, key_frames,
+                             limit=MAX_YAW, scale=scale)[0][:, 0]
         size = np.linalg.norm(off, axis=1)
         largest = max(largest, float(size.max()))
         moved = (size > 1e-9) | (np.abs(turn) > 1e-9)
@@ -404,22 +321,14 @@ def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contac
         target[moved, b] = ankle_xy[moved, 1]
         targets.append(target)
         turns.append(turn)
-    drop = _pelvis_drop(pos, fc.legs, targets, db.up)
-    if drop.max() > 0:
-        width = 2 * _frames(PELVIS_SMOOTH, scale) + 1
-        drop = ndimage.uniform_filter1d(ndimage.maximum_filter1d(drop, width, mode="nearest"), width,
-                                        mode="nearest") * weight
-        drop = MAX_DROP_M * np.tanh(drop / MAX_DROP_M)
-        translations = lower_pelvis(sk, translations, wrot, db.root, drop, db.up)
-        low = drop > 0
-        for leg, target in zip(fc.legs, targets):      # feet stay where they were while the pelvis drops
-            keep = low & ~np.all(np.isfinite(target), axis=1)
-            target[keep] = pos[keep, leg.ankle]
-        # the root and everything below it come down; rotations do not change
-        pos = pos.copy()
-        pos[:, _descendants(sk.parents, db.root), db.up] -= drop[:, None]
+    translations, pos, drop = _drop_pelvis(db, translations, pos, wrot, fc.legs, targets,
+                                           key_weights(n, key_frames, _frames(KEY_FRAMES, scale)), scale)
     rotations = solve_legs(sk, rotations, translations, fc.legs, targets, frames=(pos, wrot), turns=turns,
                            up=db.up)
+    # a frame whose leg cannot reach its target is not held
+    ankles = forward_kinematics(sk, rotations, translations)[:, [leg.ankle for leg in fc.legs]]
+    miss = np.linalg.norm(ankles - np.stack(targets, axis=1), axis=-1)
+    held &= ~(miss > REACH_MISS_M)
     info.update({"foot_lock": True, "locked_frames": int(locked.sum()), "foot_lock_offset_max_m": largest,
-                 "pelvis_drop_max_m": float(drop.max())})
-    return rotations, translations, info
+                 "pelvis_drop_max_m": float(drop.max()), "held_foot_frames": [int(h) for h in held.sum(axis=0)]})
+    return rotations, translations, info, held

@@ -67,6 +67,9 @@ class Motion:
     # (F, n_feet) planted feet (core/contacts.py legs order); (F, P) their contact points
     contacts: np.ndarray | None = None
     contact_points: np.ndarray | None = None
+    # (F, n_feet) frames where the foot lock holds the foot fully (not easing
+    # or sliding, the leg reaching): with ``contacts``, the planted frames
+    held: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -426,9 +429,10 @@ def synthesize(db, graph, paths, *, blend=None, blend_mode=None, foot_lock=True,
     rotations = _continuous(rotations)
     transition_frames = np.concatenate(masks)
     lock_info = {"foot_lock": False}
+    held = np.zeros((len(rotations), fc.n_feet), dtype=bool)
     if foot_lock:
-        rotations, translations, lock_info = lock_feet(db, rotations, translations, point_contacts,
-                                                       key_pose_frames, contacts=fc)
+        rotations, translations, lock_info, held = lock_feet(db, rotations, translations, point_contacts,
+                                                             key_pose_frames, contacts=fc)
     elif fc.warning:
         lock_info["foot_lock_warning"] = fc.warning
     reference = np.concatenate(refs) if refs else np.zeros(0)
@@ -463,4 +467,4 @@ def synthesize(db, graph, paths, *, blend=None, blend_mode=None, foot_lock=True,
     report.update(motion_quality(db, positions, transition_frames, fps, reference_steps=reference))
     return Motion(rotations=rotations, translations=translations, fps=fps, report=report,
                   transition_frames=transition_frames, key_pose_frames=key_pose_frames,
-                  reference_steps=reference, contacts=fc.feet(point_contacts), contact_points=point_contacts)
+                  reference_steps=reference, contacts=fc.feet(point_contacts), contact_points=point_contacts, held=held)

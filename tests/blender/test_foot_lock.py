@@ -17,12 +17,17 @@ def mods(addon_module):
     return {m: importlib.import_module(f"{base}.{m}") for m in ("scene_read", "cache", "core.contacts")}
 
 
-def _planted_runs(on, shortest=5):
+def _runs(on):
     edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
-    return [(s, e) for s, e in zip(edges[::2], edges[1::2]) if e - s >= shortest]
+    return list(zip(edges[::2], edges[1::2]))
 
 
 def test_planted_feet_stay_within_a_centimetre(clean_scene, mods, fight_dir):
+    """A toe is *planted* on a frame when the output's contact flag says so
+    and the foot lock is fully on there (``Motion.held``; the frames a lock
+    eases in or out, or slides between two plants, are not planted).  Every
+    planted run of every motion played stays within 1 cm on the evaluated
+    armature, and most contact frames are planted."""
     result = bpy.ops.keypose.import_bvh(directory=str(fight_dir), keyposes=str(fight_dir / "keyposes.json"))
     assert result == {'FINISHED'}
     scene = bpy.context.scene
@@ -34,7 +39,9 @@ def test_planted_feet_stay_within_a_centimetre(clean_scene, mods, fight_dir):
     db = entry.db
     names = db.skeleton.names
     toes = [names.index("Toes_L"), names.index("Toes_R")]
-    held, planted_frames = [], 0
+    point_leg = mods["core.contacts"].foot_contacts(db).point_leg
+    toe_cols = [int(np.flatnonzero(point_leg == f)[-1]) for f in range(2)]
+    held, planted_frames, contact_frames = [], 0, 0
     for start, end in (("stance", "kick"), ("punch", "left"), ("backward", "slash")):
         scene.frame_set(3000)
         assert bpy.ops.keypose.generate(from_key=start, to_key=end, output='ACTIVE') == {'FINISHED'}
@@ -49,20 +56,20 @@ def test_planted_feet_stay_within_a_centimetre(clean_scene, mods, fight_dir):
             ev = obj.evaluated_get(depsgraph)
             mw = ev.matrix_world
             frames[i] = [tuple(mw @ ev.pose.bones[names[j]].head) for j in toes]
-        # the toe contact point of each leg: its last point
-        point_leg = mods["core.contacts"].foot_contacts(db).point_leg
-        toe_cols = [int(np.flatnonzero(point_leg == f)[-1]) for f in range(2)]
         for f, col in enumerate(toe_cols):
-            for s, e in _planted_runs(motion.contact_points[:, col]):
+            planted = motion.contact_points[:, col] & motion.held[:, f]
+            contact_frames += int(motion.contact_points[:, col].sum())
+            planted_frames += int(planted.sum())
+            for s, e in _runs(planted):
                 xy = frames[s:e, f, :2]
-                held.append(np.linalg.norm(xy - xy[0], axis=1).max())
-                planted_frames += e - s
-    held = np.asarray(held)
+                held.append((np.linalg.norm(xy - xy[0], axis=1).max(), start, end, f, s, e))
+    spread = np.asarray([h[0] for h in held])
     assert len(held) >= 8 and planted_frames >= 100
-    # planted toes stay put: within 1 cm over their whole contact in most
-    # contacts (a foot dragged more than the lock's limit slides)
-    assert np.median(held) <= CM
-    assert np.mean(held <= CM) >= 0.6
+    worst = max(held)
+    print(f"\n{len(held)} planted toe runs, {planted_frames} of {contact_frames} contact frames planted, "
+          f"largest slide {1000 * worst[0]:.2f} mm")
+    assert spread.max() <= CM, f"planted toe slid {100 * worst[0]:.1f} cm: {worst[1:]}"
+    assert planted_frames / contact_frames >= 0.75
 
 
 def test_foot_lock_switch_and_blend_mode_reach_the_core(clean_scene, mods, fight_dir):

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from keypose_addon.core import footik
+from keypose_addon.core import footik, lockplan
 from keypose_addon.core.contacts import foot_contacts
 from keypose_addon.core.database import forward_kinematics
-from keypose_addon.core.footik import key_weights, lock_offsets, solve_legs, two_bone_ik
+from keypose_addon.core.footik import key_weights, solve_legs, two_bone_ik
+from keypose_addon.core.lockplan import plan_lock
 from keypose_addon.core.graph import build_motion_graph
 from keypose_addon.core.quality import frame_jumps, source_stats
 from keypose_addon.core.search import find_path
@@ -99,31 +100,56 @@ def test_solve_legs_writes_local_rotations_the_model_plays():
     np.testing.assert_allclose(new[:, :3], pos[:, :3], atol=1e-12)          # root, hips, spine untouched
 
 
-def test_lock_holds_the_planted_point_and_releases_smoothly():
+def test_lock_holds_the_planted_point_and_eases_smoothly():
     n = 60
     t = np.arange(n, dtype=float)
     point = np.stack([0.004 * t, np.zeros(n)], axis=1)[:, None, :]   # slides 4 mm per frame (0.12 m/s)
     pivots = np.where((t >= 10) & (t < 30), 0, -1)
-    off = lock_offsets(point, pivots)
-    held = point[:, 0] + off
-    np.testing.assert_allclose(held[10:30], np.broadcast_to(held[10], (20, 2)), atol=1e-12)   # held
-    assert np.abs(off[:10]).max() == 0.0                            # no lock before the contact
-    steps = np.linalg.norm(np.diff(off, axis=0), axis=1)
-    # released over a few frames, never faster than the release budget (plus the slide it undoes)
-    assert steps[30:].max() <= footik.EASE_SPEED_M + 1e-9
-    assert np.abs(off[30 + footik.EASE_MAX:]).max() == 0.0
+    off, held = plan_lock(point, pivots)
+    foot = point[:, 0] + off
+    assert held.tolist() == ((t >= 10) & (t < 30)).tolist()          # the whole contact is held
+    np.testing.assert_allclose(foot[10:30], np.broadcast_to(foot[10], (20, 2)), atol=1e-12)
+    np.testing.assert_allclose(foot[10], point[10, 0], atol=1e-12)   # locked where the pose shows it
+    # eased in before landing: the foot slows down onto the spot, never past it
+    assert np.abs(off[:10 - lockplan.EASE_MIN]).max() == 0.0
+    assert np.all(np.diff(foot[:11, 0]) >= 0) and foot[:10, 0].max() <= foot[10, 0]
+    assert np.abs(off[30 + lockplan.EASE_MAX:]).max() == 0.0         # released in the air
+    # no velocity step: the foot slows into the lock and leaves it at rest, then catches up
+    # (per-frame velocity changes below twice the pose's own speed of 4 mm per frame)
+    vel = np.diff(foot[:, 0])
+    assert np.abs(np.diff(vel)).max() <= 0.0075
+    assert abs(vel[28]) < 1e-12 and vel[29] < 0.004 and abs(vel[-1] - 0.004) < 1e-12
 
 
-def test_keyed_contact_is_anchored_on_the_key_frame():
+def test_two_key_poses_in_one_contact_split_it_with_a_slide():
     n = 50
     t = np.arange(n, dtype=float)
-    point = np.stack([0.002 * t, np.zeros(n)], axis=1)[:, None, :]
-    pivots = np.where(t >= 20, 0, -1)
-    off = lock_offsets(point, pivots, key_frames=[0, 49])
-    assert np.abs(off[49]).max() == 0.0 and np.abs(off[0]).max() == 0.0
-    held = point[:, 0] + off
-    np.testing.assert_allclose(held[20:], np.broadcast_to(held[49], (30, 2)), atol=1e-12)   # at the key's spot
-    assert np.linalg.norm(np.diff(off, axis=0), axis=1).max() <= 0.05
+    point = np.stack([0.003 * t, np.zeros(n)], axis=1)[:, None, :]
+    pivots = np.zeros(n, dtype=int)                                   # planted throughout
+    off, held = plan_lock(point, pivots, key_frames=[0, 49])
+    assert np.abs(off[0]).max() == 0.0 and np.abs(off[49]).max() == 0.0      # key poses keep their pose
+    foot = point[:, 0] + off
+    runs = np.flatnonzero(np.diff(np.concatenate([[0], held.astype(int), [0]])))
+    assert len(runs) == 4                                             # two plants
+    for s, e in zip(runs[::2], runs[1::2]):
+        np.testing.assert_allclose(foot[s:e], np.broadcast_to(foot[s], (e - s, 2)), atol=1e-12)
+    slide = np.flatnonzero(~held)
+    assert 4 <= len(slide) <= lockplan.EASE_MAX
+    assert np.linalg.norm(np.diff(foot, axis=0), axis=1).max() <= 0.05
+
+
+def test_a_plant_the_pose_walks_away_from_replants():
+    n = 80
+    t = np.arange(n, dtype=float)
+    point = np.stack([0.01 * t, np.zeros(n)], axis=1)[:, None, :]    # 0.3 m/s: 0.79 m over the contact
+    off, held = plan_lock(point, np.zeros(n, dtype=int), limit=0.2)
+    assert np.linalg.norm(off[held], axis=1).max() <= 0.2 + 1e-9       # plants hold at most the limit
+    assert np.linalg.norm(off, axis=1).max() <= 0.2 + 0.01 * lockplan.EASE_MAX   # slides drift on a little
+    assert held.mean() >= 0.45 and not held.all()
+    foot = point[:, 0] + off
+    for s, e, on in lockplan.runs(held):
+        if on:
+            np.testing.assert_allclose(foot[s:e], np.broadcast_to(foot[s], (e - s, 2)), atol=1e-12)
     w = key_weights(20, [0, 19])
     assert w[0] == 0 and w[19] == 0 and w[10] == 1.0
 
@@ -183,30 +209,37 @@ def test_fight_set_locks_begin_and_end_without_pops(fight_motions):
         edges = np.flatnonzero(np.diff(m.contacts.astype(int), axis=0).any(axis=1))
         near = np.zeros(len(jumps), bool)
         for e in edges:
-            near[max(e - 2, 0):e + footik.EASE_MAX] = True
+            near[max(e - 2, 0):e + lockplan.EASE_MAX] = True
         checked += int(near.sum())
         assert np.all(jumps[near] <= np.maximum(p99, base[near])), (m.report["from"], m.report["to"])
     assert checked > 500
 
 
 def test_fight_set_planted_feet_stay(fight_motions):
-    """A foot planted on a clip piece stays put (its pivot point within 1 cm
-    over the contact) unless the soft limit lets it slide."""
+    """Every planted toe stays put: over each run of frames where the toe's
+    contact flag says planted and the lock is fully on (``Motion.held``; ease
+    and slide frames are not planted) it stays within 1 cm -- and most
+    contact frames are planted in that sense."""
     db, motions = fight_motions
     fc = foot_contacts(db)
-    spread = []
+    spread, contact, planted = [], 0, 0
     for _, m, _ in motions:
         pos = forward_kinematics(db.skeleton, m.rotations, m.translations)
         for f, leg in enumerate(fc.legs):
-            on = m.contact_points[:, fc.point_leg == f][:, -1]          # the toe
+            toe = m.contact_points[:, np.flatnonzero(fc.point_leg == f)[-1]]
+            on = toe & m.held[:, f]
+            contact += int(toe.sum())
+            planted += int(on.sum())
             runs = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
             for s, e in zip(runs[::2], runs[1::2]):
                 xy = pos[s:e, leg.toe, :2]
-                if e - s >= 5:
-                    spread.append(np.linalg.norm(xy - xy[0], axis=1).max())
+                spread.append(np.linalg.norm(xy - xy[0], axis=1).max())
     spread = np.asarray(spread)
-    assert len(spread) > 50
-    assert np.median(spread) <= 0.01 and np.mean(spread <= 0.01) >= 0.65
+    print(f"\nplanted toe runs {len(spread)}, largest spread {1000 * spread.max():.2f} mm, "
+          f"planted share of contact frames {planted / contact:.3f}")
+    assert len(spread) > 150
+    assert spread.max() <= 0.01
+    assert planted / contact >= 0.85
 
 
 def test_lower_pelvis_moves_the_body_straight_down(fight_db):
