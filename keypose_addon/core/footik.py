@@ -29,7 +29,11 @@ keep their pose.  A plant holds the foot at most ``MAX_OFFSET_M`` from where
 the pose has it; beyond, the foot re-plants.  The pelvis is lowered only on
 frames where a leg cannot reach its target (more than ``REACH`` of its
 length, or the pose's own reach if that is larger), by the smallest amount
-that lets it, smoothed over a few frames, at most ``MAX_DROP_M``.  A foot
+that lets it, smoothed over a few frames, at most ``MAX_DROP_M``.  A target
+within ``SOFT_REACH`` of the leg's full length is eased toward it
+(``soft_reach``: the knee straightens smoothly instead of snapping, which
+on the fight set halved the frames over the source's acceleration p99); the
+foot then falls a little short there and is not held.  A foot
 is *planted* on a frame when its contact flag says so and its lock is fully
 on there (``held``: a plant frame whose ankle reaches its target within
 ``REACH_MISS_M``); the tests check those frames stay within 1 cm.
@@ -51,6 +55,7 @@ KEY_FRAMES = 6          # frames over which the lock fades out toward a key pose
 REACH = 0.98            # share of the leg length a lock may use before the pelvis is lowered
 PELVIS_SMOOTH = 4       # half-width (frames) of the pelvis drop's smoothing
 MAX_OFFSET_M = 0.3      # a plant holds the foot at most this far from the pose (else it re-plants)
+SOFT_REACH = 0.02       # share of the leg length over which a reach eases toward full length
 REACH_MISS_M = 0.002    # an ankle further than this from its target is not held
 MAX_DROP_M = 0.06       # the pelvis comes down at most this far
 MAX_YAW = 0.25          # radians a flat foot's heading is held at most from the pose's
@@ -239,6 +244,24 @@ def _descendants(parents, root):
     return np.flatnonzero(below)
 
 
+def soft_reach(pos, leg, target, soft=SOFT_REACH):
+    """Targets (F, 3) pulled toward the hip where they come within ``soft`` x
+    the leg's length of its full reach: the distance eases exponentially
+    toward the length instead of hitting it, so the knee straightens smoothly
+    rather than snapping (the foot then falls short, and is not held)."""
+    hip = pos[:, leg.hip]
+    length = (np.linalg.norm(pos[:, leg.knee] - hip, axis=-1)
+              + np.linalg.norm(pos[:, leg.ankle] - pos[:, leg.knee], axis=-1))
+    d = np.linalg.norm(target - hip, axis=-1)
+    zone = soft * length
+    start = length - zone
+    eased = start + zone * (1.0 - np.exp(-np.maximum(d - start, 0.0) / np.maximum(zone, 1e-12)))
+    far = np.isfinite(d) & (d > start)
+    out = target.copy()
+    out[far] = hip[far] + (target[far] - hip[far]) * (eased[far] / d[far])[:, None]
+    return out
+
+
 def _drop_pelvis(db, translations, pos, wrot, legs, targets, weight, scale):
     """``(translations, positions, drop (F,))`` with the pelvis lowered where a
     leg cannot reach its target (smoothed, zero on key-pose frames: ``weight``,
@@ -323,8 +346,8 @@ def lock_feet(db, rotations, translations, point_contacts, key_frames, *, contac
         turns.append(turn)
     translations, pos, drop = _drop_pelvis(db, translations, pos, wrot, fc.legs, targets,
                                            key_weights(n, key_frames, _frames(KEY_FRAMES, scale)), scale)
-    rotations = solve_legs(sk, rotations, translations, fc.legs, targets, frames=(pos, wrot), turns=turns,
-                           up=db.up)
+    soft = [soft_reach(pos, leg, target) for leg, target in zip(fc.legs, targets)]
+    rotations = solve_legs(sk, rotations, translations, fc.legs, soft, frames=(pos, wrot), turns=turns, up=db.up)
     # a frame whose leg cannot reach its target is not held
     ankles = forward_kinematics(sk, rotations, translations)[:, [leg.ankle for leg in fc.legs]]
     miss = np.linalg.norm(ankles - np.stack(targets, axis=1), axis=-1)

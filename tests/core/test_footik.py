@@ -12,7 +12,7 @@ from keypose_addon.core.database import forward_kinematics
 from keypose_addon.core.footik import key_weights, solve_legs, two_bone_ik
 from keypose_addon.core.lockplan import plan_lock
 from keypose_addon.core.graph import build_motion_graph
-from keypose_addon.core.quality import frame_jumps, source_stats
+from keypose_addon.core.quality import frame_accelerations, frame_jumps, source_stats
 from keypose_addon.core.search import find_path
 from keypose_addon.core.synthesis import synthesize
 
@@ -213,6 +213,23 @@ def test_fight_set_locks_begin_and_end_without_pops(fight_motions):
         checked += int(near.sum())
         assert np.all(jumps[near] <= np.maximum(p99, base[near])), (m.report["from"], m.report["to"])
     assert checked > 500
+
+
+def test_fight_set_accelerations_stay_near_the_source(fight_motions):
+    """Locking feet adds few hard accelerations: the share of frames whose
+    largest joint acceleration exceeds the source clips' own 99th percentile
+    stays within 2.5 times the source's own share (1% by definition, about
+    the same for the unlocked motions)."""
+    db, motions = fight_motions
+    src = source_stats(db)
+    locked = np.concatenate([frame_accelerations(forward_kinematics(db.skeleton, m.rotations, m.translations))
+                             for _, m, _ in motions])
+    plain = np.concatenate([frame_accelerations(forward_kinematics(db.skeleton, m.rotations, m.translations))
+                            for _, _, m in motions])
+    share, share_off = np.mean(locked > src["source_accel_p99_m"]), np.mean(plain > src["source_accel_p99_m"])
+    print(f"\nframes over the source's acceleration p99: locked {100 * share:.2f}%, unlocked {100 * share_off:.2f}%, "
+          f"source {100 * src['source_accel_over_p99_share']:.2f}%")
+    assert share <= 2.5 * src["source_accel_over_p99_share"]
 
 
 def test_fight_set_planted_feet_stay(fight_motions):
