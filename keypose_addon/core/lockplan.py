@@ -88,14 +88,39 @@ def _hold_forward(points, pivots, start):
     return out
 
 
-def hold(points, pivots, anchor, value=None):
-    """(n, D) offsets holding the foot still over all frames, ``value``
-    (default 0) on frame ``anchor``; ``pivots`` without -1 (see ``_filled``)."""
+class Window:
+    """Values (hi - lo, D) of frames lo .. hi-1, indexed by the frame itself
+    (an int, an index array or a slice with both ends)."""
+
+    def __init__(self, lo, values):
+        self.lo, self.values = int(lo), values
+
+    @property
+    def hi(self) -> int:
+        return self.lo + len(self.values)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            if not self.lo <= i.start <= i.stop <= self.hi:
+                raise IndexError(f"frames {i.start}..{i.stop} outside {self.lo}..{self.hi}")
+            return self.values[i.start - self.lo:i.stop - self.lo]
+        idx = np.asarray(i) - self.lo
+        if np.any(idx < 0) or np.any(idx >= len(self.values)):
+            raise IndexError(f"frames {i} outside {self.lo}..{self.hi}")
+        return self.values[idx]
+
+
+def hold(points, pivots, anchor, value=None, lo=0, hi=None):
+    """Offsets holding the foot still over frames lo .. hi-1 (a ``Window``),
+    ``value`` (default 0) on frame ``anchor``; ``pivots`` without -1 (see
+    ``_filled``)."""
+    hi = len(points) if hi is None else hi
     start = np.zeros(points.shape[-1]) if value is None else value
-    out = np.empty((len(points), points.shape[-1]))
-    out[anchor:] = _hold_forward(points[anchor:], pivots[anchor:], start)
-    out[:anchor + 1] = _hold_forward(points[:anchor + 1][::-1], pivots[:anchor + 1][::-1], start)[::-1]
-    return out
+    out = np.empty((hi - lo, points.shape[-1]))
+    a = anchor - lo
+    out[a:] = _hold_forward(points[anchor:hi], pivots[anchor:hi], start)
+    out[:a + 1] = _hold_forward(points[lo:anchor + 1][::-1], pivots[lo:anchor + 1][::-1], start)[::-1]
+    return Window(lo, out)
 
 
 def _filled(pivots):
@@ -144,7 +169,8 @@ def _split_limit(plant, points, piv, limit, scale, out):
         m = ease_frames(np.linalg.norm(plant.offsets[t]), scale)
         pieces.append(_Plant(plant.start, t, a, plant.offsets, plant.contact))
         a = t + m
-        plant = _Plant(a, last, a, hold(points, piv, a), plant.contact) if a < last else None
+        plant = _Plant(a, last, a, hold(points, piv, a, None, plant.offsets.lo, plant.offsets.hi),
+                       plant.contact) if a < last else None
     if plant is not None:
         pieces.append(plant)
     head = pieces[0]
@@ -158,7 +184,8 @@ def _split_limit(plant, points, piv, limit, scale, out):
         head.start = t + 1
         if t - m < first:
             break
-        head = _Plant(first, t - m + 1, t - m, hold(points, piv, t - m), head.contact)
+        head = _Plant(first, t - m + 1, t - m, hold(points, piv, t - m, None, head.offsets.lo, head.offsets.hi),
+                      head.contact)
         pieces.insert(0, head)
     out.extend(pieces)
 
@@ -167,12 +194,17 @@ def _plants(points, pivots, keys, limit, scale):
     """The plants of one foot, in time order."""
     piv = _filled(pivots)
     out = []
-    for n_contact, (s, e, on) in enumerate(runs(np.asarray(pivots) >= 0)):
+    contacts = runs(np.asarray(pivots) >= 0)
+    n = len(points)
+    for n_contact, (s, e, on) in enumerate(contacts):
         if not on:
             continue
+        # the frames this contact's holds are used on: to the next contacts on either side
+        lo = max(contacts[n_contact - 1][0] - 1, 0) if n_contact else 0
+        hi = min(contacts[n_contact + 1][1] + 1, n) if n_contact + 1 < len(contacts) else n
         inside = keys[(keys >= s) & (keys < e)]
         anchors = [int(k) for k in inside] or [s]
-        holds = [hold(points, piv, k) for k in anchors]
+        holds = [hold(points, piv, k, None, lo, hi) for k in anchors]
         bounds = [s]
         for j in range(len(anchors) - 1):
             a, b = anchors[j], anchors[j + 1]
@@ -254,7 +286,7 @@ def _join(prev, nxt, keys, points, piv, n, scale):
         # is left of the last lock's offset (straight into a fresh lock would be too fast)
         x0, v0 = _leaving(prev, n)
         left = hermite([g1 - g0 + 1], x0, v0, 0.0 * x0, 0.0 * v0, n_out)[0] if g1 - g0 + 1 < n_out else 0.0 * x0
-        nxt.offsets = hold(points, piv, g1, left)
+        nxt.offsets = hold(points, piv, g1, left, nxt.offsets.lo, nxt.offsets.hi)
         return "carry"
     # through the air into a plant a key pose holds: at most AIR_SPEED_M per frame on
     # top of the pose, the frames it lacks taken from the plants (never past their anchors)
