@@ -104,8 +104,12 @@ class Window:
             if not self.lo <= i.start <= i.stop <= self.hi:
                 raise IndexError(f"frames {i.start}..{i.stop} outside {self.lo}..{self.hi}")
             return self.values[i.start - self.lo:i.stop - self.lo]
+        if isinstance(i, (int, np.integer)):
+            if not self.lo <= i < self.hi:
+                raise IndexError(f"frame {i} outside {self.lo}..{self.hi}")
+            return self.values[i - self.lo]
         idx = np.asarray(i) - self.lo
-        if np.any(idx < 0) or np.any(idx >= len(self.values)):
+        if len(idx) and (idx.min() < 0 or idx.max() >= len(self.values)):
             raise IndexError(f"frames {i} outside {self.lo}..{self.hi}")
         return self.values[idx]
 

@@ -45,10 +45,10 @@ from .placement import key_pose_floor_pose, warp_root
 from .quality import motion_quality
 
 # Transition blending: Kovar's cross-fade, or inertialization (core/inertialize.py).
-# Inertialization is the default: on the fight set's 56 pairs (tools/bench_quality.py)
-# it gives less foot skate (0.122 against 0.125 m/s with foot locking), smaller
+# Inertialization is the default: on the fight set's 56 pairs (tools/bench_quality.py,
+# with foot locking) it gives less toe skate (0.105 against 0.114 m/s), smaller
 # joint jumps (0.177 against 0.179 m mean largest) and fewer frames over the
-# source's acceleration p99 (4.2% against 4.4%).
+# source's acceleration p99 (2.1% against 2.4%); foot skate is a tie (0.148 / 0.147).
 BLEND_MODES = ("crossfade", "inertialize")
 DEFAULT_BLEND_MODE = "inertialize"
 
