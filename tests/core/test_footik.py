@@ -154,6 +154,32 @@ def test_a_plant_the_pose_walks_away_from_replants():
     assert w[0] == 0 and w[19] == 0 and w[10] == 1.0
 
 
+def test_a_quick_step_lands_without_rushing_the_offset():
+    """Two contacts three frames apart, the pose's foot dragged 9 cm during the
+    first: the second lands with what is left of the first offset instead of
+    dropping it in three frames; both are held exactly, no offset step is large."""
+    n = 60
+    t = np.arange(n, dtype=float)
+    x = np.where(t < 30, 0.003 * t, 0.09 + 0.02 * np.minimum(t - 30, 3))   # drags 3 mm/frame, steps 6 cm
+    point = np.stack([x, np.zeros(n)], axis=1)[:, None, :]
+    pivots = np.where((t < 30) | (t >= 33), 0, -1)
+    off, held = plan_lock(point, pivots, key_frames=[0])
+    foot = point[:, 0] + off
+    for s, e, on in lockplan.runs(held):
+        if on:
+            np.testing.assert_allclose(foot[s:e], np.broadcast_to(foot[s], (e - s, 2)), atol=1e-12)
+    assert held[:30].all() and held[33:].all()
+    assert np.linalg.norm(np.diff(off, axis=0), axis=1).max() <= 0.02     # dropped in 4 frames: 0.03
+
+
+def test_window_lookups_stay_inside():
+    w = lockplan.Window(5, np.arange(10.0)[:, None])
+    assert w[5][0] == 0.0 and w[14][0] == 9.0 and w[6:8][:, 0].tolist() == [1.0, 2.0]
+    for bad in (4, 15, slice(3, 7), np.array([5, 20])):
+        with pytest.raises(IndexError):
+            w[bad]
+
+
 # ---------------------------------------------------------------------------
 # the real fight set, all 56 ordered type pairs, defaults
 @pytest.fixture(scope="module")
