@@ -256,13 +256,19 @@ class _Candidates:
         return 0.0 if self.blends is None else self.blends.seconds
 
 
-def _rank_candidates(db, options, layout, engine, ga, gb, dmin, raw, progress) -> _Candidates:
-    """Order the minima best first and apply the caps (over clean blends
-    when ``check_blends``); then ``progress(0.9)``."""
+def _rank_candidates(db, options, layout, engine, minima, progress) -> _Candidates:
+    """Order the minima ``[ga, gb, dmin, raw]`` best first (the list is emptied so each
+    unsorted array is freed once sorted: hundreds of MB at an hour) and apply the
+    caps (over clean blends when ``check_blends``); then ``progress(0.9)``."""
+    ga, gb, dmin, raw = minima
+    minima.clear()
     order = best_first(raw, ga * engine.n_windows + gb)
+    del raw
     ga, gb, dmin = ga[order], gb[order], dmin[order]
+    del order
     ca, cb = engine.clip_of_window[ga], engine.clip_of_window[gb]
     ti, ts = engine.frame_of_window[ga], engine.frame_of_window[gb]
+    del ga, gb
     caps = dict(segment=layout.segment, max_per_segment=options.max_per_segment,
                 max_per_pair=options.max_per_pair, part=options.part)
     if options.check_blends:
@@ -306,7 +312,9 @@ def _build(db, options, progress, failed_threshold):
         auto_ceiling = ceiling_of(dmin, options.max_percentile, dropped=n_dropped)
         keep = dmin <= auto_ceiling
         ga, gb, dmin, raw = ga[keep], gb[keep], dmin[keep], raw[keep]
-    found = _rank_candidates(db, options, lay, engine, ga, gb, dmin, raw, progress)
+    minima = [ga, gb, dmin, raw]
+    del ga, gb, dmin, raw
+    found = _rank_candidates(db, options, lay, engine, minima, progress)
     rule_options = dict(coverage=options.coverage, type_coverage=options.type_coverage,
                         max_percentile=options.max_percentile)
     auto_info = {}

@@ -25,7 +25,7 @@ def _candidates(db):
                               separation=lay.lattice_radius)
     ga, gb, d, _, _ = scan_minima(engine, radius=lay.lattice_radius, gap=lay.gap, ceiling=np.inf,
                                   block=512, col_tile=1024, progress=None)
-    return lay, _rank_candidates(db, options, lay, engine, ga, gb, d / engine.total_weight, d, None)
+    return lay, _rank_candidates(db, options, lay, engine, [ga, gb, d / engine.total_weight, d], None)
 
 
 def test_bridges_join_families_the_caps_keep_apart(fight_db):
