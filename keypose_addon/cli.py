@@ -11,6 +11,7 @@ Commands:
               (its first marker; with --all-pairs its first key pose the graph kept).
               --from-frame ACTION:FRAME / --to-frame ACTION:FRAME start or end on the pose of
               any action's frame (a later frame of the same action: fill the gap between)
+  bake        deform bones as Blender plays them onto a plain FK copy (new actions; or --bake on build)
   suggest     --out FILE.json [--min-confidence X]: key poses proposed at the extremes of the motion,
               typed from the marked ones, as a key-pose JSON (+ confidence) to review and feed back
   demo        sample_blends/fighter.blend -> out/demo.blend, latent_map.png, motion_graph.png,
@@ -46,7 +47,7 @@ from . import register as register_addon  # noqa: E402
 # The rest of the add-on imports scipy / scikit-learn: only once they pass the
 # check, so that run() can report a broken stack as one line.
 if dependencies.problem() is None:
-    from . import (bvh_import, cli_options, compat, gapfill_ops, pipeline, placement_scene,  # noqa: E402
+    from . import (bake_ops, bvh_import, cli_options, compat, gapfill_ops, pipeline, placement_scene,  # noqa: E402
                    scene_read, suggest_ops)
     from .core.placement import Target  # noqa: E402
     from .core import pictures  # noqa: E402
@@ -106,13 +107,14 @@ def _parser():
             cli_options.add_window_arguments(gg)
             gg.add_argument("--threshold", type=float, default=None,
                             help="transition threshold (default: automatic)")
+            bake_ops.add_cli_flag(gg)
 
     sp = sub.add_parser("import-bvh", help="import BVH clips onto one armature")
     sp.add_argument("files", nargs="*", help="BVH files (or use --bvh-dir)")
     common(sp, graph=False)
 
-    sp = sub.add_parser("build", help="build the motion graph")
-    common(sp)
+    common(sub.add_parser("build", help="build the motion graph"))
+    bake_ops.add_cli_command(sub, common)
 
     def gen_opts(sp):
         sp.add_argument("--frames", type=int, default=None, help="frames of each segment")
@@ -262,7 +264,7 @@ def _build(obj, report, quiet=False):
     report["graph"] = {k: (float(st[k]) if k == "threshold" else int(st[k]))
                        for k in ("frames", "frames_kept", "nodes", "edges", "transitions", "key_poses",
                                  "key_poses_reachable", "threshold", "window")}
-    report["graph"]["types"] = entry.db.types
+    report["graph"].update(types=entry.db.types, reading=entry.data.reading)
     report["graph"]["lost_key_poses"] = [entry.db.key_poses[k].label for k in entry.graph.lost_key_poses]
     report["graph"]["lost"] = [{k: e[k] for k in ("label", "reason", "window", "threshold")}
                                for e in st.get("lost", [])]
@@ -439,6 +441,8 @@ def run(argv) -> int:
         if args.command == "import-bvh" and not (args.bvh_dir or args.files):
             raise CLIError("import-bvh needs BVH files or --bvh-dir")
         obj = _load_inputs(args, report)
+        if args.command == "bake" or getattr(args, "bake", False):
+            obj = bake_ops.cli_bake(args, obj, report)
         if args.command == "suggest":
             suggest_ops.cli_suggest(args, obj, report)
         if args.command in ("build", "generate"):
@@ -490,8 +494,6 @@ if __name__ == "__main__":
     code = main()
     sys.stdout.flush()
     sys.stderr.flush()
-    if bpy.app.background and not getattr(bpy.app, "binary_path", ""):
-        pass
     # Blender (blender --python) keeps running after the script: quit with the code.
     # bpy as a module can hang or crash in its exit handlers: leave at once.
     os._exit(code)

@@ -44,6 +44,8 @@ def summary(report, command):
     imp = report.get("import")
     if imp and imp.get("rate"):
         lines.append(f"import: {imp['actions']} clips onto {imp['armature']} at {imp['rate']}")
+    if report.get("bake"):
+        lines.append(f"bake: {report['bake']['message']}")
     g = report.get("graph")
     if g:
         lines.append(f"graph: {g['frames']} frames ({g['frames_kept']} kept), {g['nodes']} nodes, "

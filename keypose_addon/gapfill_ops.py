@@ -95,8 +95,8 @@ def _write(scene, obj, entry, motion, *, name, mode, start_frame, before=None, a
     if entry.data.evaluated:
         # its deform bones are driven by the rig: keys on them would not play
         raise ValueError(f"{obj.name!r} is read as Blender evaluates it ({'; '.join(entry.data.evaluated)}): "
-                         "Continue and Fill cannot write its controls yet; use Generate, or bake the rig's "
-                         "deform bones (visual keying) and use the baked armature")
+                         "Continue and Fill cannot write its controls yet; use Generate, or press Bake for "
+                         "KeyPose (Source Actions) and work on the baked copy")
     if mode == 'APPEND' and before is not None:
         parts = [before] + [motion] + ([after] if after is not None and len(after.rotations) else [])
         whole = Motion(np.concatenate([p.rotations for p in parts]), np.concatenate([p.translations for p in parts]),

@@ -166,7 +166,9 @@ class KEYPOSE_PT_source_actions(Sidebar, bpy.types.Panel):
         s = context.scene.keypose
         row = layout.row()
         row.template_list("KEYPOSE_UL_actions", "", s, "actions", s, "action_index", rows=4)
-        row.column().operator("keypose.sync_actions", text="", icon='FILE_REFRESH')
+        col = row.column(align=True)
+        col.operator("keypose.sync_actions", text="", icon='FILE_REFRESH')
+        col.operator("keypose.bake_actions", text="", icon='REC')
 
 
 class KEYPOSE_PT_source_settings(Sidebar, bpy.types.Panel):

@@ -18,13 +18,13 @@ def _modules():
         from . import dependency_panel   # here: only needed when the stack is broken
         return [dependency_panel]
     # here, not at the top: these modules import scipy / scikit-learn, which must pass the check first
-    from . import (coverage_ops, gapfill_ops, ghosts, gui, operators, picker, properties, route_view, selection,
+    from . import (bake_ops, coverage_ops, gapfill_ops, ghosts, gui, operators, picker, properties, route_view, selection,
                    suggest_ops)
     # Order matters: properties first (operators and panels read them),
     # operators before the UI, whose panels call them; the suggestions',
     # Continue and Fill and Lost Key Poses panels are sub-panels of the main
     # one, so after gui (Placement: of Generate).
-    return [properties, operators, selection, gui, route_view, picker, ghosts, suggest_ops, gapfill_ops, coverage_ops]
+    return [properties, operators, bake_ops, selection, gui, route_view, picker, ghosts, suggest_ops, gapfill_ops, coverage_ops]
 
 
 def register():

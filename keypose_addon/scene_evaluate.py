@@ -88,6 +88,13 @@ def rig_key(obj) -> tuple:
     return bones, drivers
 
 
+def object_may_move(obj, actions) -> bool:
+    """Whether the armature object's world matrix can change while
+    ``actions`` play: a parent, object constraints, or object transform keys."""
+    return (obj.parent is not None or len(obj.constraints) > 0
+            or any(fc.data_path in _TRANSFORMS for action in actions for fc in compat.action_fcurves(action, obj)))
+
+
 def evaluation_reasons(obj, actions=()) -> list:
     """Why ``obj``'s motion must be read through Blender's evaluation
     (empty: the F-curves say everything and the plain reading is exact)."""
@@ -271,8 +278,7 @@ def sample_matrices(scene, obj, action, frames, bones=None):
     world = np.empty((len(frames), 4, 4), dtype=np.float64)
     # the world matrix is read per frame only when something moves the object
     # (converting it costs more than reading every bone)
-    moving = (obj.parent is not None or len(obj.constraints) > 0
-              or any(fc.data_path in _TRANSFORMS for fc in compat.action_fcurves(action, obj)))
+    moving = object_may_move(obj, [action])
     with _Solo(scene, obj, action):
         depsgraph = bpy.context.evaluated_depsgraph_get()
         for i, f in enumerate(frames):

@@ -14,11 +14,12 @@ LAYERS = (
     ("core", ("core",)),
     ("compat, dependency check", ("compat", "dependencies")),
     ("scene read/write", ("nla", "scene_read", "scene_fingerprint", "scene_evaluate", "scene_controls", "scene_write",
-                          "bvh_armature", "bvh_rates", "bvh_import")),
+                          "scene_bake", "bvh_armature", "bvh_rates", "bvh_import")),
     ("pipeline", ("cache", "pipeline", "build_job", "placement_scene")),
     ("view/state", ("state", "posing", "sequence", "drawing")),
     ("panels/picker/operators", ("properties", "operators", "selection", "ui_lists", "gui", "picker", "ghosts",
-                                 "dependency_panel", "suggest_ops", "gapfill_ops", "coverage_ops", "route_view")),
+                                 "dependency_panel", "suggest_ops", "gapfill_ops", "coverage_ops", "route_view",
+                                 "bake_ops")),
     ("cli/registration", ("registration", "cli", "cli_options", "cli_report", "__init__")),
 )
 
