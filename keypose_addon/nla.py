@@ -7,10 +7,44 @@ times, backwards when ``use_reverse``.  Muted strips and strips on muted
 tracks play nothing.  In NLA tweak mode ``animation_data.action`` is the
 tweaked strip's action, played through that strip's timing, so it is not
 taken as a plain active action.
+
+A source is read on the frames the scene plays it (``clip_timing``): the
+strip that places an action (the one ``scene_frame`` maps through) plays it
+``scale`` times slower, backwards when reversed; its rows are then one
+repetition of that strip frame by frame (the fractional action frames it
+plays), so a clip, its markers and a result all keep the timeline's timing.
+One repetition, not all: the jump from the last frame back to the first is
+no motion of the capture (the graph finds its own way round a loop).
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Row ``r`` of a clip plays action frame ``start + step * r``."""
+    start: float
+    step: float = 1.0          # action frames per row: 1 / strip scale, negative when reversed
+    rows: int = 1
+    strip: str = ""            # the strip whose timing it is ("" : the action's own frames)
+
+    @property
+    def plain(self) -> bool:
+        """The action's own whole frames."""
+        return self.step == 1.0 and float(self.start).is_integer()
+
+    def action_frame(self, row) -> float:
+        return float(self.start + self.step * row)
+
+    def action_frames(self) -> np.ndarray:
+        return self.start + self.step * np.arange(self.rows, dtype=np.float64)
+
+    def row(self, action_frame) -> float:
+        return (action_frame - self.start) / self.step
 
 
 def strip_action_frame(strip, frame):
@@ -64,16 +98,39 @@ def active_action(animation_data):
     return animation_data.action
 
 
+def placing_strip(obj, action_name: str):
+    """The strip through which the action ``action_name`` plays on ``obj``
+    (the first that plays it, unmuted before muted), None when it is the
+    active action or not placed at all."""
+    ad = obj.animation_data if obj is not None else None
+    active = active_action(ad)
+    if active is not None and active.name == action_name:
+        return None
+    for muted in (False, True):
+        for strip in playing_strips(ad, muted=muted):
+            if strip.action.name == action_name:
+                return strip
+    return None
+
+
 def scene_frame(obj, action_name: str, action_frame: float) -> float:
     """Scene frame at which ``action_frame`` of the action ``action_name``
     plays on ``obj``: the action frame itself when it is the active action or
     not placed at all, else through the first strip that plays it."""
-    ad = obj.animation_data if obj is not None else None
-    active = active_action(ad)
-    if active is not None and active.name == action_name:
-        return float(action_frame)
-    for muted in (False, True):
-        for strip in playing_strips(ad, muted=muted):
-            if strip.action.name == action_name:
-                return float(strip_scene_frame(strip, action_frame))
-    return float(action_frame)
+    strip = placing_strip(obj, action_name)
+    return float(action_frame) if strip is None else float(strip_scene_frame(strip, action_frame))
+
+
+def clip_timing(obj, action, first: int, n: int) -> Timing:
+    """The frames ``action`` (keyed on action frames ``first .. first + n - 1``)
+    is read at: its own when it plays at its own speed and forwards, else one
+    repetition of its placing strip on the scene's frames."""
+    strip = placing_strip(obj, action.name)
+    scale = (abs(strip.scale) or 1.0) if strip is not None else 1.0
+    if strip is None or (abs(scale - 1.0) < 1e-6 and not strip.use_reverse):
+        return Timing(float(first), 1.0, int(n))
+    a0, a1 = float(strip.action_frame_start), float(strip.action_frame_end)
+    rows = int(math.floor(max(a1 - a0, 0.0) * scale + 1e-6)) + 1
+    if strip.use_reverse:
+        return Timing(a1, -1.0 / scale, rows, strip.name)
+    return Timing(a0, 1.0 / scale, rows, strip.name)

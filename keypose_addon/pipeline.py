@@ -7,7 +7,8 @@ builds (or fetches from ``cache``) the motion graph and the latent map;
 synthesises and writes the result as a new action with its report.  Key
 poses are named by marker label, by type (its first key pose) or by index
 (``resolve_key``, over ``MotionDatabase.key_pose_index``).  ``scene_frame``
-says where a clip row plays on the armature (``nla.scene_frame``).
+says where a clip row plays on the armature (``SceneData.scene_frame``: its
+timing, then ``nla.scene_frame``).
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import time
 import bpy
 import numpy as np
 
-from . import cache, nla, placement_scene, scene_read, scene_write
+from . import cache, placement_scene, scene_read, scene_write
 from .core import timebase
 from .core.placement_search import placed_motion
 from .core.search import plan_sequence
@@ -79,8 +80,7 @@ def scene_frame(entry, clip, row) -> float:
     """Scene frame at which row ``row`` of clip ``clip`` plays on the
     armature (through its NLA strip; the action frame when it is the active
     action or not placed at all)."""
-    c = entry.db.clips[clip]
-    return nla.scene_frame(bpy.data.objects.get(entry.armature), c.name, c.first_frame + row)
+    return entry.data.scene_frame(bpy.data.objects.get(entry.armature), clip, row)
 
 
 def generate(entry, keys, *, frames=None, avoid_unspecified=True, blend=None, transition_cost=None,

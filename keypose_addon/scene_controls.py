@@ -93,13 +93,13 @@ def top_level(obj, bone_name, parent_mats):
     return rotscale, mp @ head
 
 
-def scalar_values(obj, action, key, first, n, sample):
-    """Values of one scalar channel over an action's frames (its current
-    value where the action does not key it)."""
+def scalar_values(obj, action, key, first, n, sample, at=None):
+    """Values of one scalar channel over an action's frames (or the action
+    frames ``at``; its current value where the action does not key it)."""
     data_path, index = key
     for fc in compat.action_fcurves(action, obj):
         if fc.data_path == data_path and fc.array_index == index and not fc.mute:
-            return sample(fc, first, n)
+            return sample(fc, first, n, at)
     try:
         value = obj.path_resolve(data_path)
     except (ValueError, AttributeError):
@@ -167,8 +167,8 @@ def build_controls(obj, db, actions, evaluated, readers):
     ``evaluated``: None on the plain path, else per clip ``(matrices (F, E, 4, 4)
     armature space, world (F, 4, 4))`` of ``extra_bones(obj, keyed bones)``.
     ``readers``: scene_read's ``(bone path pattern, read_action, sample,
-    action_rows)``."""
-    pattern, read_action, sample, action_rows = readers
+    timings)``, ``timings`` the ``nla.Timing`` of each clip."""
+    pattern, read_action, sample, timings = readers
     location, rotation, scalars = keyed_channels(obj, actions, pattern)
     order = {b.name: i for i, b in enumerate(obj.data.bones)}
     bones = sorted(location | rotation, key=order.get) if evaluated is not None else []
@@ -186,7 +186,7 @@ def build_controls(obj, db, actions, evaluated, readers):
             if top is not None:
                 controls.top[bone] = top
         for c, action in enumerate(actions):
-            rot, trans, _ = read_action(action, obj, bones)
+            rot, trans, _ = read_action(action, obj, bones, timings[c])
             mats, world = evaluated[c]
             pos, wrot = forward_kinematics(db.skeleton, db.clips[c].rotations, db.clips[c].translations,
                                            return_rotations=True)
@@ -201,9 +201,10 @@ def build_controls(obj, db, actions, evaluated, readers):
             channels.append((rot, trans))
     rows = []
     for c, action in enumerate(actions):
-        first, n = action_rows(action)
-        rows.append(np.stack([scalar_values(obj, action, key, first, n, sample) for key in scalars], axis=1)
-                    if scalars else np.zeros((n, 0)))
+        timing = timings[c]
+        at = None if timing.plain else timing.action_frames()
+        rows.append(np.stack([scalar_values(obj, action, key, int(timing.start), timing.rows, sample, at)
+                              for key in scalars], axis=1) if scalars else np.zeros((timing.rows, 0)))
     extended_database(db, controls, channels, rows)
     return controls
 

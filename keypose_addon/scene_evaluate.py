@@ -21,6 +21,8 @@ not empty the motion is read here instead:
 """
 from __future__ import annotations
 
+import math
+
 import bpy
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -268,9 +270,9 @@ class _Solo:
 def sample_matrices(scene, obj, action, frames, bones=None):
     """Armature-space matrices ``(F, B, 4, 4)`` of the pose bones ``bones``
     (indices into ``obj.pose.bones``; all when None) and the object's world
-    matrices ``(F, 4, 4)`` at the action frames ``frames``, as Blender
-    evaluates ``action`` playing alone."""
-    frames = [int(f) for f in frames]
+    matrices ``(F, 4, 4)`` at the action frames ``frames`` (a fraction is a
+    subframe), as Blender evaluates ``action`` playing alone."""
+    frames = [float(f) for f in frames]
     count = len(obj.pose.bones)
     buf = np.empty(count * 16, dtype=np.float32)
     take = np.arange(count) if bones is None else np.asarray(bones, dtype=np.int64)
@@ -282,7 +284,8 @@ def sample_matrices(scene, obj, action, frames, bones=None):
     with _Solo(scene, obj, action):
         depsgraph = bpy.context.evaluated_depsgraph_get()
         for i, f in enumerate(frames):
-            scene.frame_set(f)
+            whole = math.floor(f)
+            scene.frame_set(int(whole), subframe=f - whole)
             evaluated = obj.evaluated_get(depsgraph)
             evaluated.pose.bones.foreach_get("matrix", buf)
             # foreach_get flattens each matrix column by column
@@ -353,14 +356,15 @@ def local_channels(skeleton, world_rot, world_pos):
     return rotations, translations
 
 
-def read_evaluated_action(scene, obj, action, skeleton, first, n, extra=()):
-    """Rotations, translations of ``skeleton``'s joints on action frames
-    ``first .. first + n - 1`` as Blender plays ``action``, and the
+def read_evaluated_action(scene, obj, action, skeleton, frames, extra=()):
+    """Rotations, translations of ``skeleton``'s joints on the action frames
+    ``frames`` (fractional ones too) as Blender plays ``action``, and the
     armature-space matrices (F, E, 4, 4) of the bones ``extra`` with the
     object's world matrices (F, 4, 4) of the same frames."""
     index = {pb.name: i for i, pb in enumerate(obj.pose.bones)}
     J = skeleton.n_joints
-    mats, world = sample_matrices(scene, obj, action, range(first, first + n),
+    frames = np.asarray(frames, dtype=np.float64)
+    mats, world = sample_matrices(scene, obj, action, frames,
                                   [index[name] for name in list(skeleton.names) + list(extra)])
     full = np.einsum("fab,fjbc->fjac", world, mats[:, :J])
     world_rot = _unit_rotations(full[..., :3, :3])
@@ -369,6 +373,6 @@ def read_evaluated_action(scene, obj, action, skeleton, first, n, extra=()):
     if bad.any():
         f, j = map(int, np.argwhere(bad)[0])
         raise ValueError(f"Action {action.name!r}: Blender evaluates bone {skeleton.names[j]!r} to values that "
-                         f"are not finite numbers at frame {first + f}; fix the rig or exclude the action")
+                         f"are not finite numbers at frame {frames[f]:g}; fix the rig or exclude the action")
     rotations, translations = local_channels(skeleton, world_rot, world_pos)
     return rotations, translations, mats[:, J:], world

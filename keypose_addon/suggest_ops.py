@@ -18,7 +18,7 @@ import os
 import bpy
 from bpy.props import BoolProperty, CollectionProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
-from . import compat, gui, nla, scene_read, state
+from . import compat, gui, scene_read, state
 from .core import suggest as core_suggest
 
 
@@ -57,13 +57,6 @@ class KEYPOSE_PG_suggestions(bpy.types.PropertyGroup):
 # ---------------------------------------------------------------------------
 # the one code path (operators and CLI)
 # ---------------------------------------------------------------------------
-def scene_frame(obj, db, clip, row) -> float:
-    """Scene frame at which row ``row`` of clip ``clip`` plays on ``obj``
-    (through the NLA strip holding its action)."""
-    c = db.clips[clip]
-    return nla.scene_frame(obj, c.name, c.first_frame + row)
-
-
 def suggest_for_scene(scene, obj=None, *, min_spacing=None):
     """Read the scene and suggest.  Returns ``(scene data, SuggestionResult)``;
     ValueError with a user-facing message when there is nothing to read."""
@@ -89,7 +82,7 @@ def fill_list(scene, obj, data, result):
         clip = data.db.clips[s.clip]
         it.action = clip.name
         it.row = s.frame
-        it.frame = int(round(scene_frame(obj, data.db, s.clip, s.frame)))
+        it.frame = int(round(data.scene_frame(obj, s.clip, s.frame)))
         it.type = s.type
         it.confidence = s.confidence
         it.kinds = ", ".join(s.kinds)

@@ -162,12 +162,14 @@ def test_markers_map_through_active_action_and_nla_strip(clean_scene, mods):
     assert strip.frame_end == pytest.approx(101 + 29 * 2 * 2)
     markers = clean_scene.timeline_markers
     markers.new("punch", frame=5)          # ClipA frame 5 -> row 4
-    markers.new("kick", frame=111)         # ClipB: (111-101)/2 = 5 -> action frame 6 -> row 5
-    markers.new("kick.001", frame=101 + 58 + 8)  # second repeat: local 4 -> action frame 5 -> row 4
+    # ClipB is read as the strip plays it: one repetition, a row per scene frame (59 rows)
+    markers.new("kick", frame=111)         # ClipB: 111 - 101 -> row 10 (action frame 6)
+    markers.new("kick.001", frame=101 + 58 + 8)  # second repeat: row 8 (action frame 5)
     data = scene_read.read_scene(clean_scene, obj, actions=[a, b])
     assert data.warnings == []
+    assert data.db.clips[1].n_frames == 29 * 2 + 1
     got = {kp.label: (data.actions[kp.clip], kp.row, kp.type) for kp in data.db.key_poses}
-    assert got == {"punch": ("ClipA", 4, "punch"), "kick": ("ClipB", 5, "kick"), "kick.001": ("ClipB", 4, "kick")}
+    assert got == {"punch": ("ClipA", 4, "punch"), "kick": ("ClipB", 10, "kick"), "kick.001": ("ClipB", 8, "kick")}
     # the key pose is the pose the animator sees at the marker
     for kp in data.db.key_poses:
         marker = markers[kp.label]

@@ -14,7 +14,7 @@ LAYERS = (
     ("core", ("core",)),
     ("compat, dependency check", ("compat", "dependencies")),
     ("scene read/write", ("nla", "scene_read", "scene_fingerprint", "scene_evaluate", "scene_controls", "scene_write",
-                          "scene_bake", "bvh_armature", "bvh_rates", "bvh_import")),
+                          "scene_bake", "scene_channels", "bvh_armature", "bvh_rates", "bvh_import")),
     ("pipeline", ("cache", "pipeline", "build_job", "placement_scene")),
     ("view/state", ("state", "posing", "sequence", "drawing")),
     ("panels/picker/operators", ("properties", "operators", "selection", "ui_lists", "gui", "picker", "ghosts",

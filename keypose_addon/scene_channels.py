@@ -1,0 +1,129 @@
+"""F-curves -> local channels of the bones, on the frames a clip is read at.
+
+Reading is bulk: an F-curve keyed on every frame of its action (the usual
+case for mocap) is read with one ``foreach_get``; anything else (sparse keys,
+F-curve modifiers, the fractional action frames of a strip played slower or
+faster, ``nla.Timing``) is sampled with ``fcurve.evaluate``.  Rotations in
+every mode (quaternion, the six Euler orders, axis-angle) become scipy
+quaternions.
+"""
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from . import compat
+
+BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]\.(location|rotation_quaternion|rotation_euler|'
+                       r'rotation_axis_angle)$')
+_CHANNELS = {"location": 3, "rotation_quaternion": 4, "rotation_euler": 3, "rotation_axis_angle": 4}
+_DEFAULTS = {"location": (0.0, 0.0, 0.0), "rotation_quaternion": (1.0, 0.0, 0.0, 0.0),
+             "rotation_euler": (0.0, 0.0, 0.0), "rotation_axis_angle": (0.0, 0.0, 1.0, 0.0)}
+
+
+def unescape(name: str) -> str:
+    return name.replace('\\"', '"').replace("\\\\", "\\")
+
+
+def bone_curves(action, obj):
+    """{(bone, channel): {index: fcurve}} for the action's curves on obj's bones."""
+    bones = obj.pose.bones
+    out: dict = {}
+    for fc in compat.action_fcurves(action, obj):
+        m = BONE_PATH.match(fc.data_path)
+        if not m or fc.mute:
+            continue
+        bone = unescape(m.group(1))
+        if bone in bones:
+            out.setdefault((bone, m.group(2)), {})[fc.array_index] = fc
+    return out
+
+
+def action_rows(action):
+    """(first_frame, n_frames): integer action frames covered by the action."""
+    start, end = action.frame_range
+    first = int(math.floor(start + 1e-6))
+    last = int(math.ceil(end - 1e-6))
+    return first, max(last - first + 1, 1)
+
+
+def sample(fc, first, n, at=None):
+    """Values of one F-curve on frames first .. first+n-1, or on the action
+    frames ``at`` (an (n,) array) when given."""
+    if at is not None:
+        evaluate = fc.evaluate
+        return np.fromiter((evaluate(float(f)) for f in at), dtype=np.float64, count=len(at))
+    count = len(fc.keyframe_points)
+    if count == n and not len(fc.modifiers):
+        co = np.empty(2 * n, dtype=np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        frames = co[0::2]
+        if np.array_equal(frames, np.arange(first, first + n, dtype=np.float32)):
+            return co[1::2].astype(np.float64)
+    evaluate = fc.evaluate
+    return np.fromiter((evaluate(f) for f in range(first, first + n)), dtype=np.float64, count=n)
+
+
+def _channel(curves, key, n, first, at):
+    size = _CHANNELS[key[1]]
+    default = _DEFAULTS[key[1]]
+    out = np.empty((n, size))
+    by_index = curves.get(key, {})
+    for i in range(size):
+        fc = by_index.get(i)
+        out[:, i] = default[i] if fc is None else sample(fc, first, n, at)
+    return out
+
+
+def _to_quat(mode, curves, bone, n, first, at):
+    """scipy (x, y, z, w) quaternions of one bone in its rotation mode."""
+    if mode == 'QUATERNION':
+        wxyz = _channel(curves, (bone, "rotation_quaternion"), n, first, at)
+        q = wxyz[:, [1, 2, 3, 0]]
+        bad = np.linalg.norm(q, axis=1) < 1e-12
+        q[bad] = (0.0, 0.0, 0.0, 1.0)
+        return q
+    if mode == 'AXIS_ANGLE':
+        aa = _channel(curves, (bone, "rotation_axis_angle"), n, first, at)
+        axis = aa[:, 1:]
+        norm = np.linalg.norm(axis, axis=1, keepdims=True)
+        axis = np.where(norm > 1e-12, axis / np.maximum(norm, 1e-12), 0.0)
+        return Rotation.from_rotvec(axis * aa[:, :1]).as_quat()
+    euler = _channel(curves, (bone, "rotation_euler"), n, first, at)
+    # Blender's 'XYZ' applies X, then Y, then Z about fixed axes = scipy
+    # extrinsic 'xyz'; the angles stay stored as (x, y, z).
+    cols = ["XYZ".index(a) for a in mode]
+    return Rotation.from_euler(mode.lower(), euler[:, cols]).as_quat()
+
+
+def read_action(action, obj, names, timing=None):
+    """Rotations (F, J, 4), translations (F, J, 3), first_frame of one action:
+    its own frames, or the rows of ``timing`` (``nla.Timing``: the action
+    frames a strip plays on the scene's frames)."""
+    if timing is None or timing.plain:
+        first, n = action_rows(action) if timing is None else (int(timing.start), timing.rows)
+        at = None
+    else:
+        at = timing.action_frames()
+        first, n = int(round(timing.start)), timing.rows
+    curves = bone_curves(action, obj)
+    pose = obj.pose.bones
+    bones = obj.data.bones
+    rotations = np.empty((n, len(names), 4))
+    translations = np.zeros((n, len(names), 3))
+    for j, name in enumerate(names):
+        rotations[:, j] = _to_quat(pose[name].rotation_mode, curves, name, n, first, at)
+        # Blender ignores the location of a connected bone
+        if not bones[name].use_connect and (name, "location") in curves:
+            translations[:, j] = _channel(curves, (name, "location"), n, first, at)
+        for what, values in (("rotation", rotations[:, j]), ("location", translations[:, j])):
+            bad = np.flatnonzero(~np.all(np.isfinite(values), axis=1))
+            if len(bad):
+                raise ValueError(f"Action {action.name!r}: bone {name!r} has {what} values that are not "
+                                 f"finite numbers (NaN or infinite) at frame {first + int(bad[0])}"
+                                 f"{f' and {len(bad) - 1} more' if len(bad) > 1 else ''}; "
+                                 f"fix those keys or exclude the action")
+    return rotations, translations, first
