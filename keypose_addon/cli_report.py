@@ -25,7 +25,7 @@ def motion_entry(report):
                         **({"transition": True} if s.get("transition") else {})} for s in report.get("segments", [])]
     out["key_poses_passed"] = [p["label"] if isinstance(p, dict) else p for p in report.get("key_poses_passed", [])]
     for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m", "transition_cost",
-              "transition_cost_s", "foot_lock_warning", "placement"):
+              "transition_cost_s", "foot_lock_warning", "rig_warning", "placement"):
         if k in report:
             out[k] = report[k]
     return out
@@ -76,6 +76,8 @@ def summary(report, command):
         lines.append(f"  {mo['from']}{via} > {mo['to']}: {mo['frames']} frames, {mo['transitions']} transitions, "
                      f"max joint jump {mo['max_joint_jump_m']:.3f} m, foot skate {mo['foot_skate_m_s']:.3f} m/s"
                      f"{extra}  [{mo.get('action', '')}]")
+        if mo.get("rig_warning"):
+            lines.append(f"    warning: {mo['rig_warning']}")
         pl = mo.get("placement") or {}
         if pl.get("target"):
             c = pl.get("correction") or {}

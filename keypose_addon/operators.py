@@ -276,8 +276,9 @@ class KEYPOSE_OT_generate(bpy.types.Operator):
         except Exception as exc:
             return _fail(self, exc)
         _report_warnings(self, entry.warnings, limit=1)
-        if report.get("foot_lock_warning"):
-            self.report({'WARNING'}, report["foot_lock_warning"])
+        for key in ("foot_lock_warning", "rig_warning"):
+            if report.get(key):
+                self.report({'WARNING'}, report[key])
         extra = ""
         if report.get("unspecified_types"):
             extra = f"; passes unrequested {', '.join(report['unspecified_types'])} (no path avoids it)"

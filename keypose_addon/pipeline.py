@@ -18,7 +18,7 @@ import time
 import bpy
 import numpy as np
 
-from . import cache, placement_scene, scene_read, scene_write
+from . import cache, placement_scene, scene_controls, scene_read, scene_write
 from .core import timebase
 from .core.placement_search import placed_motion
 from .core.search import plan_sequence
@@ -147,6 +147,11 @@ def generate_for_scene(scene, keys, *, obj=None, frames=None, avoid_unspecified=
     controls = entry.data.controls
     control_motion = None
     if controls is not None and controls.db is not None:
+        # a transition between takes that switch the rig differently (IK/FK) cannot be
+        # reproduced by blending its channels: the user is told before anything is written
+        report["rig_warning"] = scene_controls.switch_warning(scene_controls.blended_switches(controls, paths))
+        if not report["rig_warning"]:
+            del report["rig_warning"]
         # the keyed controls and custom properties, blended along the same paths
         control_motion = synthesize(controls.db, entry.graph, paths, blend=blend, blend_mode=mixing,
                                     foot_lock=lock)

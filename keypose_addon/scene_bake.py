@@ -189,6 +189,16 @@ def _play_like(rig, obj, baked_of):
         ad.action = None
 
 
+def _sampled(scene, obj, actions, bones, solo):
+    """Evaluated matrices of every action (``sample_matrices``), in steps."""
+    out = []
+    for i, action in enumerate(actions):
+        first, n = scene_read.action_rows(action)
+        out.append(scene_evaluate.sample_matrices(scene, obj, action, range(first, first + n), bones, solo))
+        yield 0.8 * (i + 1) / len(actions)
+    return out
+
+
 def bake(scene, obj, actions) -> BakeResult:
     """Bake ``actions`` of ``obj`` (see the module docstring)."""
     return drain(bake_steps(scene, obj, actions))
@@ -212,10 +222,10 @@ def bake_steps(scene, obj, actions):
                         reasons=scene_evaluate.evaluation_reasons(obj, actions))
     rig = result.rig = baked_rig(scene, obj, names, place)
     scaled = set()
-    for i, action in enumerate(actions):
+    with scene_evaluate.Solo(scene, obj, actions[0]) as solo:
+        sampled = yield from _sampled(scene, obj, actions, [index[name] for name in names], solo)
+    for i, (action, (mats, world)) in enumerate(zip(actions, sampled)):
         first, n = scene_read.action_rows(action)
-        mats, world = scene_evaluate.sample_matrices(scene, obj, action, range(first, first + n),
-                                                     [index[name] for name in names])
         if not np.isfinite(mats).all():
             raise ValueError(f"Action {action.name!r}: Blender evaluates some bones to values that are not "
                              f"finite numbers; fix the rig or exclude the action")
@@ -230,7 +240,7 @@ def bake_steps(scene, obj, actions):
             baked.pose_markers.new(pm.name).frame = pm.frame
         result.actions.append(baked)
         result.frames += n
-        yield (i + 1) / len(actions)
+        yield 0.8 + 0.2 * (i + 1) / len(actions)
     _play_like(rig, obj, dict(zip(actions, result.actions)))
     for baked in result.actions:
         if not baked.users:       # a source nothing plays: kept like the source (saved with the file)

@@ -209,6 +209,47 @@ def build_controls(obj, db, actions, evaluated, readers):
     return controls
 
 
+def blended_switches(controls, paths, tolerance=1e-2):
+    """The scalar channels (custom properties such as Rigify's ``IK_FK``,
+    constraint influences) on which the two takes a transition of ``paths``
+    blends disagree: there the result blends the rig's switches, and what
+    Blender computes from half-switched controls is not the blend of the
+    deform bones the graph measured.  ``[(data path, index, from clip, to
+    clip, largest difference)]``."""
+    db = controls.db if controls is not None else None
+    if db is None or not controls.scalars:
+        return []
+    j0, count = controls.first_joint + len(controls.bones), len(controls.scalars)
+
+    def values(clip, a, b):
+        return db.clips[clip].translations[a:b, j0:].reshape(b - a, -1)[:, :count]
+
+    found = []
+    for path in paths:
+        for sg in path.segments:
+            if sg.kind == "clip":
+                continue
+            diff = np.abs(values(sg.clip, sg.start, sg.end) - values(sg.to_clip, sg.to_start, sg.to_end)).max(axis=0)
+            for s in np.flatnonzero(diff > tolerance):
+                found.append((*controls.scalars[s], db.clips[sg.clip].name, db.clips[sg.to_clip].name,
+                              float(diff[s])))
+    return found
+
+
+def switch_warning(found) -> str:
+    """One line for the panel and the report ('' when nothing was blended)."""
+    if not found:
+        return ""
+    path, index, a, b, diff = max(found, key=lambda f: f[-1])
+    channels = sorted({f"{p}[{i}]" if not p.endswith('"]') else p for p, i, *_ in found})
+    n = len(found)
+    return (f"{n} transition{'s' if n != 1 else ''} blend{'' if n != 1 else 's'} rig switches the two takes set "
+            f"differently (e.g. {path} from "
+            f"{a!r} to {b!r}, by {diff:.2f}; channels: {', '.join(channels[:3])}"
+            f"{' ...' if len(channels) > 3 else ''}): Blender's pose there is not the blend of the deform bones; "
+            f"for an exact result press Bake for KeyPose and generate on the baked copy")
+
+
 def result_channels(controls, motion):
     """Per keyed bone ``(quaternions (F, 4) xyzw, location (F, 3))`` of the
     result, and the scalar values ``(F, S)``."""

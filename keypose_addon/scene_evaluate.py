@@ -11,16 +11,18 @@ not empty the motion is read here instead:
 
 * the skeleton is the deform bones (all bones when none deforms), each
   hanging from its nearest deform ancestor;
-* each source action is played alone (active action, NLA off, full
-  influence; everything restored afterwards) and every frame is evaluated
-  (``scene.frame_set``), the pose bones' armature matrices read in one
-  ``foreach_get`` and multiplied by the object's world matrix of that frame;
+* each source action is played alone (``Solo``: on a copy of the rig in a
+  scene of its own, active action, NLA off, full influence; the user's scene
+  is not touched) and every frame is evaluated (``frame_set`` of that
+  scene), the pose bones' armature matrices read in one ``foreach_get`` and
+  multiplied by the object's world matrix of that frame;
 * the local channels are solved so that core forward kinematics gives those
   world positions and orientations exactly (``skeleton.world_matrix`` is the
   identity: the world motion is in the root channels).
 """
 from __future__ import annotations
 
+import contextlib
 import math
 
 import bpy
@@ -230,70 +232,127 @@ def evaluated_skeleton(obj, names) -> Skeleton:
     return Skeleton(names=names, parents=parents, offsets=np.array(offsets), rest_rotations=np.array(rests))
 
 
-class _Solo:
-    """Context manager: ``action`` plays alone on ``obj`` (active action, NLA
-    off, replace at full influence); the animation data and the current
-    frame are restored on exit."""
+EVAL_PROP = "keypose_evaluation"     # marks the temporary scene and rig copy of ``Solo``
 
-    _KEYS = ("action_blend_type", "action_influence", "action_extrapolation", "use_nla")
+
+def _remap(copy, obj):
+    """Constraints and drivers of ``copy`` that point at ``obj`` (or its
+    armature) point at the copy instead (Rigify's drivers read the rig's own
+    properties; IK targets are its own bones)."""
+    for pb in copy.pose.bones:
+        for con in pb.constraints:
+            for attr in ("target", "pole_target"):
+                if getattr(con, attr, None) == obj:
+                    setattr(con, attr, copy)
+            for sub in getattr(con, "targets", ()):      # the Armature constraint's list
+                if getattr(sub, "target", None) == obj:
+                    sub.target = copy
+    for block in (copy, copy.data):
+        ad = block.animation_data
+        for fc in (ad.drivers if ad is not None else ()):
+            for var in fc.driver.variables:
+                for t in var.targets:
+                    if t.id == obj:
+                        t.id = copy
+                    elif t.id == obj.data:
+                        t.id = copy.data
+
+
+class Solo:
+    """Context manager: each source action plays alone on a copy of ``obj``
+    in a temporary scene of its own (active action, no NLA, replace at full
+    influence; ``play`` switches actions).  The copy has the rig's bones,
+    constraints and drivers (pointed at the copy) and its parent; nothing
+    else is in the scene, so a frame change evaluates the rig only (not the
+    meshes it deforms, nor the other rigs) and switching actions rebuilds the
+    relations of that small scene only.  The user's scene, its current frame
+    and the rig are never changed; the scene and the copy are removed on exit.
+    ``scene``, ``rig`` and ``depsgraph`` are what ``sample_matrices`` uses."""
+
+    _SETTINGS = (("action_blend_type", 'REPLACE'), ("action_influence", 1.0), ("action_extrapolation", 'HOLD'))
 
     def __init__(self, scene, obj, action):
-        self.scene, self.obj, self.action = scene, obj, action
+        self.source, self.obj, self.first, self.action = scene, obj, action, None
+        self.scene = self.rig = self.depsgraph = None
+        self._names = ()
 
     def __enter__(self):
-        ad = self.obj.animation_data or self.obj.animation_data_create()
-        if ad.use_tweak_mode:
-            raise ValueError(f"{self.obj.name!r} is in NLA tweak mode: leave it (Tab in the NLA editor) so its "
-                             "constrained motion can be read as Blender plays each action")
-        self.frame = (self.scene.frame_current, self.scene.frame_subframe)
-        self.saved = {k: getattr(ad, k) for k in self._KEYS if hasattr(ad, k)}
-        self.saved_action = ad.action
-        self.saved_slot = getattr(ad, "action_slot", None) if compat.SLOTTED_ACTIONS else None
-        compat.assign_action(self.obj, self.action)
+        obj = self.obj
+        self.scene = bpy.data.scenes.new(f"KeyPose evaluation of {obj.name}")
+        self.scene[EVAL_PROP] = True
+        self.scene.render.fps, self.scene.render.fps_base = self.source.render.fps, self.source.render.fps_base
+        rig = self.rig = obj.copy()
+        rig.data = obj.data.copy()
+        rig[EVAL_PROP] = True
+        self.scene.collection.objects.link(rig)
+        _remap(rig, obj)
+        ad = rig.animation_data or rig.animation_data_create()
+        if getattr(ad, "use_tweak_mode", False):
+            ad.use_tweak_mode = False
+        for track in list(ad.nla_tracks):
+            ad.nla_tracks.remove(track)
         ad.use_nla = False
-        ad.action_blend_type = 'REPLACE'
-        ad.action_influence = 1.0
-        ad.action_extrapolation = 'HOLD'
-        return ad
+        for key, value in self._SETTINGS:
+            if hasattr(ad, key):
+                setattr(ad, key, value)
+        self._names = ((bpy.data.objects, rig.name), (bpy.data.scenes, self.scene.name))
+        self.play(self.first)
+        return self
+
+    def play(self, action):
+        """Play ``action`` (its slot for the rig on 4.4+)."""
+        if action != self.action:
+            compat.assign_action(self.rig, action, compat.object_slot(self.obj, action))
+            self.action = action
+
+    def frame_set(self, frame):
+        whole = math.floor(frame)
+        self.scene.frame_set(int(whole), subframe=float(frame - whole))
+        if self.depsgraph is None:         # made by the first frame change
+            self.depsgraph = self.scene.view_layers[0].depsgraph
 
     def __exit__(self, *exc):
-        ad = self.obj.animation_data
-        ad.action = self.saved_action
-        if self.saved_action is not None and self.saved_slot is not None:
-            compat._set_slot(ad, self.saved_slot)
-        for k, v in self.saved.items():
-            setattr(ad, k, v)
-        self.scene.frame_set(self.frame[0], subframe=self.frame[1])
+        # looked up by name: an undo or a file load may have freed them already
+        for collection, name in self._names:
+            block = collection.get(name)
+            if block is not None and EVAL_PROP in block.keys():
+                data = getattr(block, "data", None)
+                collection.remove(block)
+                if data is not None and not data.users:
+                    bpy.data.armatures.remove(data)
         return False
 
 
-def sample_matrices(scene, obj, action, frames, bones=None):
+def sample_matrices(scene, obj, action, frames, bones=None, solo=None):
     """Armature-space matrices ``(F, B, 4, 4)`` of the pose bones ``bones``
     (indices into ``obj.pose.bones``; all when None) and the object's world
     matrices ``(F, 4, 4)`` at the action frames ``frames`` (a fraction is a
-    subframe), as Blender evaluates ``action`` playing alone."""
+    subframe), as Blender evaluates ``action`` playing alone (inside
+    ``solo``, a ``Solo`` already entered, when given)."""
     frames = [float(f) for f in frames]
     count = len(obj.pose.bones)
-    buf = np.empty(count * 16, dtype=np.float32)
     take = np.arange(count) if bones is None else np.asarray(bones, dtype=np.int64)
     mats = np.empty((len(frames), len(take), 4, 4), dtype=np.float64)
     world = np.empty((len(frames), 4, 4), dtype=np.float64)
     # the world matrix is read per frame only when something moves the object
     # (converting it costs more than reading every bone)
     moving = object_may_move(obj, [action])
-    with _Solo(scene, obj, action):
-        depsgraph = bpy.context.evaluated_depsgraph_get()
-        for i, f in enumerate(frames):
-            whole = math.floor(f)
-            scene.frame_set(int(whole), subframe=f - whole)
-            evaluated = obj.evaluated_get(depsgraph)
-            evaluated.pose.bones.foreach_get("matrix", buf)
+    block = max(1, min(len(frames), 2**22 // (count * 16)))      # at most 16 MB of float32 per block
+    buf = np.empty((block, count * 16), dtype=np.float32)
+    with contextlib.nullcontext(solo) if solo is not None else Solo(scene, obj, action) as player:
+        player.play(action)
+        for b0 in range(0, len(frames), block):
+            chunk = frames[b0:b0 + block]
+            for i, f in enumerate(chunk):
+                player.frame_set(f)
+                evaluated = player.rig.evaluated_get(player.depsgraph)
+                evaluated.pose.bones.foreach_get("matrix", buf[i])
+                if moving or b0 + i == 0:
+                    world[b0 + i] = np.array(evaluated.matrix_world, dtype=np.float64)
             # foreach_get flattens each matrix column by column
-            mats[i] = buf.reshape(count, 4, 4)[take].transpose(0, 2, 1)
-            if moving or i == 0:
-                world[i] = np.array(evaluated.matrix_world, dtype=np.float64)
-            else:
-                world[i] = world[0]
+            mats[b0:b0 + len(chunk)] = buf[:len(chunk)].reshape(-1, count, 4, 4)[:, take].transpose(0, 1, 3, 2)
+        if not moving:
+            world[1:] = world[0]
     return mats, world
 
 
@@ -339,24 +398,22 @@ def local_channels(skeleton, world_rot, world_pos):
     """Rotations (F, J, 4) and translations (F, J, 3) that reproduce world
     orientations ``world_rot (F, J, 3, 3)`` and heads ``world_pos (F, J, 3)``
     through ``core.database.forward_kinematics`` (world matrix identity)."""
-    n, J = world_pos.shape[:2]
     rest = Rotation.from_quat(skeleton.rest_rotations).as_matrix()
-    rotations = np.empty((n, J, 4))
-    translations = np.empty((n, J, 3))
-    for j, p in enumerate(skeleton.parents):
-        if p < 0:
-            parent_rot, delta = np.broadcast_to(np.eye(3), (n, 3, 3)), world_pos[:, j]
-        else:
-            parent_rot, delta = world_rot[:, p], world_pos[:, j] - world_pos[:, p]
-        # R_j = R_p @ rest_j @ local_j ;  pos_j = pos_p + R_p @ (offset_j + rest_j @ loc_j)
-        local = np.einsum("ba,fcb,fcd->fad", rest[j], parent_rot, world_rot[:, j])
-        rotations[:, j] = matrix_quaternions(local)
-        in_parent = np.einsum("fba,fb->fa", parent_rot, delta) - skeleton.offsets[j]
-        translations[:, j] = in_parent @ rest[j]
+    parents = np.asarray(skeleton.parents)
+    root = parents < 0
+    # every joint at once: the parents' frames (the world's for a root)
+    parent_rot = world_rot[:, np.maximum(parents, 0)].copy()
+    parent_rot[:, root] = np.eye(3)
+    delta = world_pos - np.where(root[None, :, None], 0.0, world_pos[:, np.maximum(parents, 0)])
+    # R_j = R_p @ rest_j @ local_j ;  pos_j = pos_p + R_p @ (offset_j + rest_j @ loc_j)
+    local = np.swapaxes(rest, -1, -2)[None] @ np.swapaxes(parent_rot, -1, -2) @ world_rot
+    rotations = matrix_quaternions(local)
+    in_parent = (np.swapaxes(parent_rot, -1, -2) @ delta[..., None])[..., 0] - skeleton.offsets[None]
+    translations = (in_parent[..., None, :] @ rest[None])[..., 0, :]
     return rotations, translations
 
 
-def read_evaluated_action(scene, obj, action, skeleton, frames, extra=()):
+def read_evaluated_action(scene, obj, action, skeleton, frames, extra=(), solo=None):
     """Rotations, translations of ``skeleton``'s joints on the action frames
     ``frames`` (fractional ones too) as Blender plays ``action``, and the
     armature-space matrices (F, E, 4, 4) of the bones ``extra`` with the
@@ -365,8 +422,8 @@ def read_evaluated_action(scene, obj, action, skeleton, frames, extra=()):
     J = skeleton.n_joints
     frames = np.asarray(frames, dtype=np.float64)
     mats, world = sample_matrices(scene, obj, action, frames,
-                                  [index[name] for name in list(skeleton.names) + list(extra)])
-    full = np.einsum("fab,fjbc->fjac", world, mats[:, :J])
+                                  [index[name] for name in list(skeleton.names) + list(extra)], solo)
+    full = world[:, None] @ mats[:, :J]
     world_rot = _unit_rotations(full[..., :3, :3])
     world_pos = full[..., :3, 3]
     bad = ~np.isfinite(full).all(axis=(2, 3))

@@ -19,6 +19,7 @@ source actions.  Problems are collected as warnings.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass, field
 
@@ -277,17 +278,20 @@ def read_clips_steps(scene, obj, actions, window=10):
     if reasons:
         location, rotation, _ = scene_controls.keyed_channels(obj, actions, _PATH)
         extra = scene_controls.extra_bones(obj, sorted(location | rotation, key=list(obj.data.bones.keys()).index))
-    for action in actions:
-        timing = nla.clip_timing(obj, action, *action_rows(action))
-        first = int(round(timing.start))
-        if reasons:
-            rot, trans, mats, world = scene_evaluate.read_evaluated_action(scene, obj, action, skeleton,
-                                                                           timing.action_frames(), extra)
-            evaluated.append((mats, world))
-        else:
-            rot, trans, first = read_action(action, obj, skeleton.names, timing)
-        clips.append(Clip(name=action.name, rotations=rot, translations=trans, fps=fps, first_frame=first))
-        yield len(clips) / len(actions)
+    # the timings first: inside Solo each action is the active one
+    timings = [nla.clip_timing(obj, action, *action_rows(action)) for action in actions]
+    # one Solo for all actions: each restore would rebuild the scene's relations
+    with scene_evaluate.Solo(scene, obj, actions[0]) if reasons else contextlib.nullcontext() as solo:
+        for action, timing in zip(actions, timings):
+            first = int(round(timing.start))
+            if reasons:
+                rot, trans, mats, world = scene_evaluate.read_evaluated_action(
+                    scene, obj, action, skeleton, timing.action_frames(), extra, solo)
+                evaluated.append((mats, world))
+            else:
+                rot, trans, first = read_action(action, obj, skeleton.names, timing)
+            clips.append(Clip(name=action.name, rotations=rot, translations=trans, fps=fps, first_frame=first))
+            yield len(clips) / len(actions)
     return skeleton, clips, reasons, evaluated
 
 

@@ -27,6 +27,8 @@ Sections (``--only a,b``; ``--quick`` for a fast smoke run):
   gapfill    fight set, leave one clip out: gaps of 5/15/30/45 frames filled by
              the graph vs interpolation and zero velocity, L2P / L2Q
              (tools/bench_gapfill.py)
+  rigs       12 min of bandai_locomotion read on the plain F-curve path and, after one bone
+             gets a constraint, on the evaluated path (Blender's depsgraph; tools/bench_rigs.py)
   hour       an hour of capture (bandai_hour): import, read, distance, graph, map
              (MDS on 1,851 key poses), the 90 type pairs, each with seconds and
              peak memory; CLI `build` end to end (tools/bench_hour.py)
@@ -60,7 +62,7 @@ MOCAP = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "m
 FIGHT = MOCAP / "bandai_fight"
 LOCOMOTION = MOCAP / "bandai_locomotion"
 SECTIONS = ("graph", "reference", "query", "write", "map", "read", "import", "suggest", "quality", "gapfill", "hour",
-            "placement")
+            "placement", "rigs")
 SIZES_MIN = (1, 2, 4, 8, 12)
 FPS = 30
 
@@ -114,6 +116,7 @@ TARGETS = [
     ("hour_unrequested", "hour: unrequested types, answered pairs", ("hour", "all_pairs", "mean_unrequested_types"),
      "<=", 0.1),
     ("hour_map_s", "hour: MDS map of 1,851 key poses (s)", ("hour", "stages", "map", "seconds"), "<", 5.0),
+    ("rigs_evaluated_s", "12 min read on the evaluated path (s)", ("rigs", "evaluated_s"), "<", 30.0),
     ("placement_query", "search with an end target, median (ms)", ("placement", "search_median_ms"), "<", 100.0),
     ("placement_skate", "foot skate placed / untargeted", ("placement", "skate_over_untargeted"), "<=", 1.2),
     ("placement_unrequested", "placed motions with unrequested types", ("placement",
@@ -828,6 +831,13 @@ def print_tables(report):
     if report.get("placement"):
         import bench_placement
         bench_placement.print_table(report["placement"])
+    rg = report.get("rigs", {})
+    if "evaluated_s" in rg:
+        print(f"\nReading {rg['frames']} frames ({rg['clips']} clips): plain F-curve path {rg['plain_s']:.2f} s "
+              f"(of it deciding and listing channels {rg['plain_new_work_s']:.2f} s), evaluated path "
+              f"{rg['evaluated_s']:.2f} s ({rg['evaluated_ms_per_frame']:.2f} ms a frame)")
+    elif rg.get("skipped"):
+        print("rigs: SKIPPED:", rg["skipped"])
     print("\nTargets")
     for t in report.get("targets", []):
         v = t["value"]
@@ -925,6 +935,9 @@ def main(argv=None):
         step("write", lambda: _quiet(blender_log, lambda: section_write(report, args.insert_frames)))
     if "import" in only:
         step("import", lambda: _quiet(blender_log, lambda: section_import(report)))
+    if "rigs" in only:
+        import bench_rigs
+        step("rigs", lambda: _quiet(blender_log, lambda: report.update(rigs=bench_rigs.bench_reading({})["reading"])))
     if "query" in only or "read" in only:
         step("blender (import/read/generate)",
              lambda: _quiet(blender_log, lambda: section_blender(report, reps, "query" in only, "read" in only)))

@@ -9,12 +9,15 @@ gets a constraint, which sends the same motion through the evaluated path
 (scene_evaluate.py: every frame evaluated by Blender's depsgraph).
 Goal: the evaluated path under 30 s for the 12 minutes; the plain path as
 fast as before the evaluated path existed (its only new work is deciding
-that no evaluation is needed and listing the keyed channels).
+that no evaluation is needed and listing the keyed channels).  Then the same
+motion is baked (Bake for KeyPose, scene_bake.py) and the baked copy read,
+which takes the plain path.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import sys
 import time
@@ -29,9 +32,9 @@ GOAL_EVALUATED_S = 30.0
 
 
 def bench_reading(report: dict) -> dict:
-    from keypose_addon import bvh_import, scene_controls, scene_evaluate, scene_read
+    from keypose_addon import bvh_import, scene_bake, scene_controls, scene_evaluate, scene_read
 
-    loco = ROOT.parent / "shared" / "mocap" / "bandai_locomotion"
+    loco = pathlib.Path(os.environ.get("KEYPOSE_MOCAP", ROOT.parent / "shared" / "mocap")) / "bandai_locomotion"
     if not loco.is_dir():
         report["reading"] = {"skipped": f"real mocap not found at {loco}"}
         return report
@@ -60,6 +63,14 @@ def bench_reading(report: dict) -> dict:
     out["reasons"] = reasons
     out["goal_evaluated_s"] = GOAL_EVALUATED_S
     out["meets_goal"] = out["evaluated_s"] < GOAL_EVALUATED_S
+    # Bake for KeyPose of the same 12 minutes, then the baked copy read on the plain path
+    t = time.perf_counter()
+    baked = scene_bake.bake(scene, obj, actions)
+    out["bake_s"] = round(time.perf_counter() - t, 3)
+    t = time.perf_counter()
+    _, _, reasons, _ = scene_read.read_clips(scene, baked.rig, baked.actions)
+    out["baked_read_s"] = round(time.perf_counter() - t, 3)
+    out["baked_read_plain"] = not reasons
     bpy.ops.wm.read_homefile(use_empty=True)
     report["reading"] = out
     return report

@@ -163,3 +163,57 @@ def test_choosing_another_armature_lists_its_actions_at_once(clean_scene, mods):
     # (before slotted actions, 4.4, an action animates every armature with its bone names)
     assert [it.action.name for it in settings.actions] == [x.name for x in scene_read.armature_actions(b)]
     assert sway.name in [it.action.name for it in settings.actions]
+
+
+
+def _key_scalar(action, obj, compat, path, values):
+    """Key ``path`` (index 0) on every frame of an existing action, in the slot animating ``obj``."""
+    if compat.SLOTTED_ACTIONS:
+        fc = compat._channelbag(action, compat.object_slot(obj, action)).fcurves.new(path, index=0)
+    else:
+        fc = action.fcurves.new(path, index=0)
+    frames = np.arange(1, len(values) + 1, dtype=np.float32)
+    fc.keyframe_points.add(len(values))
+    fc.keyframe_points.foreach_set("co", np.column_stack([frames, values]).astype(np.float32).ravel())
+    fc.update()
+
+
+def test_transition_between_takes_that_switch_the_rig_differently_is_told(clean_scene, mods, addon_module):
+    """Two takes of the IK walker, the second with the left leg's IK switched
+    off (its constraint influence keyed 0): a result blending one into the
+    other blends the switch, which Blender does not play as the blend of
+    the deform bones; the report says so (and names the bake) before writing."""
+    from types import SimpleNamespace
+
+    from keypose_addon.core.paths import Segment
+    compat, pipeline = mods["compat"], mods["pipeline"]
+    scene_controls = rigs.addon_modules(addon_module, ("scene_controls",))["scene_controls"]
+    obj, walk = rigs.ik_walker(compat)
+    held = walk.copy()
+    held.name = "IKWalkHeld"
+    held.use_fake_user = True
+    path = 'pose.bones["Shin.L"].constraints["IK"].influence'
+    for action, value in ((walk, 1.0), (held, 0.0)):
+        _key_scalar(action, obj, compat, path, np.full(120, value))
+    _markers(clean_scene, [("stance", 38), ("stance.001", 68)])
+    held.pose_markers.new("kick").frame = 83
+    settings = clean_scene.keypose
+    settings.armature = obj
+    scene_read = mods["scene_read"]
+    scene_read.sync_actions(settings, obj)
+    data = scene_read.read_scene(clean_scene, obj, settings)
+    controls = data.controls
+    assert (path, 0) in controls.scalars
+    c_walk, c_held = data.actions.index("IKWalk"), data.actions.index("IKWalkHeld")
+    across = SimpleNamespace(segments=[Segment("transition", c_walk, 30, 36, to_clip=c_held, to_start=40, to_end=46)])
+    within = SimpleNamespace(segments=[Segment("transition", c_walk, 30, 36, to_clip=c_walk, to_start=60, to_end=66)])
+    found = scene_controls.blended_switches(controls, [across])
+    assert [(f[0], f[2], f[3]) for f in found] == [(path, "IKWalk", "IKWalkHeld")]
+    assert scene_controls.blended_switches(controls, [within]) == []
+    # generated across the two takes: the report (and the operator) tell it
+    settings.auto_threshold = False
+    settings.threshold = 0.05
+    action, report, entry = pipeline.generate_for_scene(clean_scene, ["stance", "kick"])
+    crossing = [s for s in report["segments"] if s.get("transition") and s["clip"] != s["to_clip"]]
+    assert crossing, report["segments"]
+    assert "Bake for KeyPose" in report.get("rig_warning", ""), report.get("rig_warning")
