@@ -121,11 +121,33 @@ def scene_frame(obj, action_name: str, action_frame: float) -> float:
     return float(action_frame) if strip is None else float(strip_scene_frame(strip, action_frame))
 
 
-def clip_timing(obj, action, first: int, n: int) -> Timing:
+def placing_strips(obj) -> dict:
+    """``{action name: placing_strip}`` of every action the NLA places, in
+    one pass over the strips (``placing_strip`` per action would be quadratic
+    in a library of a thousand takes)."""
+    ad = obj.animation_data if obj is not None else None
+    active = active_action(ad)
+    out: dict = {}
+    for muted in (False, True):
+        for strip in playing_strips(ad, muted=muted):
+            name = strip.action.name
+            if name not in out and (active is None or active.name != name):
+                out[name] = strip
+    return out
+
+
+def clip_timings(obj, actions, rows) -> list:
+    """``clip_timing`` of each action (``rows``: each one's ``(first, n)``)."""
+    placed = placing_strips(obj)
+    return [clip_timing(obj, a, first, n, placed.get(a.name, False)) for a, (first, n) in zip(actions, rows)]
+
+
+def clip_timing(obj, action, first: int, n: int, strip=None) -> Timing:
     """The frames ``action`` (keyed on action frames ``first .. first + n - 1``)
     is read at: its own when it plays at its own speed and forwards, else one
-    repetition of its placing strip on the scene's frames."""
-    strip = placing_strip(obj, action.name)
+    repetition of its placing strip on the scene's frames (``strip``: that
+    strip when known, False for none)."""
+    strip = placing_strip(obj, action.name) if strip is None else (strip or None)
     scale = (abs(strip.scale) or 1.0) if strip is not None else 1.0
     if strip is None or (abs(scale - 1.0) < 1e-6 and not strip.use_reverse):
         return Timing(float(first), 1.0, int(n))

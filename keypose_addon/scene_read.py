@@ -171,8 +171,8 @@ def memory_limit_bytes() -> int:
 def check_memory(actions, n_joints, window=10, obj=None):
     """Refuse input whose database would exceed ``memory_limit_bytes`` before
     reading (allocating) it; the message gives the estimate."""
-    frames = sum(nla.clip_timing(obj, a, *action_rows(a)).rows for a in actions) if obj is not None else \
-        sum(action_rows(a)[1] for a in actions)
+    rows = [action_rows(a) for a in actions]
+    frames = sum(t.rows for t in nla.clip_timings(obj, actions, rows)) if obj is not None else sum(n for _, n in rows)
     need = estimate_database_bytes(frames, n_joints, window)
     limit = memory_limit_bytes()
     if need > limit:
@@ -279,7 +279,7 @@ def read_clips_steps(scene, obj, actions, window=10):
         location, rotation, _ = scene_controls.keyed_channels(obj, actions, _PATH)
         extra = scene_controls.extra_bones(obj, sorted(location | rotation, key=list(obj.data.bones.keys()).index))
     # the timings first: inside Solo each action is the active one
-    timings = [nla.clip_timing(obj, action, *action_rows(action)) for action in actions]
+    timings = nla.clip_timings(obj, actions, [action_rows(a) for a in actions])
     # one Solo for all actions: each restore would rebuild the scene's relations
     with scene_evaluate.Solo(scene, obj, actions[0]) if reasons else contextlib.nullcontext() as solo:
         for action, timing in zip(actions, timings):
@@ -329,7 +329,7 @@ def read_scene_steps(scene, obj, settings=None, *, actions=None):
     window = int(getattr(settings, "window", 10) or 10)
     skeleton, clips, reasons, evaluated = yield from _scaled(read_clips_steps(scene, obj, actions, window), 0.8)
     warnings = []
-    timings = [nla.clip_timing(obj, a, *action_rows(a)) for a in actions]
+    timings = nla.clip_timings(obj, actions, [action_rows(a) for a in actions])
     clip_of = {a.name: i for i, a in enumerate(actions)}
     usable = set(actions)
 
