@@ -11,6 +11,7 @@ Commands:
               (its first marker; with --all-pairs its first key pose the graph kept).
               --from-frame ACTION:FRAME / --to-frame ACTION:FRAME start or end on the pose of
               any action's frame (a later frame of the same action: fill the gap between)
+  bake        deform bones as Blender plays them onto a plain FK copy (new actions; or --bake on build)
   suggest     --out FILE.json [--min-confidence X]: key poses proposed at the extremes of the motion,
               typed from the marked ones, as a key-pose JSON (+ confidence) to review and feed back
   demo        sample_blends/fighter.blend -> out/demo.blend, latent_map.png, motion_graph.png,
@@ -47,7 +48,7 @@ from . import register as register_addon  # noqa: E402
 # The rest of the add-on imports scipy / scikit-learn: only once they pass the
 # check, so that run() can report a broken stack as one line.
 if dependencies.problem() is None:
-    from . import (bvh_import, cli_options, compat, gapfill_ops, pipeline, placement_scene,  # noqa: E402
+    from . import (bake_ops, bvh_import, cli_options, compat, gapfill_ops, pipeline, placement_scene,  # noqa: E402
                    scene_read, suggest_ops)
     from .core.placement import Target  # noqa: E402
     from .core import pictures  # noqa: E402
@@ -107,13 +108,14 @@ def _parser():
             cli_options.add_window_arguments(gg)
             gg.add_argument("--threshold", type=float, default=None,
                             help="transition threshold (default: automatic)")
+            bake_ops.add_cli_flag(gg)
 
     sp = sub.add_parser("import-bvh", help="import BVH clips onto one armature")
     sp.add_argument("files", nargs="*", help="BVH files (or use --bvh-dir)")
     common(sp, graph=False)
 
-    sp = sub.add_parser("build", help="build the motion graph")
-    common(sp)
+    common(sub.add_parser("build", help="build the motion graph"))
+    bake_ops.add_cli_command(sub, common)
 
     def gen_opts(sp):
         sp.add_argument("--frames", type=int, default=None, help="frames of each segment")
@@ -429,6 +431,8 @@ def run(argv) -> int:
         if args.command == "import-bvh" and not (args.bvh_dir or args.files):
             raise CLIError("import-bvh needs BVH files or --bvh-dir")
         obj = _load_inputs(args, report)
+        if args.command == "bake" or getattr(args, "bake", False):
+            obj = bake_ops.cli_bake(args, obj, report)
         if args.command == "suggest":
             suggest_ops.cli_suggest(args, obj, report)
         if args.command in ("build", "generate"):

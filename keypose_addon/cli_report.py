@@ -25,7 +25,7 @@ def motion_entry(report):
                         **({"transition": True} if s.get("transition") else {})} for s in report.get("segments", [])]
     out["key_poses_passed"] = [p["label"] if isinstance(p, dict) else p for p in report.get("key_poses_passed", [])]
     for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m", "transition_cost",
-              "transition_cost_s", "foot_lock_warning", "placement"):
+              "transition_cost_s", "foot_lock_warning", "rig_warning", "placement"):
         if k in report:
             out[k] = report[k]
     return out
@@ -45,7 +45,7 @@ def build_entries(entry) -> dict:
     graph = {k: (float(st[k]) if k == "threshold" else int(st[k]))
              for k in ("frames", "frames_kept", "nodes", "edges", "transitions", "key_poses",
                        "key_poses_reachable", "threshold", "window")}
-    graph["types"] = entry.db.types
+    graph.update(types=entry.db.types, reading=entry.data.reading)
     graph["lost_key_poses"] = [entry.db.key_poses[k].label for k in entry.graph.lost_key_poses]
     graph["lost"] = [{k: e[k] for k in ("label", "reason", "window", "threshold")} for e in st.get("lost", [])]
     graph["coverage_goal_met"] = bool(st.get("coverage_goal_met", True))
@@ -59,6 +59,8 @@ def summary(report, command):
     imp = report.get("import")
     if imp and imp.get("rate"):
         lines.append(f"import: {imp['actions']} clips onto {imp['armature']} at {imp['rate']}")
+    if report.get("bake"):
+        lines.append(f"bake: {report['bake']['message']}")
     g = report.get("graph")
     if g:
         lines.append(f"graph: {g['frames']} frames ({g['frames_kept']} kept), {g['nodes']} nodes, "
@@ -91,6 +93,8 @@ def summary(report, command):
         lines.append(f"  {mo['from']}{via} > {mo['to']}: {mo['frames']} frames, {mo['transitions']} transitions, "
                      f"max joint jump {mo['max_joint_jump_m']:.3f} m, foot skate {mo['foot_skate_m_s']:.3f} m/s"
                      f"{extra}  [{mo.get('action', '')}]")
+        if mo.get("rig_warning"):
+            lines.append(f"    warning: {mo['rig_warning']}")
         pl = mo.get("placement") or {}
         if pl.get("target"):
             c = pl.get("correction") or {}
