@@ -301,6 +301,7 @@ def _build(db, options, progress, failed_threshold):
                                                      col_tile=options.col_tile, progress=progress,
                                                      workers=options.workers)
     t_scan = time.perf_counter()
+    engine.release()                 # only its lattice is needed from here on
     stage(progress, "graph")
     raw = dmin                       # exact float32 values (for the ordering)
     dmin = dmin / total

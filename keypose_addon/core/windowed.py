@@ -323,6 +323,17 @@ class WindowedDistance:
             self._dr = np.ascontiguousarray(dr, dtype=rd)
             self._dri = np.ascontiguousarray(dri, dtype=rd)
 
+    _FACTORS = ("_lh", "_rh", "_rhi", "_lu", "_ru", "_l1", "_r1", "_r1i", "_ul", "_ur", "_dl", "_dr", "_dri")
+
+    def release(self):
+        """Drop the GEMM factors (on an hour of capture a few hundred MB) once
+        the scan is done; the lattice (``n_windows``, ``clip_of_window``,
+        ``frame_of_window``, ``valid``) stays, distances can no longer be asked."""
+        for name in self._FACTORS:
+            if hasattr(self, name):
+                setattr(self, name, None)
+        self._flat = {}
+
     # The matrix products of a tile live in these helpers alone, so the
     # benchmark's "bare GEMMs" (tools/bench_graph.py) issue exactly them.
     def _stacked_products(self, r0, r1, c0, c1, work, out):
