@@ -257,9 +257,8 @@ class _Candidates:
 
 
 def _rank_candidates(db, options, layout, engine, minima, progress) -> _Candidates:
-    """Order the minima ``[ga, gb, dmin, raw]`` best first (the list is emptied so each
-    unsorted array is freed once sorted: hundreds of MB at an hour) and apply the
-    caps (over clean blends when ``check_blends``); then ``progress(0.9)``."""
+    """Order the minima ``[ga, gb, dmin, raw]`` best first (the list is emptied: each unsorted
+    array is freed once sorted) and apply the caps (over clean blends when ``check_blends``)."""
     ga, gb, dmin, raw = minima
     minima.clear()
     order = best_first(raw, ga * engine.n_windows + gb)
