@@ -34,7 +34,7 @@ def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
     if len(spans.types) < 2 or pruned is None:
         return 0, 0
     window = int(window)
-    kp_c, kp_f, kp_t, kp_b = spans.kp_clip, spans.kp_row, spans.kp_type, spans.kp_bit
+    kp_c, kp_f, kp_t = spans.kp_clip, spans.kp_row, spans.kp_type
     possible = structurally_reachable(db, window)
     nc, nf, in_scc = pruned["node_clip"], pruned["node_frame"], pruned["in_scc"]
     new_id = np.cumsum(in_scc) - 1

@@ -18,8 +18,8 @@ class TypeSpans:
     """``within(clip, start, end)``: bit mask (bit ``n`` = ``types[n]``) of
     the types with a key pose in rows ``start .. end-1`` of ``clip`` (arrays,
     one entry per span; rows are clipped to the clip).  ``kp_clip``,
-    ``kp_row``, ``kp_type`` (index into ``types``), ``kp_bit``: the key
-    poses' own, in the database's order."""
+    ``kp_row``, ``kp_type`` (index into ``types``): the key poses' own, in
+    the database's order."""
 
     def __init__(self, db, types=None):
         self.types = sorted({kp.type for kp in db.key_poses}) if types is None else list(types)
@@ -28,7 +28,6 @@ class TypeSpans:
         self.kp_clip = np.array([kp.clip for kp in db.key_poses], dtype=np.int64)
         self.kp_row = np.array([kp.row for kp in db.key_poses], dtype=np.int64)
         self.kp_type = np.array([index[kp.type] for kp in db.key_poses], dtype=np.int64)
-        self.kp_bit = self.bits[self.kp_type] if len(self.kp_type) else np.zeros(0, dtype=np.int64)
         self._offsets = db.clip_offsets
         self._lengths = np.diff(self._offsets)
         place = self._offsets[self.kp_clip] + self.kp_row

@@ -171,6 +171,6 @@ def test_type_spans_answer_like_a_scan_of_the_key_poses(fight_db):
     got = spans.within(clip, start, end, block=777)          # several blocks
     kp_c, kp_r = spans.kp_clip, spans.kp_row
     inside = (kp_c[None, :] == clip[:, None]) & (kp_r[None, :] >= start[:, None]) & (kp_r[None, :] < end[:, None])
-    want = np.bitwise_or.reduce(np.where(inside, spans.kp_bit[None, :], 0), axis=1)
+    want = np.bitwise_or.reduce(np.where(inside, spans.bits[spans.kp_type][None, :], 0), axis=1)
     assert np.array_equal(got, want)
     assert (got != 0).mean() > 0.3 and len(set(got.tolist())) > 10      # the spans hold types, and many mixes
