@@ -5,8 +5,11 @@ each type; a target within 3 m of the start key pose, any facing; seed 0)
 the motion is planned and played with ``core.placement_search.placed_motion``
 (the generator's path) and measured:
 
-  search ms       the path search with the target (median, largest)
-  query ms        search + synthesis with the target (median, 90th percentile, largest)
+  search ms       the path search with the target: the query of a hover (median, largest)
+  preview ms      what the viewport draws on a hover: search + synthesis without foot
+                  locking + the route (median, 90th percentile, largest)
+  query ms        what Generate computes: search + synthesis with foot locking
+                  (median, 90th percentile, largest)
   reached         share of targets the report does not flag unreachable
   correction      mean correction applied (cm, degrees) and the largest per frame
   foot skate      mean over the 50 of the placed motions against the same
@@ -58,13 +61,17 @@ def run():
     db = load_motion_set(FIGHT, FIGHT / "keyposes.json")
     g = build_motion_graph(db)
     placed_motion(db, g, [0, 1], pl.Placement())       # warm-up: per-graph indexes
-    ms, search_ms, skate, skate_plain, dist, turn, step, yaw = [], [], [], [], [], [], [], []
+    ms, search_ms, preview_ms, skate, skate_plain, dist, turn, step, yaw = [], [], [], [], [], [], [], [], []
     reached = unrequested = 0
     for a, b, target in requests(db):
         t, parts = time.perf_counter(), {}
         _, m = placed_motion(db, g, [a, b], pl.Placement(targets=[target]), timings=parts)
         ms.append(1000.0 * (time.perf_counter() - t))
         search_ms.append(1000.0 * parts["search"])
+        t = time.perf_counter()
+        _, quick = placed_motion(db, g, [a, b], pl.Placement(targets=[target]), foot_lock=False)
+        pl.route(db, quick)
+        preview_ms.append(1000.0 * (time.perf_counter() - t))
         _, plain = placed_motion(db, g, [a, b], pl.Placement())
         rep = m.report["placement"]
         reached += not rep["unreachable"]
@@ -78,7 +85,9 @@ def run():
         yaw.append(c["largest_turn_deg"])
     return {
         "requests": REQUESTS, "search_median_ms": float(np.median(search_ms)),
-        "search_max_ms": float(np.max(search_ms)), "query_median_ms": float(np.median(ms)), "query_p90_ms": float(np.percentile(ms, 90)),
+        "search_max_ms": float(np.max(search_ms)), "preview_median_ms": float(np.median(preview_ms)),
+        "preview_p90_ms": float(np.percentile(preview_ms, 90)), "preview_max_ms": float(np.max(preview_ms)),
+        "query_median_ms": float(np.median(ms)), "query_p90_ms": float(np.percentile(ms, 90)),
         "query_max_ms": float(np.max(ms)), "reached": reached / REQUESTS,
         "mean_correction_cm": float(np.mean(dist)), "mean_correction_deg": float(np.mean(turn)),
         "largest_step_cm": float(np.max(step)), "largest_turn_deg": float(np.max(yaw)),
@@ -99,8 +108,10 @@ def print_table(r):
         return
     print(f"\nPlacement, fight set, {r['requests']} random targets within 3 m, any facing")
     print(f"  search with a target: median {r['search_median_ms']:.1f} ms, largest {r['search_max_ms']:.1f} ms")
-    print(f"  whole query with a target: median {r['query_median_ms']:.1f} ms, p90 {r['query_p90_ms']:.1f} ms, "
-          f"largest {r['query_max_ms']:.1f} ms (search + synthesis)")
+    print(f"  preview on a hover: median {r['preview_median_ms']:.1f} ms, p90 {r['preview_p90_ms']:.1f} ms, "
+          f"largest {r['preview_max_ms']:.1f} ms (search + synthesis without foot locking + route)")
+    print(f"  generate with a target: median {r['query_median_ms']:.1f} ms, p90 {r['query_p90_ms']:.1f} ms, "
+          f"largest {r['query_max_ms']:.1f} ms (search + synthesis with foot locking)")
     print(f"  reached within the warp's bound ({r['bound_cm']:g} cm, {r['bound_deg']:g} deg a frame): "
           f"{100 * r['reached']:.0f}%; mean correction {r['mean_correction_cm']:.1f} cm, "
           f"{r['mean_correction_deg']:.1f} deg; largest per frame {r['largest_step_cm']:.2f} cm, "

@@ -25,7 +25,8 @@ with it, so the rest of the motion follows the new facing) and the root
 steps at most ``MAX_STEP_M`` further than the source's step so turned.  The
 corrections rise over ``RAMP_FRAMES`` frames, hold, and fall again (no jolt
 at the key poses); the root's shift goes mostly to frames where a foot is in
-the air (``AIR_FLOOR``), the turn to every frame; the start frame never moves, and a segment without a
+the air (``AIR_FLOOR``; a foot counts as in the air from ``AIR_MARGIN_S``
+after it lifts to as long before it lands), the turn to every frame; the start frame never moves, and a segment without a
 target continues rigidly.  A target that needs more than the bound allows
 is corrected as far as the bound goes and reported unreachable.  The warp
 acts on the root's world transform before foot locking, so planted feet
@@ -36,6 +37,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
 from .database import forward_kinematics
@@ -48,6 +50,11 @@ MAX_TURN_DEG = 2.0
 RAMP_FRAMES = 4
 # correction weight of a step with every foot planted, against 1 more per foot share in the air
 AIR_FLOOR = 0.1
+# the air share counted at most (one foot of two lifted): a frame or two of both feet
+# off the floor would otherwise take the peak, and the peak sets the whole segment's capacity
+AIR_CAP = 0.5
+# seconds after lift-off and before touch-down that take no shift (the foot is still near the floor)
+AIR_MARGIN_S = 0.034
 IDENTITY = np.zeros(3)
 START_MODES = ("source", "here")
 
@@ -66,8 +73,13 @@ def compose(first, second):
     """``first o second`` of floor transforms (..., 3) ``(theta, x, y)``: second applied first."""
     first = np.asarray(first, dtype=np.float64)
     second = np.asarray(second, dtype=np.float64)
-    t = np.einsum("...ij,...j->...i", _rot2(first[..., 0]), second[..., 1:]) + first[..., 1:]
-    return np.concatenate([(first[..., 0] + second[..., 0])[..., None], t], axis=-1)
+    c, s = np.cos(first[..., 0]), np.sin(first[..., 0])
+    x, y = second[..., 1], second[..., 2]
+    out = np.empty(np.broadcast_shapes(first.shape, second.shape))
+    out[..., 0] = first[..., 0] + second[..., 0]
+    out[..., 1] = c * x - s * y + first[..., 1]
+    out[..., 2] = s * x + c * y + first[..., 2]
+    return out
 
 
 def apply(transform, pose):
@@ -204,15 +216,20 @@ def _yaw(quats, floor):
     return np.arctan2(v[:, b], v[:, a])
 
 
-def step_weights(n, planted=None, air_floor=None):
+def step_weights(n, planted=None, air_floor=None, margin=0):
     """Share of a segment's correction at each of its ``n`` steps: the ramp,
     weighted toward steps where feet are in the air (``planted`` (n, feet)
-    bool at the frame each step arrives on; ``AIR_FLOOR`` where all are planted)."""
+    bool at the frame each step arrives on; ``AIR_FLOOR`` where all are planted).
+    A foot counts as in the air ``margin`` frames after lift-off and before
+    touch-down, when it is clear of the floor (near it, a moved foot slides)."""
     w = ramp(n)
     if planted is None or not len(w) or np.shape(planted)[-1] == 0:
         return w
     planted = np.asarray(planted, dtype=bool)
-    air = 1.0 - planted.mean(axis=-1)
+    lifted = ~planted
+    if margin > 0:
+        lifted = ndimage.binary_erosion(lifted, structure=np.ones((2 * int(margin) + 1, 1), dtype=bool))
+    air = np.minimum(lifted.mean(axis=-1), AIR_CAP)
     w = w * ((AIR_FLOOR if air_floor is None else air_floor) + air)
     # nothing in the last stance before the key pose: the key pose keeps its pose, so a lock
     # offset gathered there would have to slide back before it
@@ -220,6 +237,34 @@ def step_weights(n, planted=None, air_floor=None):
     if len(lifted) and lifted[-1] + 1 < n:
         w[lifted[-1] + 1:] = 0.0
     return w / w.sum() if w.sum() > 0 else ramp(n)
+
+
+def air_margin(db):
+    """``AIR_MARGIN_S`` in frames of the database's rate."""
+    return int(round(AIR_MARGIN_S * float(db.clips[0].fps))) if db.clips else 0
+
+
+def bend(origin, steps, phi0, weights, d_turn, target_position, placement):
+    """One targeted segment's warp on the floor: the turn ``d_turn`` (radians)
+    spread over every step as far as the turn bound allows, each step of the
+    root turned with the body, then the shift that is still missing to
+    ``target_position`` (or none) spread by ``weights`` as far as the step
+    bound allows.  ``origin`` (2,): where the segment starts (already warped),
+    ``steps`` (n, 2): the root's steps as synthesised, ``phi0``: the turn
+    accumulated before.  Returns (turn (n,), shift (n, 2), the bent positions
+    (n, 2) after each step, the turn applied, the share of the missing shift
+    applied)."""
+    wt = ramp(len(steps))        # turning in place skates little: spread over every step
+    cap_turn = placement.max_turn / wt.max()
+    applied_turn = float(np.clip(d_turn, -cap_turn, cap_turn))
+    turn = wt * applied_turn
+    phi = phi0 + np.cumsum(turn)
+    bent = origin + np.cumsum(np.einsum("nij,nj->ni", _rot2(phi), steps), axis=0)
+    miss = np.asarray(target_position) - bent[-1] if target_position is not None else np.zeros(2)
+    dist = float(np.linalg.norm(miss))
+    scale = min(1.0, placement.max_step / weights.max() / dist) if dist > 0 else 1.0
+    shift = weights[:, None] * miss * scale
+    return turn, shift, bent + np.cumsum(shift, axis=0), applied_turn, scale
 
 
 def warp_root(db, root_rot, root_pos, key_frames, ends, placement, planted=None):
@@ -239,35 +284,19 @@ def warp_root(db, root_rot, root_pos, key_frames, ends, placement, planted=None)
     for s in range(len(key_frames) - 1):
         k0, k1 = int(key_frames[s]), int(key_frames[s + 1])
         n = k1 - k0
-        w = step_weights(n, None if planted is None else planted[k0 + 1:k1 + 1])
+        w = step_weights(n, None if planted is None else planted[k0 + 1:k1 + 1], margin=air_margin(db))
         target = placement.target(s)
         src_rot, src_pose = ends[s]
-        turn = np.zeros(n)
-        shift = np.zeros((n, 2))
         # heading of the end key pose as played, before this segment's correction
         rel = Rotation.from_quat(root_rot[k1]) * Rotation.from_quat(src_rot).inv()
         heading = src_pose[0] + _yaw(rel.as_quat()[None], db.floor)[0] + phi[k0]
         rep = {"segment": s, "target": None, "reachable": True}
         if target is not None and n > 0:
             d_turn = wrap(target.heading - heading) if target.heading is not None else 0.0
-            wt = ramp(n)        # turning in place skates little: spread over every step
-            cap_turn = placement.max_turn / wt.max()
-            applied_turn = float(np.clip(d_turn, -cap_turn, cap_turn))
-            turn = wt * applied_turn
-        phi[k0 + 1:k1 + 1] = phi[k0] + np.cumsum(turn)
-        # the steps turned with the body (the rest of the motion follows rigidly)
-        if target is None and phi[k0] == 0.0 and np.array_equal(out[k0], p[k0]):
-            bent = p[k0 + 1:k1 + 1]         # untouched so far: exactly the motion as synthesised
-        else:
-            bent = out[k0] + np.cumsum(np.einsum("nij,nj->ni", _rot2(phi[k0 + 1:k1 + 1]), steps[k0:k1]), axis=0)
-        if target is not None and n > 0:
             natural = out[k0] + _rot2(phi[k0]) @ steps[k0:k1].sum(axis=0)
-            miss = np.asarray(target.position) - bent[-1] if target.position is not None else np.zeros(2)
-            dist = float(np.linalg.norm(miss))
-            cap_step = placement.max_step / w.max()
-            scale = min(1.0, cap_step / dist) if dist > 0 else 1.0
-            shift = w[:, None] * miss * scale
-            bent = bent + np.cumsum(shift, axis=0)
+            turn, shift, bent, applied_turn, scale = bend(out[k0], steps[k0:k1], phi[k0], w, d_turn,
+                                                          target.position, placement)
+            phi[k0 + 1:k1 + 1] = phi[k0] + np.cumsum(turn)
             reach_t = abs(applied_turn - d_turn) < 1e-9
             rep.update(target=target.as_dict(), reachable=bool(reach_t and scale >= 1.0),
                        error_before_warp={"distance_cm": round(100.0 * float(
@@ -280,6 +309,13 @@ def warp_root(db, root_rot, root_pos, key_frames, ends, placement, planted=None)
                                    "largest_turn_deg": round(float(np.degrees(np.abs(turn).max())), 3)})
             largest = [max(largest[0], float(np.linalg.norm(shift, axis=1).max())),
                        max(largest[1], float(np.abs(turn).max()))]
+        else:
+            phi[k0 + 1:k1 + 1] = phi[k0]
+            # the steps turned with the body (the rest of the motion follows rigidly)
+            if phi[k0] == 0.0 and np.array_equal(out[k0], p[k0]):
+                bent = p[k0 + 1:k1 + 1]         # untouched so far: exactly the motion as synthesised
+            else:
+                bent = out[k0] + np.cumsum(np.einsum("nij,nj->ni", _rot2(phi[k0 + 1:k1 + 1]), steps[k0:k1]), axis=0)
         out[k0 + 1:k1 + 1] = bent
         end_heading = heading + (phi[k1] - phi[k0])
         rep["end"] = _pose_dict((end_heading, *out[k1]))

@@ -20,36 +20,96 @@ shortest from w, scored all at once; walks longer than ``MAX_ROUTE_FACTOR``
 times the rules' optimum plus ``MAX_ROUTE_EXTRA_S`` seconds are left out.
 The rules' optimum itself (and the direct piece of a clip) are candidates
 too, so without a reachable improvement the search returns that.
+
+The prediction sees only each walk's end.  The warp also turns every step
+with the body, which swings the rest of the path round (estimated as for a
+straight, even path: the chord turned by half the turn and shortened by
+sinc of it), and its shift goes where the feet are in the air.  So the
+``RESCORED`` best candidates by the prediction (and the ``RESCORED`` least
+beyond reach) are re-scored exactly: their root's floor track and planted
+feet are laid out from the source rows (``root_track``, no synthesis) and
+the warp's own per-segment function (``placement.bend``) runs on it.  Among
+those the search takes the reachable one needing the least correction (in
+bins of ``USED_BIN`` frames of full-rate warp, a path needing none first),
+then the one whose feet slide least on the floor where not planted (the
+foot lock holds only planted feet; the rest would show as skate).
 """
 from __future__ import annotations
 
+import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse import csgraph
 
 from . import placement as pl
-from .contacts import foot_contacts
+from .contacts import find_legs, foot_contacts
 from .graph import TRANSITION_EDGE
-from .search import _make_result, find_path, plan_sequence
+from .quality import CONTACT_MARGIN_M, leg_feet
+from .search import _make_result, _segments_for, find_path, plan_sequence
 from .synthesis import synthesize
 from .walks import Query, dedup
 
 MAX_ROUTE_FACTOR = 3.0
 MAX_ROUTE_EXTRA_S = 2.0
 TIMED_SLACK = 0.1
+# candidates (the best by the prediction, the least beyond reach) whose warp is simulated
+RESCORED = 6
+USED_BIN = 20.0
+
+
+@dataclass
+class _RowData:
+    """What the placement search reads per edge and per source row (global row order)."""
+    air: np.ndarray          # per edge: frames with a foot in the air (shares)
+    air_rows: np.ndarray     # per row: share of feet in the air (at most AIR_CAP)
+    planted: np.ndarray      # per row: (feet,) planted
+    floor: np.ndarray        # per row: floor pose (heading, x, y) where captured
+    slide: np.ndarray        # per row: speed (m/s) of the foot joints low on the floor but not planted, summed
+    low: np.ndarray          # per row: foot joints low on the floor (the skate measure's steps)
 
 
 def edge_air(graph, db):
     """Per edge: the frames it plays weighted by the share of feet in the air
     (a blended frame is in the air only where neither take plants the foot),
     and the air of every source row (global frame order); cached on the graph."""
-    cached = getattr(graph, "_placement_air", None)
+    rows = row_data(graph, db)
+    return rows.air, rows.air_rows
+
+
+def _slides(db, planted):
+    """Per row: (summed speed of the foot joints near the floor and not planted,
+    their count), as ``quality.foot_skate`` counts steps, from each clip's rows."""
+    feet, _ = leg_feet(db)
+    legs, _ = find_legs(db)
+    leg_of = [next((i for i, lg in enumerate(legs) if j in lg.points), -1) for j in feet]
+    a, b = db.floor
+    slide, low_n = np.zeros(len(planted)), np.zeros(len(planted))
+    if not feet:
+        return slide, low_n
+    off = db.clip_offsets
+    for c in range(len(db.clips)):
+        f = db.positions(c)[:, feet]
+        h = f[..., db.up]
+        low = h <= h.min(axis=0, keepdims=True) + CONTACT_MARGIN_M
+        sel = low[:-1] & low[1:]
+        speed = np.hypot(np.diff(f[..., a], axis=0), np.diff(f[..., b], axis=0)) * float(db.clips[c].fps)
+        held = np.column_stack([planted[off[c] + 1:off[c + 1], k] if k >= 0 and k < planted.shape[1]
+                                else np.zeros(len(f) - 1, dtype=bool) for k in leg_of])
+        slide[off[c] + 1:off[c + 1]] = np.where(sel & ~held, speed, 0.0).sum(axis=1)
+        low_n[off[c] + 1:off[c + 1]] = sel.sum(axis=1)
+    return slide, low_n
+
+
+def row_data(graph, db):
+    """The placement search's per-edge and per-row data (``_RowData``), cached on the graph."""
+    cached = getattr(graph, "_placement_rows", None)
     if cached is not None and cached[0] is db:
-        return cached[1], cached[2]
+        return cached[1]
     fc = foot_contacts(db)
     planted = np.concatenate([fc.feet(c) for c in fc.clips]).astype(np.float64)
-    air_rows = 1.0 - planted.mean(axis=1) if planted.shape[1] else np.zeros(len(planted))
+    air_rows = np.minimum(1.0 - planted.mean(axis=1), pl.AIR_CAP) if planted.shape[1] else np.zeros(len(planted))
     csum = np.concatenate([[0.0], np.cumsum(air_rows)])
     off = db.clip_offsets
     g0 = off[graph.edge_clip] + graph.edge_start
@@ -60,12 +120,73 @@ def edge_air(graph, db):
         rows_a = g0[tr, None] + np.arange(k)
         rows_b = off[graph.edge_to_clip[tr]][:, None] + graph.edge_to_frame[tr, None] - k + 1 + np.arange(k)
         both = np.maximum(planted[rows_a], planted[rows_b])
-        air[tr] = (1.0 - both.mean(axis=2)).sum(axis=1)
+        air[tr] = np.minimum(1.0 - both.mean(axis=2), pl.AIR_CAP).sum(axis=1)
+    floor = np.concatenate([pl.floor_poses(db, db.positions(c)) for c in range(len(db.clips))]) \
+        if db.clips else np.zeros((0, 3))
+    planted = planted.astype(bool)
+    rows = _RowData(air, air_rows, planted, floor, *_slides(db, planted))
     try:
-        graph._placement_air = (db, air, air_rows)
+        graph._placement_rows = (db, rows)
     except AttributeError:  # pragma: no cover - slotted graph types
         pass
-    return air, air_rows
+    return rows
+
+
+def root_track(graph, db, segments, start_transform, frames=None):
+    """The root's floor track of a path as played, without synthesising it:
+    (floor poses (F, 3) placed by ``start_transform`` and the transitions'
+    alignments, planted feet (F, feet)).  A transition's frames go linearly
+    from the outgoing rows to the aligned incoming ones; a timed path
+    (``frames``) is resampled to that many frames."""
+    data = row_data(graph, db)
+    planted, floor = data.planted, data.floor
+    off = db.clip_offsets
+    th, x, y = (float(v) for v in start_transform)
+    out_rows, in_rows, out_T, in_T, share, lens = [], [], [], [], [], []
+    for sg in segments:
+        rows = off[sg.clip] + np.arange(sg.start, sg.end)
+        out_rows.append(rows)
+        lens.append(len(rows))
+        out_T.append((th, x, y))
+        if sg.kind == "transition":
+            ta, xa, ya = sg.align
+            c, s = math.cos(th), math.sin(th)
+            th, x, y = th + ta, c * xa - s * ya + x, s * xa + c * ya + y
+            in_rows.append(off[sg.to_clip] + np.arange(sg.to_start, sg.to_end))
+            share.append((np.arange(len(rows)) + 1.0) / (len(rows) + 1.0))
+        else:
+            in_rows.append(rows)
+            share.append(np.zeros(len(rows)))
+        in_T.append((th, x, y))
+    a, b = np.concatenate(out_rows), np.concatenate(in_rows)
+    t = np.concatenate(share)[:, None]
+    poses = pl.apply(np.repeat(np.array(out_T), lens, axis=0), floor[a]) * (1.0 - t) \
+        + pl.apply(np.repeat(np.array(in_T), lens, axis=0), floor[b]) * t
+    feet = planted[a] | planted[b]
+    slide = (data.slide[a].sum() + data.slide[b].sum()) / max(data.low[a].sum() + data.low[b].sum(), 1.0)
+    if frames and frames != len(poses) and len(poses) > 1:
+        at = np.linspace(0.0, len(poses) - 1.0, int(frames))
+        poses = np.column_stack([np.interp(at, np.arange(len(poses)), poses[:, i]) for i in range(3)])
+        feet = feet[np.rint(at).astype(np.int64)]
+    return poses, feet, float(slide)
+
+
+def simulated_warp(track, feet, end_heading, target, max_step, max_turn, margin=0):
+    """What ``placement.warp_root`` will leave of the miss of ``target`` on a
+    path whose root follows ``track`` (floor poses) and ``feet``: (metres
+    and radians still missing after the warp, both 0 when reachable, and the
+    frames of full-rate correction it applies)."""
+    n = len(track) - 1
+    if n < 1:
+        return np.inf, np.inf, np.inf
+    bounds = pl.Placement(max_step=max_step, max_turn=max_turn)
+    d_turn = pl.wrap(target.heading - end_heading) if target.heading is not None else 0.0
+    w = pl.step_weights(n, feet[1:], margin=margin)
+    turn, shift, bent, applied, _ = pl.bend(track[0, 1:], np.diff(track[:, 1:], axis=0), 0.0, w, d_turn,
+                                            target.position, bounds)
+    left = float(np.linalg.norm(np.asarray(target.position) - bent[-1])) if target.position is not None else 0.0
+    used = pl.needed_frames(float(np.linalg.norm(shift.sum(axis=0))), applied, max_step, max_turn)
+    return left, abs(float(d_turn) - applied), float(used)
 
 
 def _capacity(frames, air_frames, goal=None):
@@ -77,7 +198,7 @@ def _capacity(frames, air_frames, goal=None):
         air = air * goal / np.maximum(frames, 1.0)
         frames = np.full_like(frames, float(goal))
     steps = np.maximum(frames - 1.0, 0.0)
-    peak = pl.AIR_FLOOR + 0.5
+    peak = pl.AIR_FLOOR + pl.AIR_CAP
     return np.maximum((steps * pl.AIR_FLOOR + air) / peak - pl.RAMP_FRAMES, 0.0)
 
 
@@ -155,12 +276,24 @@ def placed_path(graph, db, start, end, target, *, start_transform=None, avoid_un
         c, r0, r1 = piece
         return float(air_rows[off[c] + r0:off[c] + r1].sum())
 
+    start_xy = pl.apply(T0, pl.key_pose_floor_pose(db, base.start))[1:]
+
     def score(G, length, air_frames):
         """(frames of warp needed, how far beyond reach: > 0 unreachable); the shift's
         capacity counts the frames with a foot in the air, the turn's every frame."""
-        d, a = pl.end_error(pl.apply(pl.compose(T0, G), end_src), target)
+        end = pl.apply(pl.compose(T0, G), end_src)
         steps = np.maximum((goal if goal else np.asarray(length, dtype=np.float64)) - 1.0, 0.0)
         cap_turn = np.maximum(steps - pl.RAMP_FRAMES, 0.0)
+        _, a = pl.end_error(end, target)
+        turned = np.clip(a, -cap_turn * max_turn, cap_turn * max_turn)
+        # the warp turns every step with the body: on a straight, even path the end swings
+        # to start + R(turn / 2) sinc(turn / 2) (end - start)
+        chord = np.zeros(end.shape)
+        chord[..., 1:] = end[..., 1:] - start_xy
+        swung = end.copy()
+        swung[..., 1:] = start_xy + np.sinc(turned / (2.0 * np.pi))[..., None] * pl.apply(
+            np.stack([turned / 2.0, np.zeros_like(turned), np.zeros_like(turned)], axis=-1), chord)[..., 1:]
+        d, _ = pl.end_error(swung, target)
         over = np.maximum(d / max_step - _capacity(length, air_frames, goal), np.abs(a) / max_turn - cap_turn)
         return pl.needed_frames(d, a, max_step, max_turn), over
 
@@ -208,17 +341,37 @@ def placed_path(graph, db, start, end, target, *, start_transform=None, avoid_un
     if not len(e):
         return base, info
     need, over = score(G, length, air_frames)
-    unreach = over > 0
-    # lexicographic: reachable, closest (whole frames of warp), lightest; the base wins ties
-    order = np.lexsort((weight, np.floor(np.where(unreach, over, need)), unreach))
-    best = int(order[0])
-    b_unreach = bool(base_over > 0)
-    b_key = (b_unreach, np.floor(base_over if b_unreach else base_need))
-    if (bool(unreach[best]), np.floor(over[best] if unreach[best] else need[best])) >= b_key:
+    # The prediction above ignores how the warp's turn swings the rest of the path round
+    # and where exactly the feet are planted: the best few by it are re-scored on their
+    # root tracks (placement.bend, as the warp will run).
+    pick = np.unique(np.concatenate([np.argsort(need, kind="stable")[:RESCORED],
+                                     np.argsort(over, kind="stable")[:RESCORED]]))
+
+    def walk_of(i):
+        return (_tree_path(ids_f, pred_f, q.src, int(u[i]), graph, True) + [int(e[i])]
+                + _tree_path(ids_b, pred_b, q.dst, int(w[i]), graph, False))
+
+    def simulated(segments):
+        track, feet, slide = root_track(graph, db, segments, T0, goal)
+        left, turn_left, used = simulated_warp(track, feet, track[-1, 0], target, max_step, max_turn,
+                                               pl.air_margin(db))
+        missing = max(left / max_step, turn_left / max_turn)
+        if missing > 1e-6:
+            return (True, np.floor(missing / USED_BIN), slide)
+        return (False, -1.0 if used < 0.5 else np.floor(used / USED_BIN), slide)
+
+    # reachable first, then the least correction (none at all first; then in bins of
+    # USED_BIN frames: a few frames of warp matter less than the feet), then the path whose
+    # feet slide least; ties keep the rules' own path
+    best_key, best = simulated(base.segments), None
+    for i in pick:
+        key = simulated(_segments_for(graph, q, walk_of(int(i)), False)[0])
+        if key < best_key:
+            best_key, best = key, int(i)
+    info.update(simulated=int(len(pick)) + 1, simulated_unreachable=bool(best_key[0]))
+    if best is None:
         return base, info
-    walk = (_tree_path(ids_f, pred_f, q.src, int(u[best]), graph, True) + [int(e[best])]
-            + _tree_path(ids_b, pred_b, q.dst, int(w[best]), graph, False))
-    res = _make_result(graph, db, q, walk, False, base.target_frames)
+    res = _make_result(graph, db, q, walk_of(best), False, base.target_frames)
     info.update(predicted_need_frames=float(need[best]), beyond_reach_frames=float(over[best]))
     res.info["placement_search"] = info
     return res, info

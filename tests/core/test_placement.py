@@ -5,7 +5,7 @@ import pytest
 from keypose_addon.core import placement as pl
 from keypose_addon.core.database import forward_kinematics
 from keypose_addon.core.graph import build_motion_graph
-from keypose_addon.core.placement_search import placed_motion, placed_path, placed_sequence
+from keypose_addon.core.placement_search import placed_motion, placed_path, placed_sequence, root_track
 from keypose_addon.core.search import find_path
 from keypose_addon.core.synthesis import synthesize
 
@@ -76,10 +76,10 @@ def test_fight_set_fifty_random_targets(fight):
     output never exceeds the stated bound; foot skate (with foot locking) at
     most +20% of the untargeted motions'; no unrequested types."""
     db, g = fight
-    skate_plain, skate_placed, flagged = [], [], 0
+    skate_plain, skate_placed, flagged, foreseen = [], [], 0, 0
     bound_m, bound_deg = pl.MAX_STEP_M, pl.MAX_TURN_DEG
     for a, b, target in _random_targets(db, 50):
-        path, _ = placed_path(g, db, a, b, target)
+        path, info = placed_path(g, db, a, b, target)
         placed = synthesize(db, g, [path], placement=pl.Placement(targets=[target]))
         plain = synthesize(db, g, [find_path(g, db, a, b)])
         rep = placed.report["placement"]
@@ -87,6 +87,7 @@ def test_fight_set_fifty_random_targets(fight):
         assert rep["bound"] == {"step_cm_per_frame": 100 * bound_m, "turn_deg_per_frame": bound_deg}
         end = _end_floor_pose(db, placed)
         dist, turn = pl.end_error(end, target)
+        foreseen += info.get("simulated_unreachable") == bool(rep["unreachable"])
         if rep["unreachable"]:
             flagged += 1
             assert rep["segments"][0]["reachable"] is False
@@ -110,7 +111,8 @@ def test_fight_set_fifty_random_targets(fight):
         skate_placed.append(placed.report["foot_skate_m_s"])
     print(f"\n50 targets: {flagged} flagged unreachable; foot skate {np.mean(skate_plain):.3f} m/s untargeted, "
           f"{np.mean(skate_placed):.3f} m/s placed")
-    assert flagged < 50
+    assert flagged <= 25        # measured: 23 (the search re-scores its best candidates on their root tracks)
+    assert foreseen >= 48       # the search's simulated warp says what the real one will do (measured: 50)
     assert np.mean(skate_placed) <= 1.2 * np.mean(skate_plain)
 
 
@@ -183,3 +185,19 @@ def test_placed_motion_reports_travel_and_route_matches_the_motion(fight):
     assert np.isclose(turn, rep["travel"]["turn_deg"], atol=0.02)
     if not rep["unreachable"]:
         assert abs(rep["end"]["heading_deg"] - 90.0) < 0.01
+
+
+def test_root_track_follows_the_synthesised_root(fight):
+    """The search's laid-out root track (no synthesis) stays within a few cm of
+    the played motion's root on the floor, frame for frame, transitions included."""
+    db, g = fight
+    worst = 0.0
+    for a, b, target in _random_targets(db, 8):
+        path, _ = placed_path(g, db, a, b, target)
+        assert path.transitions >= 1
+        track, feet, _ = root_track(g, db, path.segments, pl.IDENTITY, path.target_frames)
+        played = synthesize(db, g, [path], placement=pl.Placement())
+        floor = pl.floor_poses(db, forward_kinematics(db.skeleton, played.rotations, played.translations))
+        assert len(track) == len(floor) and feet.shape[0] == len(floor)
+        worst = max(worst, float(np.abs(floor[:, 1:] - track[:, 1:]).max()))
+    assert worst < 0.08, worst
