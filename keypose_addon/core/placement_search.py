@@ -47,12 +47,12 @@ from . import placement as pl
 from .contacts import find_legs, foot_contacts
 from .graph import TRANSITION_EDGE
 from .quality import CONTACT_MARGIN_M, leg_feet
-from .search import _make_result, _segments_for, find_path, plan_sequence
+from .search import _make_result, find_path, plan_sequence
 from .synthesis import synthesize
 from .walks import Query, dedup
 
-MAX_ROUTE_FACTOR = 3.0
-MAX_ROUTE_EXTRA_S = 2.0
+MAX_ROUTE_FACTOR = 4.0
+MAX_ROUTE_EXTRA_S = 3.0
 TIMED_SLACK = 0.1
 # candidates (the best by the prediction, the least beyond reach) whose warp is simulated
 RESCORED = 6
@@ -135,34 +135,58 @@ def row_data(graph, db):
 def root_track(graph, db, segments, start_transform, frames=None):
     """The root's floor track of a path as played, without synthesising it:
     (floor poses (F, 3) placed by ``start_transform`` and the transitions'
-    alignments, planted feet (F, feet)).  A transition's frames go linearly
-    from the outgoing rows to the aligned incoming ones; a timed path
-    (``frames``) is resampled to that many frames."""
+    alignments, planted feet (F, feet), the mean speed of the feet sliding
+    near the floor unplanted).  A transition's frames go linearly from the
+    outgoing rows to the aligned incoming ones; a timed path (``frames``) is
+    resampled to that many frames."""
+    pieces = np.array([(sg.clip, sg.start, sg.end, sg.to_clip if sg.is_transition else sg.clip,
+                        sg.to_start if sg.is_transition else sg.start, sg.is_transition) for sg in segments],
+                      dtype=np.int64).reshape(-1, 6)
+    align = np.array([sg.align if sg.is_transition else (0.0, 0.0, 0.0) for sg in segments],
+                     dtype=np.float64).reshape(-1, 3)
+    return _track(graph, db, pieces, align, start_transform, frames)
+
+
+def _walk_track(graph, db, q, walk, start_transform, frames=None):
+    """``root_track`` of the path that plays ``q``'s head piece, the graph edges
+    ``walk`` and its tail piece, from the edge arrays (no Segment objects)."""
+    E = np.asarray(walk, dtype=np.int64)
+    k = int(graph.window)
+    tr = graph.edge_kind[E] == TRANSITION_EDGE
+    clip, start = graph.edge_clip[E], graph.edge_start[E]
+    body = np.column_stack([clip, start, np.where(tr, start + k, graph.edge_end[E]),
+                            np.where(tr, graph.edge_to_clip[E], clip),
+                            np.where(tr, graph.edge_to_frame[E] - k + 1, start), tr]).astype(np.int64)
+    ends = [np.array([[c, s0, s1, c, s0, 0]], dtype=np.int64) for c, s0, s1 in (q.head, q.tail)]
+    pieces = np.concatenate([ends[0] if q.head[2] > q.head[1] else ends[0][:0], body, ends[1]])
+    align = np.zeros((len(pieces), 3))
+    align[pieces[:, 5] == 1] = graph.edge_align[E[tr]]
+    return _track(graph, db, pieces, align, start_transform, frames)
+
+
+def _track(graph, db, pieces, align, start_transform, frames):
+    """``root_track`` of pieces (n, 6): clip, first row, end row, incoming clip,
+    its first row, is a transition; ``align`` (n, 3) the transitions' alignments."""
     data = row_data(graph, db)
-    planted, floor = data.planted, data.floor
     off = db.clip_offsets
+    lens = pieces[:, 2] - pieces[:, 1]
+    first = np.concatenate([[0], np.cumsum(lens)[:-1]])
+    local = np.arange(int(lens.sum())) - np.repeat(first, lens)
+    a = np.repeat(off[pieces[:, 0]] + pieces[:, 1], lens) + local
+    b = np.repeat(off[pieces[:, 3]] + pieces[:, 4], lens) + local
+    t = np.where(np.repeat(pieces[:, 5] == 1, lens), (local + 1.0) / (np.repeat(lens, lens) + 1.0), 0.0)[:, None]
+    # each piece plays under the transform before it; a transition's incoming rows under the one after it
+    before = np.empty((len(pieces) + 1, 3))
     th, x, y = (float(v) for v in start_transform)
-    out_rows, in_rows, out_T, in_T, share, lens = [], [], [], [], [], []
-    for sg in segments:
-        rows = off[sg.clip] + np.arange(sg.start, sg.end)
-        out_rows.append(rows)
-        lens.append(len(rows))
-        out_T.append((th, x, y))
-        if sg.kind == "transition":
-            ta, xa, ya = sg.align
+    before[0] = th, x, y
+    for i, (ta, xa, ya) in enumerate(align):
+        if pieces[i, 5]:
             c, s = math.cos(th), math.sin(th)
             th, x, y = th + ta, c * xa - s * ya + x, s * xa + c * ya + y
-            in_rows.append(off[sg.to_clip] + np.arange(sg.to_start, sg.to_end))
-            share.append((np.arange(len(rows)) + 1.0) / (len(rows) + 1.0))
-        else:
-            in_rows.append(rows)
-            share.append(np.zeros(len(rows)))
-        in_T.append((th, x, y))
-    a, b = np.concatenate(out_rows), np.concatenate(in_rows)
-    t = np.concatenate(share)[:, None]
-    poses = pl.apply(np.repeat(np.array(out_T), lens, axis=0), floor[a]) * (1.0 - t) \
-        + pl.apply(np.repeat(np.array(in_T), lens, axis=0), floor[b]) * t
-    feet = planted[a] | planted[b]
+        before[i + 1] = th, x, y
+    poses = pl.apply(np.repeat(before[:-1], lens, axis=0), data.floor[a]) * (1.0 - t) \
+        + pl.apply(np.repeat(before[1:], lens, axis=0), data.floor[b]) * t
+    feet = data.planted[a] | data.planted[b]
     slide = (data.slide[a].sum() + data.slide[b].sum()) / max(data.low[a].sum() + data.low[b].sum(), 1.0)
     if frames and frames != len(poses) and len(poses) > 1:
         at = np.linspace(0.0, len(poses) - 1.0, int(frames))
@@ -351,8 +375,8 @@ def placed_path(graph, db, start, end, target, *, start_transform=None, avoid_un
         return (_tree_path(ids_f, pred_f, q.src, int(u[i]), graph, True) + [int(e[i])]
                 + _tree_path(ids_b, pred_b, q.dst, int(w[i]), graph, False))
 
-    def simulated(segments):
-        track, feet, slide = root_track(graph, db, segments, T0, goal)
+    def simulated(track_feet_slide):
+        track, feet, slide = track_feet_slide
         left, turn_left, used = simulated_warp(track, feet, track[-1, 0], target, max_step, max_turn,
                                                pl.air_margin(db))
         missing = max(left / max_step, turn_left / max_turn)
@@ -363,9 +387,9 @@ def placed_path(graph, db, start, end, target, *, start_transform=None, avoid_un
     # reachable first, then the least correction (none at all first; then in bins of
     # USED_BIN frames: a few frames of warp matter less than the feet), then the path whose
     # feet slide least; ties keep the rules' own path
-    best_key, best = simulated(base.segments), None
+    best_key, best = simulated(root_track(graph, db, base.segments, T0, goal)), None
     for i in pick:
-        key = simulated(_segments_for(graph, q, walk_of(int(i)), False)[0])
+        key = simulated(_walk_track(graph, db, q, walk_of(int(i)), T0, goal))
         if key < best_key:
             best_key, best = key, int(i)
     info.update(simulated=int(len(pick)) + 1, simulated_unreachable=bool(best_key[0]))

@@ -111,7 +111,7 @@ def test_fight_set_fifty_random_targets(fight):
         skate_placed.append(placed.report["foot_skate_m_s"])
     print(f"\n50 targets: {flagged} flagged unreachable; foot skate {np.mean(skate_plain):.3f} m/s untargeted, "
           f"{np.mean(skate_placed):.3f} m/s placed")
-    assert flagged <= 25        # measured: 23 (the search re-scores its best candidates on their root tracks)
+    assert flagged <= 20        # measured: 17 (the search re-scores its best candidates on their root tracks)
     assert foreseen >= 48       # the search's simulated warp says what the real one will do (measured: 50)
     assert np.mean(skate_placed) <= 1.2 * np.mean(skate_plain)
 
