@@ -98,7 +98,10 @@ def summary(report, command):
         pl = mo.get("placement") or {}
         if pl.get("target"):
             c = pl.get("correction") or {}
-            lines.append(f"    placed: {'UNREACHABLE within the bound, ' if pl.get('unreachable') else ''}"
+            miss = pl.get("missed") or {}
+            flag = (f"UNREACHABLE within the bound (missed by {miss.get('distance_cm', 0):.1f} cm, "
+                    f"{abs(miss.get('turn_deg', 0)):.1f} deg), " if pl.get("unreachable") else "")
+            lines.append(f"    placed: {flag}"
                          f"corrected {c.get('distance_cm', 0):.1f} cm, {c.get('turn_deg', 0):.1f} deg "
                          f"(largest {c.get('largest_step_cm', 0):.2f} cm, {c.get('largest_turn_deg', 0):.2f} deg a frame)")
     if len(report.get("motions", [])) > 10:

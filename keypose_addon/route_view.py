@@ -164,8 +164,10 @@ def _placement_line(rep):
         return ""
     corr = rep.get("correction") or {}
     if rep.get("unreachable"):
-        return (f"Target not reached within {rep['bound']['step_cm_per_frame']:g} cm and "
-                f"{rep['bound']['turn_deg_per_frame']:g}\u00b0 a frame: pick closer poses or a nearer target")
+        miss = rep.get("missed") or {}
+        return (f"Target missed by {miss.get('distance_cm', 0):.0f} cm, {abs(miss.get('turn_deg', 0)):.0f}\u00b0 "
+                f"(at most {rep['bound']['step_cm_per_frame']:g} cm, {rep['bound']['turn_deg_per_frame']:g}\u00b0 "
+                f"a frame): pick closer poses or a nearer target")
     return (f"Placed: moved {corr.get('distance_cm', 0):.0f} cm, turned {corr.get('turn_deg', 0):.0f}\u00b0 "
             f"(at most {corr.get('largest_step_cm', 0):.1f} cm, {corr.get('largest_turn_deg', 0):.1f}\u00b0 a frame)")
 

@@ -298,7 +298,10 @@ def warp_root(db, root_rot, root_pos, key_frames, ends, placement, planted=None)
                                                           target.position, placement)
             phi[k0 + 1:k1 + 1] = phi[k0] + np.cumsum(turn)
             reach_t = abs(applied_turn - d_turn) < 1e-9
+            left = float(np.linalg.norm(np.asarray(target.position) - bent[-1])) if target.position is not None else 0.0
             rep.update(target=target.as_dict(), reachable=bool(reach_t and scale >= 1.0),
+                       missed={"distance_cm": round(100.0 * left, 2),
+                               "turn_deg": round(float(np.degrees(d_turn - applied_turn)), 2)},
                        error_before_warp={"distance_cm": round(100.0 * float(
                            np.linalg.norm(np.asarray(target.position) - natural)) if target.position is not None
                            else 0.0, 2),
@@ -351,6 +354,7 @@ def _summary(seg_reports, placement, largest):
         "end": last.get("end"),
         "target": last.get("target"),
         "error_before_warp": last.get("error_before_warp"),
+        "missed": last.get("missed"),
         "correction": dict(last.get("correction") or {}, largest_step_cm_all=round(100.0 * largest[0], 3),
                            largest_turn_deg_all=round(float(np.degrees(largest[1])), 3)),
         "bound": {"step_cm_per_frame": round(100.0 * placement.max_step, 3),

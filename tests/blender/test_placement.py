@@ -120,6 +120,13 @@ def test_cli_target_and_start_options(tmp_path):
     assert pl["correction"]["largest_step_cm"] <= pl["bound"]["step_cm_per_frame"] + 1e-6
     if not pl["unreachable"]:
         assert np.hypot(pl["end"]["position"][0] - 0.5, pl["end"]["position"][1] + 0.3) < 0.05
+    # a target far beyond the bound: flagged, and the summary says by how much it is missed
+    far = run_cli("generate", "--blend", SAMPLE, "--from", "stance", "--to", "kick", "--target", "40", "0",
+                  "--report", out)
+    assert far.returncode == 0, far.stderr
+    pl = json.loads(out.read_text())["motions"][0]["placement"]
+    assert pl["unreachable"] == [0] and pl["missed"]["distance_cm"] > 1000.0
+    assert f"missed by {pl['missed']['distance_cm']:.1f} cm" in far.stdout
     bad = run_cli("generate", "--blend", SAMPLE, "--from", "stance", "--to", "kick", "--target", "1")
     assert bad.returncode == 2 and "--target takes X Y [HEADING_DEG]" in error_lines(bad)[0]
     missing = run_cli("generate", "--blend", SAMPLE, "--from", "stance", "--to", "kick", "--target-empty", "Nope")

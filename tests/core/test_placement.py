@@ -88,6 +88,9 @@ def test_fight_set_fifty_random_targets(fight):
         end = _end_floor_pose(db, placed)
         dist, turn = pl.end_error(end, target)
         foreseen += info.get("simulated_unreachable") == bool(rep["unreachable"])
+        # what the report says is left of the miss is what the motion shows
+        assert abs(rep["missed"]["distance_cm"] - 100.0 * dist) < 1.0, (rep["missed"], dist)
+        assert abs(abs(rep["missed"]["turn_deg"]) - abs(np.degrees(turn))) < 1.0, (rep["missed"], turn)
         if rep["unreachable"]:
             flagged += 1
             assert rep["segments"][0]["reachable"] is False
