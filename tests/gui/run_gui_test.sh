@@ -137,9 +137,11 @@ if [[ -n "$DOCS" ]]; then
 import json, subprocess, sys
 res, out, docs, convert = sys.argv[1:]
 crops = json.load(open(res))["crops"]
-for name, target in (("panel", "screenshot_panel.png"), ("picker", "screenshot_picker.png"),
-                     ("detail", "screenshot_detail.png")):
-    x, y, w, h = crops[name]
+# the route preview is a shot of the picker's viewport while a key pose is hovered
+for name, crop, target in (("panel", "panel", "screenshot_panel.png"), ("picker", "picker", "screenshot_picker.png"),
+                           ("detail", "detail", "screenshot_detail.png"),
+                           ("route_1_on", "picker", "screenshot_route.png")):
+    x, y, w, h = crops[crop]
     subprocess.run([convert, f"{out}/{name}.png", "-crop", f"{w}x{h}+{x}+{y}", "+repage",
                     "-strip", f"{docs}/{target}"], check=True)
     print("run_gui_test: wrote", f"{docs}/{target}", f"{w}x{h}")
