@@ -42,7 +42,8 @@ offered as possible new types.
 
 Of the candidates closer together than the minimum spacing one is kept: the
 best scored (vote, closeness, and how often its kind of extreme fell on a
-marked key pose).
+marked key pose); of the suggestions of one type closer than a share of how
+far apart the user marks that type, the stillest (suggest_spacing.py).
 """
 from __future__ import annotations
 
@@ -54,6 +55,7 @@ from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
 
 from .alignment import pairwise_posture_distance
+from .suggest_spacing import TYPE_SPACING_SHARE, body_motion, suppress_per_type, type_spacing
 from .suggest_candidates import (  # noqa: F401 - re-exported: the candidates are part of this module's API
     find_limbs,
     mirror_permutation,
@@ -198,7 +200,8 @@ def type_separation(d, types) -> float:
 
 def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing: float = MIN_SPACING_S,
                       unknown_at: float = UNKNOWN_AT, skip_marked: bool = True, mirror: bool = True,
-                      negatives: bool = True, weigh_kinds: bool = True) -> SuggestionResult:
+                      negatives: bool = True, weigh_kinds: bool = True,
+                      type_spacing_share: float = TYPE_SPACING_SHARE) -> SuggestionResult:
     """Suggested key poses for the clips ``clips`` (default all) of ``db``,
     typed from the key poses ``labelled`` (indices into ``db.key_poses``,
     default all).  ``min_spacing`` is in seconds.  With ``skip_marked`` no
@@ -212,7 +215,10 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
     close labelled key poses (see ``passed_over``) vote too, for "not a key
     pose": a candidate they win is not suggested.  With ``weigh_kinds``,
     of two candidates closer than ``min_spacing`` the one whose kinds of
-    extreme fell on marked key poses more often wins (``kind_reliability``)."""
+    extreme fell on marked key poses more often wins (``kind_reliability``).
+    Of two suggestions of one type closer than ``type_spacing_share`` of the
+    time between two marks of that type the stiller is kept (see
+    suggest_spacing.py; 0: off)."""
     # Over 80 lines: the stages share the per-clip arrays (signals, clouds, features) built once here;
     # each stage is one vectorised pass, split further it would pass a dozen arrays around.
     clips = list(range(len(db.clips))) if clips is None else [int(c) for c in clips]
@@ -337,6 +343,13 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
                                       distance=float(typed["distance"][g]),
                                       nearest=int(labelled[src]) if src >= 0 else -1))
             chosen.append(g)
+    if type_spacing_share > 0 and results:
+        fps_of = lambda c: db.clips[c].fps  # noqa: E731
+        motion = {c: body_motion(db.positions(c), fps_of(c), db.joint_weights, db.root) for c in {s.clip for s in results}}
+        kept = suppress_per_type([s.clip for s in results], [s.frame for s in results], [s.type for s in results],
+                                 [-motion[s.clip][s.frame] for s in results], type_spacing(kps, fps_of), fps_of,
+                                 type_spacing_share)
+        results, chosen = [results[n] for n in kept], [chosen[n] for n in kept]
     unknown = np.array([n for n, s in enumerate(results) if s.type == UNKNOWN], dtype=np.int64)
     new_types = (_group_unknown(results, unknown, gather(np.asarray(chosen, dtype=np.int64)[unknown]), metric,
                                 separation * unknown_at) if len(unknown) >= 2 else [])

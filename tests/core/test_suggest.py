@@ -147,6 +147,32 @@ def test_score_counts_unknown_for_unlabelled_types():
     assert s["type_accuracy"] == 1.0 and s["type_accuracy_strict"] == 0.5
 
 
+def test_type_spacing_in_seconds():
+    """The time between marks of one type, per clip, whatever the frame rate."""
+    from keypose_addon.core.suggest_spacing import type_spacing
+
+    fps = {0: 30.0, 1: 60.0}
+    kps = [KeyPose(0, r, "hold") for r in (30, 75, 120)] + [KeyPose(1, r, "hold") for r in (0, 90)]
+    kps += [KeyPose(0, 10, "kick"), KeyPose(0, 16, "kick"), KeyPose(1, 300, "punch")]
+    got = type_spacing(kps, fps.get)
+    assert got == pytest.approx({"hold": 1.5, "kick": 0.2})      # one punch: no spacing to learn
+
+
+def test_suppress_per_type_keeps_the_stillest():
+    """Two holds 0.3 s apart where the user marks holds 2 s apart: the stiller
+    stays; a punch between them, holds in another clip and unknown ones stay."""
+    from keypose_addon.core.suggest_spacing import suppress_per_type
+
+    clips = [0, 0, 0, 1, 0, 0]
+    rows = [100, 109, 104, 105, 300, 305]
+    types = ["hold", "hold", "punch", "hold", suggest.UNKNOWN, suggest.UNKNOWN]
+    still = [-2.0, -1.0, -9.0, -5.0, -9.0, -9.0]
+    kept = suppress_per_type(clips, rows, types, still, {"hold": 2.0, "punch": 1.0}, lambda c: 30.0, share=0.2)
+    assert kept.tolist() == [1, 2, 3, 4, 5]
+    kept = suppress_per_type(clips, rows, types, still, {"hold": 2.0}, lambda c: 30.0, share=0.1)
+    assert kept.tolist() == [0, 1, 2, 3, 4, 5]                 # 9 frames apart, 6 allowed
+
+
 # ---------------------------------------------------------------------------
 # real data: the fight set
 # ---------------------------------------------------------------------------
@@ -190,8 +216,8 @@ def test_leave_one_clip_out_types_learnt_elsewhere(loo):
     assert right / sum(r["found"] for r in full) >= 0.8
 
 
-@pytest.mark.xfail(strict=True, reason="not met yet: fight takes get 32-60% precision (extra suggestions "
-                                       "in long guards, at wind-ups and recoveries); walks 100%")
+@pytest.mark.xfail(strict=True, reason="not met yet: kick and slash takes get 34-46% precision (unknown "
+                                       "wind-ups and recoveries, stances between strikes); punches 69-90%, walks 100%")
 def test_leave_one_clip_out_precision(loo):
     rows, _ = loo
     assert min(r["precision"] for r in rows) >= 0.6
