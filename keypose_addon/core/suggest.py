@@ -345,10 +345,13 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
             chosen.append(g)
     if type_spacing_share > 0 and results:
         fps_of = lambda c: db.clips[c].fps  # noqa: E731
-        motion = {c: body_motion(db.positions(c), fps_of(c), db.joint_weights, db.root) for c in {s.clip for s in results}}
-        kept = suppress_per_type([s.clip for s in results], [s.frame for s in results], [s.type for s in results],
-                                 [-motion[s.clip][s.frame] for s in results], type_spacing(kps, fps_of), fps_of,
-                                 type_spacing_share)
+        clip_of, row_of = np.array([s.clip for s in results]), np.array([s.frame for s in results])
+        motion = np.zeros(len(results))
+        for c in np.unique(clip_of):
+            motion[clip_of == c] = body_motion(db.positions(c), fps_of(c), db.joint_weights, db.root,
+                                               row_of[clip_of == c])
+        kept = suppress_per_type(clip_of, row_of, [s.type for s in results], -motion, type_spacing(kps, fps_of),
+                                 fps_of, type_spacing_share)
         results, chosen = [results[n] for n in kept], [chosen[n] for n in kept]
     unknown = np.array([n for n, s in enumerate(results) if s.type == UNKNOWN], dtype=np.int64)
     new_types = (_group_unknown(results, unknown, gather(np.asarray(chosen, dtype=np.int64)[unknown]), metric,

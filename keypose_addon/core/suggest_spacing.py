@@ -35,13 +35,26 @@ def type_spacing(key_poses, fps_of) -> dict:
     return {kind: float(np.median(np.concatenate(g))) for kind, g in gaps.items()}
 
 
-def body_motion(positions, fps, weights, root) -> np.ndarray:
-    """Per frame how much the body moves about its pelvis: the weighted mean
-    joint speed relative to ``root`` (positions smoothed like the
-    candidates' signals), per second."""
-    p = ndimage.gaussian_filter1d(np.asarray(positions, dtype=np.float64), SMOOTH_S * fps, axis=0, mode="nearest")
-    rel = p - p[:, root:root + 1]
-    speed = np.linalg.norm(np.gradient(rel, axis=0), axis=2) * fps if len(p) > 1 else np.zeros(p.shape[:2])
+def body_motion(positions, fps, weights, root, rows) -> np.ndarray:
+    """How much the body moves about its pelvis at each of ``rows``: the
+    weighted mean joint speed relative to ``root``, per second, on positions
+    smoothed like the candidates' signals.  Only a window around each row is
+    smoothed (as far as the Gaussian reaches), so a long take costs what its
+    suggestions cost."""
+    p = np.asarray(positions)
+    rows = np.asarray(rows, dtype=np.int64)
+    sigma = SMOOTH_S * fps
+    half = int(np.ceil(4.0 * sigma)) + 2                     # scipy truncates the Gaussian at 4 sigma
+    offsets = np.arange(-half, half + 1)
+    idx = np.clip(rows[:, None] + offsets[None, :], 0, len(p) - 1)      # the clip's ends repeat ("nearest")
+    rel = p[idx].astype(np.float64) - p[idx][:, :, root:root + 1]
+    smooth = ndimage.gaussian_filter1d(rel, sigma, axis=1, mode="nearest")
+    # central difference at the row itself, one-sided at the clip's ends (as np.gradient)
+    ahead = np.where(rows + 1 < len(p), half + 1, half)
+    behind = np.where(rows > 0, half - 1, half)
+    n = np.arange(len(rows))
+    step = np.maximum(ahead - behind, 1)[:, None, None]
+    speed = np.linalg.norm((smooth[n, ahead] - smooth[n, behind])[:, :, :] / step, axis=2) * fps
     w = np.asarray(weights, dtype=np.float64)
     return speed @ w / max(float(w.sum()), 1e-12)
 
