@@ -173,11 +173,13 @@ def test_suppress_per_type_keeps_the_stillest():
     assert kept.tolist() == [0, 1, 2, 3, 4, 5]                 # 9 frames apart, 6 allowed
 
 
-def test_body_motion_at_rows_matches_the_whole_clip():
-    """Smoothing only a window around each row gives what smoothing the whole
-    clip gives, at the clip's ends too; a still body reads as still."""
+def test_body_motion_at_rows_matches_the_whole_clip(monkeypatch):
+    """Smoothing only a window around each row, a few rows at a time, gives
+    what smoothing the whole clip gives, at the clip's ends too; a still
+    body reads as still."""
     from scipy import ndimage
 
+    from keypose_addon.core import suggest_spacing
     from keypose_addon.core.suggest_spacing import body_motion
 
     rng = np.random.default_rng(3)
@@ -186,6 +188,8 @@ def test_body_motion_at_rows_matches_the_whole_clip():
     smooth = ndimage.gaussian_filter1d(p - p[:, 1:2], 0.05 * fps, axis=0, mode="nearest")
     whole = np.linalg.norm(np.gradient(smooth, axis=0), axis=2) * fps @ w / w.sum()
     rows = np.array([0, 1, 4, 70, 146, 148, 149])
+    assert np.allclose(body_motion(p, fps, w, 1, rows), whole[rows])
+    monkeypatch.setattr(suggest_spacing, "BLOCK_ELEMENTS", 1000)          # two rows per block
     assert np.allclose(body_motion(p, fps, w, 1, rows), whole[rows])
     still = np.repeat(p[:1], 40, axis=0) + np.array([5.0, 0, 0])    # the whole body still, anywhere
     assert np.allclose(body_motion(still, fps, w, 1, [0, 20, 39]), 0.0)
