@@ -50,6 +50,7 @@ from .alignment import apply_floor_transform, pairwise_posture_distance, posture
 from .database import forward_kinematics
 from .gapfill_frames import (BLOCK, PoseFrames, _end_row, _fade, _interpolated, _placed_onto, _play,  # noqa: F401
                              _pose_run, _root_local_cloud, _row, clip_pose, smoothstep, window_row)
+from .gapfill_shape import contiguous_candidates, played_positions, shape_score, shape_terms
 from .graph import TRANSITION_EDGE
 from .quality import frame_jumps, motion_quality, source_stats
 from .paths import PathError, Segment
@@ -74,6 +75,8 @@ ENTRY_WINDOW = 0
 # detail re-score: m^2 per weighted point per m^2 of mean joint deviation from the straight blend
 DETAIL_COST = 1.0
 DETAIL_CANDIDATES = 4
+# exact-length fills to a target: candidates realised, best score first, until one does not pop
+SHAPED_TRIES = 8
 # shares of the played motion tried, largest first, when a fill would pop (the rest: the straight blend)
 SHARES = (0.75, 0.5, 0.25, 0.0)
 # the foreign key-pose count weighs more than any exit distance (lexicographic)
@@ -291,10 +294,21 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
         return cands[: int(candidates)]
 
     cands = search(total)
+    # a gap of exact length to a target: every run of that many rows of any clip is a candidate too,
+    # and all are ranked by how the fill will look once its ends are corrected (core.gapfill_shape)
+    shaped = target is not None and total is not None
+    scored = {}
+    if shaped:
+        tpos0 = forward_kinematics(db.skeleton, target.rotations[:1], target.translations[:1])[0]
+        for sc, c, r, ent, th, x0, z0 in contiguous_candidates(db, start_pos[-w_in:], tpos0, total,
+                                                               int(candidates), same=place_end):
+            ent_c = _Entry(c, r, ent, _Placement.from_align(db.up, th, x0, z0), None, 0)
+            cands.append(_Candidate(sc, ent_c, [], (c, r + 1, r + 1 + total), 0, 0))
+            scored[id(cands[-1])] = sc
     retime = False
     if not cands and total is not None:
         # no walk of exactly that length: the best free-length one, time-warped
-        cands, retime = search(None), True
+        cands, retime, shaped = search(None), True, False
     if not cands:
         to = (db.key_poses[end_kp].label or db.key_poses[end_kp].type) if target is None else "the end pose"
         raise PathError(f"the motion graph has no way from the start pose to {to}; "
@@ -303,13 +317,23 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
     # for a target pose, re-score by where the candidates end on the floor
     end_run = _pose_run(rig, target) if target is not None else None
     cd_score = {id(cd): cd.score for cd in cands}
-    if end_run is not None and place_end and len(cands) > 1:
+    if end_run is not None and place_end and len(cands) > 1 and not shaped:
         a, b = db.floor
         for cd in cands:
             row = _end_row(rig, db, _segments(graph, cd.entry, cd.walk, cd.tail), cd.entry.place)
             d = end_run.root_pos[0] - row.root_pos[0]
             turn = (Rotation.from_quat(end_run.root_rot[0]) * Rotation.from_quat(row.root_rot[0]).inv()).magnitude()
             cd_score[id(cd)] += PLACEMENT_COST * float(d[a] ** 2 + d[b] ** 2) + TURN_COST * float(turn) ** 2
+    if shaped:
+        for cd in cands:
+            if id(cd) not in scored:     # a graph walk: score it as it will play
+                e = cd.entry
+                placed = played_positions(db, k, [Segment("clip", e.clip, e.row, e.row + 1)] +
+                                          _segments(graph, e, cd.walk, cd.tail), e.place)[None]
+                cd_score[id(cd)] = float(shape_score(e.cost, *shape_terms(placed, tpos0, db.joint_weights, db.up,
+                                                                          same=place_end))[0])
+            else:
+                cd_score[id(cd)] = scored[id(cd)]
     ranked = sorted(cands, key=lambda cd: cd_score[id(cd)])
     cand = ranked[0]
     start_row = _row(start_run, len(start) - 1)
@@ -338,7 +362,19 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
         entry_row = e.place.apply(rig.clip_frames(e.clip, e.row, e.row + 1))
         return (segs, natural) + _fade(run, mask, entry_row, start_row, end_at, k) + (end_at,)
 
-    if end_row is not None and DETAIL_COST > 0 and len(ranked) > 1:
+    if shaped:
+        # the best-scored candidate whose fill keeps every step within the source's
+        best = None
+        for cd in ranked[:SHAPED_TRIES]:
+            got = realise(cd)
+            cloud = _root_local_cloud(rig, got[2])
+            pops = frame_jumps(np.concatenate([start_pos[-1:, body], cloud[:, body]])).max() > src_max
+            if best is None or not pops:
+                best = (pops, cd, got)
+            if not pops:
+                break
+        pops, cand, (segs, natural, run, blend_mask, end_row) = best
+    elif end_row is not None and DETAIL_COST > 0 and len(ranked) > 1:
         # among the best few, the one that needs the least motion of its own
         # beyond the straight blend of the two poses: the least surprising fill
         best, lin = None, None
