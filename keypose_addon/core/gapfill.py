@@ -27,16 +27,18 @@ transitions).  A walk to node v followed by t rows of v's clip ends on an
 exit row; with ``frames=N`` the lengths must add up to N + 1 rows, without
 it a small cost per frame picks the length.  The best few (entry, walk,
 exit) candidates are played and, for a target pose, re-scored by how far
-the played motion ends from the target on the floor.
+the played motion ends from the target on the floor.  A target pose with
+``frames=N`` instead ranks the walks, and every run of exactly N + 1 rows of
+any clip (no transition), by how the fill will look once its ends are
+corrected (``core.gapfill_shape``): the best one that does not pop is played.
 
 Blending.  The played rows are offset so that they start on the start pose
-and end on the end pose: the difference between the start pose and the
-entry row (joint rotations, local translations, the root's world transform)
-is added in full before the first frame and faded out with a smoothstep
-over the transition window; the difference between the played last row and
-the target pose is faded in, over the whole motion for the root (so travel
-and facing are corrected gradually) and over the last two windows for the
-other joints, reaching it exactly on the last frame.
+and end on the end pose (joint rotations, local translations, the root's
+world transform).  To a target pose both differences are spread linearly
+over the whole gap (the fill is the straight blend of the two poses plus
+the played rows' own detail around their straight line); to a key pose,
+reached as played, the start difference is faded out with a smoothstep over
+the transition window.
 """
 from __future__ import annotations
 
@@ -50,7 +52,7 @@ from .alignment import apply_floor_transform, pairwise_posture_distance, posture
 from .database import forward_kinematics
 from .gapfill_frames import (BLOCK, PoseFrames, _end_row, _fade, _interpolated, _placed_onto, _play,  # noqa: F401
                              _pose_run, _root_local_cloud, _row, clip_pose, smoothstep, window_row)
-from .gapfill_shape import contiguous_candidates, played_positions, shape_score, shape_terms
+from .gapfill_shape import contiguous_candidates, played_positions, walk_scores
 from .graph import TRANSITION_EDGE
 from .quality import frame_jumps, motion_quality, source_stats
 from .paths import PathError, Segment
@@ -328,10 +330,9 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
         for cd in cands:
             if id(cd) not in scored:     # a graph walk: score it as it will play
                 e = cd.entry
-                placed = played_positions(db, k, [Segment("clip", e.clip, e.row, e.row + 1)] +
-                                          _segments(graph, e, cd.walk, cd.tail), e.place)[None]
-                cd_score[id(cd)] = float(shape_score(e.cost, *shape_terms(placed, tpos0, db.joint_weights, db.up,
-                                                                          same=place_end))[0])
+                placed = played_positions(db, k, [Segment("clip", e.clip, e.row - w_in + 1, e.row + 1)] +
+                                          _segments(graph, e, cd.walk, cd.tail), e.place)
+                cd_score[id(cd)] = float(walk_scores(db, start_pos[-w_in:], tpos0, placed[None], same=place_end)[0])
             else:
                 cd_score[id(cd)] = scored[id(cd)]
     ranked = sorted(cands, key=lambda cd: cd_score[id(cd)])

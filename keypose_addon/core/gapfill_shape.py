@@ -59,6 +59,19 @@ def shape_score(entry_cost, own, same_v, detail):
     return np.asarray(entry_cost) + EXIT_OWN * own + EXIT_SAME * same_v + DETAIL * detail
 
 
+def walk_scores(db, context, target, placed, *, same: bool = True) -> np.ndarray:
+    """``shape_score`` of played candidates: ``placed`` (m, k + n, J, 3) is
+    the entry window (its last row the entry row) then the n played rows,
+    placed on the floor as they will play; ``context`` (k, J, 3) the frames
+    before the start, ``target`` (J, 3)."""
+    k = len(context)
+    w = np.asarray(db.joint_weights, dtype=np.float64)
+    placed = np.asarray(placed, dtype=np.float64)
+    diff = placed[:, :k] - np.asarray(context, dtype=np.float64)[None]
+    ent = np.sum(np.sum(diff * diff, axis=-1) * w, axis=(-1, -2)) / (k * w.sum())
+    return shape_score(ent, *shape_terms(placed[:, k - 1:], target, w, db.up, same=same))
+
+
 def _run_detail(p, w, rows: int) -> np.ndarray:
     """``detail`` of every run of rows e..e+rows of one clip's positions ``p``
     (F, J, 3), for every e (F - rows values): running sums, no window copies.

@@ -82,6 +82,22 @@ def test_gap_between_two_poses_of_an_unseen_take(small):
         assert np.allclose(m.rotations[:, 0], [0, 0, 0, 1]) and np.allclose(m.translations[:, 0], 0)
 
 
+def test_a_gap_cut_from_a_take_of_the_database_is_filled_by_that_take(small):
+    """With an exact length and a target pose every run of every clip is a
+    candidate, ranked by how the corrected fill will look: a gap cut out of
+    a take the database holds is refilled with that take's own rows (one
+    piece, no transition, nothing left to correct)."""
+    db, g, other = small
+    clip = db.clips[1]
+    start = clip_pose(db, 1, 24, before=9)
+    end = clip_pose(db, 1, 55)
+    m = fill_gap(db, g, start, end, frames=30)
+    assert [sg["transition"] for sg in m.report["segments"]] == [False]
+    assert m.report["segments"][0]["clip"] == clip.name and m.report["segments"][0]["start"] == 25
+    truth = fk(db, clip.rotations[25:56], clip.translations[25:56])
+    assert np.linalg.norm(fk(db, m.rotations, m.translations) - truth, axis=-1).max() < 1e-3
+
+
 def test_continue_to_a_key_pose_reaches_its_posture(small):
     db, g, other = small
     start = PoseFrames(other.rotations[40:50], other.translations[40:50], "playhead")
