@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .pruning import assemble, key_poses_on_clip_edges, prune, strong_labels
-from .transitions import rank_within
+from .transitions import rank_within, stable_order
 
 
 def places(db, window, cands):
@@ -147,8 +147,8 @@ def _anchor_key_poses(db, window, cands, below, use, at=None):
     la, lb, _, main = island_of(db, window, cands, use, idx, at)
     arrive = idx[(la == main) & lost_clip[cb[idx]]]       # best first, like ``idx``
     leave = idx[(lb == main) & lost_clip[ca[idx]]]
-    arrive = arrive[np.argsort(cb[arrive], kind="stable")]
-    leave = leave[np.argsort(ca[leave], kind="stable")]
+    arrive = arrive[stable_order(cb[arrive])]
+    leave = leave[stable_order(ca[leave])]
     a_bounds = np.searchsorted(cb[arrive], np.arange(len(db.clips) + 1))
     l_bounds = np.searchsorted(ca[leave], np.arange(len(db.clips) + 1))
     for q in np.flatnonzero(held < 0):      # lost key poses are few; each is one masked pick

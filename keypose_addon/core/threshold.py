@@ -80,15 +80,24 @@ def _pairs_joined(rev, spans, allowed, a_idx, a_node, b_idx, b_node) -> int:
     """How many (a, b) pairs have a walk from a's node to b's node (``rev``:
     the allowed graph reversed, so a search from each b finds every a), or a
     run straight along one clip from a to b with no foreign type between.
-    One breadth-first search per b (a C loop over the edges; a batched
-    shortest_path is several times slower for the same answer)."""
+    One breadth-first search per strongly connected component holding a b
+    (a C loop over the edges; a batched shortest_path is several times
+    slower for the same answer): nodes of one component reach the same
+    nodes, and the b of a type mostly share one (the hour set: 4-5x fewer
+    searches)."""
     kp_c, kp_f = spans.kp_clip, spans.kp_row
     n = rev.shape[0]
     hit = np.zeros((len(b_idx), len(a_idx)), dtype=bool)
-    for j, node in enumerate(b_node):
+    b_node = np.asarray(b_node, dtype=np.int64)
+    if len(b_node) > 1:
+        component = csgraph.connected_components(rev, directed=True, connection="strong")[1][b_node]
+    else:
+        component = b_node
+    _, first, which = np.unique(component, return_index=True, return_inverse=True)
+    for u, j in enumerate(first):
         reach = np.zeros(n, dtype=bool)
-        reach[csgraph.breadth_first_order(rev, int(node), directed=True, return_predecessors=False)] = True
-        hit[j] = reach[a_node]
+        reach[csgraph.breadth_first_order(rev, int(b_node[j]), directed=True, return_predecessors=False)] = True
+        hit[which == u] = reach[a_node]
     same = (kp_c[a_idx][None, :] == kp_c[b_idx][:, None]) & (kp_f[a_idx][None, :] <= kp_f[b_idx][:, None]) & ~hit
     bi, ai = np.nonzero(same)
     if len(bi):

@@ -156,18 +156,13 @@ class BlendChecker:
 
 def rank_within(keys):
     """For a sequence already in priority order, the 0-based rank of each
-    item among the items with the same key.  One unstable sort of
-    ``key * n + position`` (unique values: the same order a stable sort of
-    the keys gives, and numpy's quicksort is several times faster)."""
+    item among the items with the same key (from a stable sort of the keys,
+    ``stable_order``)."""
     n = len(keys)
     keys = np.asarray(keys, dtype=np.int64)
     if n == 0:
         return np.zeros(0, dtype=np.int64)
-    lo = int(keys.min())
-    if (int(keys.max()) - lo + 1) * n < 2 ** 62:
-        order = np.argsort((keys - lo) * n + np.arange(n))
-    else:                                   # keys too wide to pack: a stable sort
-        order = np.argsort(keys, kind="stable")
+    order = stable_order(keys)
     sk = keys[order]
     start = np.r_[0, np.flatnonzero(sk[1:] != sk[:-1]) + 1]
     counts = np.diff(np.r_[start, len(sk)])
@@ -177,3 +172,21 @@ def rank_within(keys):
     return ranks
 
 
+def stable_order(keys):
+    """``np.argsort(keys, kind="stable")`` of integer keys, faster: numpy
+    radix-sorts 16-bit integers in linear time, so keys spanning less than
+    2^32 values are sorted by their low then their high 16 bits (two stable
+    passes: the same permutation).  On 8 M candidates 2-3x faster than the
+    comparison sort it replaces; wider keys take numpy's stable sort."""
+    keys = np.asarray(keys)
+    if len(keys) == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo = int(keys.min())
+    span = int(keys.max()) - lo
+    if span < 2 ** 16:
+        return np.argsort((keys - lo).astype(np.uint16), kind="stable")
+    if span < 2 ** 32:
+        k = (keys - lo).astype(np.uint32)
+        order = np.argsort((k & 0xFFFF).astype(np.uint16), kind="stable")
+        return order[np.argsort((k[order] >> 16).astype(np.uint16), kind="stable")]
+    return np.argsort(keys, kind="stable")
