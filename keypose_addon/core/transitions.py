@@ -33,18 +33,61 @@ def cap(ca, ti, cb, ts, *, segment, max_per_segment, max_per_pair, part=600):
     up where the matches happen to be best.  Each rank only depends on
     better candidates, so capping the whole list then thresholding equals
     thresholding then capping (the automatic threshold relies on it)."""
-    keep = np.ones(len(ca), dtype=bool)
-    if len(ca) == 0:
-        return keep
-    part = max(1, int(part))
-    per_clip = int(max(ti.max(), ts.max())) // part + 1
-    pa, pb = ca * per_clip + ti // part, cb * per_clip + ts // part
-    n_parts = int(max(pa.max(), pb.max())) + 1
-    seg = ca * (int(ti.max()) // segment + 1) + ti // segment
-    for key, limit in ((seg * n_parts + pb, 1), (seg, max_per_segment), (pa * n_parts + pb, max_per_pair)):
-        idx = np.flatnonzero(keep)
-        keep[idx[rank_within(key[idx]) >= limit]] = False
+    keep = np.zeros(len(ca), dtype=bool)
+    keep[_Caps(ca, ti, cb, ts, segment=segment, max_per_segment=max_per_segment, max_per_pair=max_per_pair,
+               part=part).first(np.arange(len(ca)))] = True
     return keep
+
+
+class _Caps:
+    """``cap``'s three passes on index subsets of one candidate list, and
+    again after candidates are removed (``without``), touching only the
+    source segments they were in.  The first two passes (one per
+    destination part, ``max_per_segment`` in all) rank within a source
+    segment only, so removing candidates changes their outcome in those
+    segments alone; the third (``max_per_pair``) runs over the few
+    survivors of the second (at most ``max_per_segment`` a segment).  The
+    result is the same as capping the remaining list afresh; the keys are
+    ``cap``'s groups (source segment, destination part, ordered pair of parts)."""
+
+    def __init__(self, ca, ti, cb, ts, *, segment, max_per_segment, max_per_pair, part=600):
+        self.limits = (1, int(max_per_segment), int(max_per_pair))
+        self.survivors = np.zeros(0, dtype=np.int64)
+        if len(ca) == 0:
+            self.keys = (np.zeros(0, np.int64),) * 3
+            return
+        part = max(1, int(part))
+        per_clip = int(max(ti.max(), ts.max())) // part + 1
+        pa, pb = ca * per_clip + ti // part, cb * per_clip + ts // part
+        n_parts = int(max(pa.max(), pb.max())) + 1
+        seg = ca * (int(ti.max()) // segment + 1) + ti // segment
+        self.keys = (seg * n_parts + pb, seg, pa * n_parts + pb)
+        self.n_segments = int(seg.max()) + 1
+
+    def first(self, idx):
+        """The indices ``idx`` (priority order) that the caps keep."""
+        idx = np.asarray(idx, dtype=np.int64)
+        for key, limit in zip(self.keys[:2], self.limits[:2]):
+            idx = idx[rank_within(key[idx]) < limit]
+        self.survivors = idx
+        return self._pair_cap()
+
+    def without(self, removed, remaining):
+        """The caps over ``remaining`` (a mask) after the candidates
+        ``removed`` left it (they are no longer in ``remaining``)."""
+        seg = self.keys[1]
+        touched = np.zeros(self.n_segments, dtype=bool)
+        touched[seg[removed]] = True
+        again = np.flatnonzero(remaining & touched[seg])
+        for key, limit in zip(self.keys[:2], self.limits[:2]):
+            again = again[rank_within(key[again]) < limit]
+        kept = self.survivors[~touched[seg[self.survivors]]]
+        self.survivors = np.sort(np.concatenate([kept, again]))
+        return self._pair_cap()
+
+    def _pair_cap(self):
+        idx = self.survivors
+        return idx[rank_within(self.keys[2][idx]) < self.limits[2]]
 
 
 def best_first(d, key):
@@ -96,7 +139,9 @@ def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
     clean = np.ones(n, dtype=bool)
     checked = np.zeros(n, dtype=bool)
     alignment = np.full((n, 4), np.nan)
-    seg_key = ca * (int(ti.max()) // segment + 1) + ti // segment if n else ca
+    caps = _Caps(ca, ti, cb, ts, segment=segment, max_per_segment=max_per_segment, max_per_pair=max_per_pair,
+                 part=part)
+    seg_key = caps.keys[1]
     blends = BlendChecker(db, window, frame_weights=frame_weights, tolerance=tolerance)
 
     def check(todo):
@@ -104,11 +149,10 @@ def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
         checked[todo] = True
         return todo[~clean[todo]]
 
+    # re-capping after a check only redoes the segments that lost candidates (``_Caps.without``)
+    kept = caps.first(np.arange(n))
     while True:
-        idx = np.flatnonzero(clean)
-        kept = cap(ca[idx], ti[idx], cb[idx], ts[idx], segment=segment, max_per_segment=max_per_segment,
-                    max_per_pair=max_per_pair, part=part)
-        todo = idx[kept & ~checked[idx]]
+        todo = kept[~checked[kept]]
         if len(todo) == 0:
             break
         bad = check(todo)
@@ -118,9 +162,10 @@ def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
             # those segments now instead of one re-cap per replacement
             more = np.flatnonzero(~checked & np.isin(seg_key, seg_key[bad]))
             if len(more):
-                check(more)
+                bad = np.concatenate([bad, check(more)])
+            kept = caps.without(bad, clean)
     uncapped = np.zeros(n, dtype=bool)
-    uncapped[idx[kept]] = True
+    uncapped[kept] = True
     return uncapped, clean, int(checked.sum()), alignment, blends
 
 

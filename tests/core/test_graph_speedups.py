@@ -1,0 +1,117 @@
+"""The graph build's shortcuts give the answers of the plain computations
+they replace: linear-time stable sorts, caps redone only where candidates
+left, one search per strongly connected component in the type score."""
+import numpy as np
+import pytest
+from scipy import sparse
+from scipy.sparse import csgraph
+
+from keypose_addon.core import threshold
+from keypose_addon.core.graph import build_motion_graph
+from keypose_addon.core.transitions import _Caps, cap, rank_within, stable_order
+
+
+@pytest.mark.parametrize("span", [5, 40_000, 3_000_000_000, 2 ** 40])
+def test_stable_order_is_numpys_stable_argsort(span):
+    rng = np.random.default_rng(span % 1000)
+    keys = rng.integers(0, span, 50_000) - span // 3          # negative keys too
+    keys[:500] = keys[0]                                       # long ties
+    assert np.array_equal(stable_order(keys), np.argsort(keys, kind="stable"))
+    ranks = rank_within(keys)
+    # rank = how many earlier items share the key
+    order = np.argsort(keys, kind="stable")
+    sk = keys[order]
+    expect = np.empty(len(keys), dtype=np.int64)
+    run = 0
+    for n in range(len(sk)):
+        run = run + 1 if n and sk[n] == sk[n - 1] else 0
+        expect[order[n]] = run
+    assert np.array_equal(ranks, expect)
+
+
+def _candidates(rng, n, clips=12, frames=200):
+    ca, cb = rng.integers(0, clips, n), rng.integers(0, clips, n)
+    ti, ts = rng.integers(0, frames, n), rng.integers(0, frames, n)
+    return ca, ti, cb, ts
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_caps_redone_after_removals_equal_fresh_caps(seed):
+    rng = np.random.default_rng(seed)
+    ca, ti, cb, ts = _candidates(rng, 20_000)
+    opts = dict(segment=3, max_per_segment=2, max_per_pair=8, part=60)
+    caps = _Caps(ca, ti, cb, ts, **opts)
+    remaining = np.ones(len(ca), dtype=bool)
+    kept = caps.first(np.arange(len(ca)))
+    assert np.array_equal(kept, np.flatnonzero(cap(ca, ti, cb, ts, **opts)))
+    for _ in range(5):
+        # remove some kept ones (as the blend check does) and some others
+        removed = np.unique(np.r_[rng.choice(kept, size=len(kept) // 7, replace=False),
+                                  rng.choice(np.flatnonzero(remaining), size=300, replace=False)])
+        remaining[removed] = False
+        kept = caps.without(removed, remaining)
+        idx = np.flatnonzero(remaining)
+        fresh = idx[cap(ca[idx], ti[idx], cb[idx], ts[idx], **opts)]
+        assert np.array_equal(kept, fresh)
+
+
+def _pairs_joined_per_b(rev, spans, allowed, a_idx, a_node, b_idx, b_node):
+    """The plain form: one breadth-first search per b."""
+    kp_c, kp_f = spans.kp_clip, spans.kp_row
+    hit = np.zeros((len(b_idx), len(a_idx)), dtype=bool)
+    for j, node in enumerate(b_node):
+        reach = np.zeros(rev.shape[0], dtype=bool)
+        reach[csgraph.breadth_first_order(rev, int(node), directed=True, return_predecessors=False)] = True
+        hit[j] = reach[a_node]
+    same = (kp_c[a_idx][None, :] == kp_c[b_idx][:, None]) & (kp_f[a_idx][None, :] <= kp_f[b_idx][:, None]) & ~hit
+    bi, ai = np.nonzero(same)
+    if len(bi):
+        between = spans.within(kp_c[b_idx][bi], kp_f[a_idx][ai] + 1, kp_f[b_idx][bi])
+        hit[bi, ai] = (between & ~allowed) == 0
+    return int(hit.sum())
+
+
+def test_one_search_per_component_joins_the_same_pairs(fight_db, monkeypatch):
+    """The automatic threshold on the fight set, every type pair scored both ways."""
+    from keypose_addon.core import graph as G
+    seen = {}
+    real_auto = G.auto_threshold
+
+    def grab(*args, **kw):
+        seen["args"], seen["kw"] = args, kw
+        return real_auto(*args, **kw)
+
+    monkeypatch.setattr(G, "auto_threshold", grab)
+    build_motion_graph(fight_db, check_blends=False)
+    fast, calls = threshold._pairs_joined, []
+
+    def both(*args):
+        calls.append((fast(*args), _pairs_joined_per_b(*args)))
+        return calls[-1][0]
+
+    monkeypatch.setattr(threshold, "_pairs_joined", both)
+    kw = {k: v for k, v in seen["kw"].items() if k != "progress"}
+    _, info = threshold.auto_threshold(*seen["args"], **kw)
+    assert len(calls) > 20 and sum(f for f, _ in calls) > 0
+    assert [f for f, _ in calls] == [p for _, p in calls]
+    assert info["type_pairs_joined"] > 0
+
+
+def test_random_graphs_join_the_same_pairs_either_way(fight_db):
+    """Random reversed graphs with many small components: the per-component
+    search counts exactly the pairs the per-b search counts."""
+    from keypose_addon.core.type_spans import TypeSpans
+    spans = TypeSpans(fight_db)
+    rng = np.random.default_rng(3)
+    n = 400
+    for trial in range(20):
+        m = int(rng.integers(100, 900))
+        src, dst = rng.integers(0, n, m), rng.integers(0, n, m)
+        rev = sparse.csr_matrix((np.ones(m), (dst, src)), shape=(n, n))
+        a_idx = rng.choice(len(spans.kp_clip), 30, replace=False)
+        b_idx = rng.choice(len(spans.kp_clip), 25, replace=False)
+        a_node, b_node = rng.integers(0, n, 30), rng.integers(0, n, 25)
+        b_node[:5] = b_node[5]                                      # shared nodes too
+        allowed = spans.bits[0] | spans.bits[1 + trial % (len(spans.types) - 1)]
+        assert (threshold._pairs_joined(rev, spans, allowed, a_idx, a_node, b_idx, b_node)
+                == _pairs_joined_per_b(rev, spans, allowed, a_idx, a_node, b_idx, b_node))
