@@ -69,22 +69,31 @@ def island_of(db, window, cands, use, subset, at=None):
     return from_here[leave[subset]], to_here[arrive[subset]], labels, main
 
 
-def graph_use(db, window, cands, below, uncapped, segment):
+def bridge_tables(db, window, cands, segment):
+    """What ``with_bridges`` reads of the candidates whatever the threshold
+    (their places and source segments): for callers that try many."""
+    ca, ti = cands[0], cands[1]
+    seg = ca * (int(ti.max()) // max(1, int(segment)) + 1) + ti // max(1, int(segment)) if len(ca) else ca
+    return places(db, window, cands), seg
+
+
+def graph_use(db, window, cands, below, uncapped, segment, tables=None):
     """The candidates a graph at one threshold uses: the capped ones under
     it, plus the bridges and anchors among all under it
-    (``bridges.with_bridges``); ``segment=None``: the capped ones only."""
+    (``bridges.with_bridges``); ``segment=None``: the capped ones only.
+    ``tables``: ``bridge_tables(db, window, cands, segment)``, if at hand."""
     if segment is None:
         return below & uncapped
-    return with_bridges(db, window, cands, below, below & uncapped, segment=segment)
+    return with_bridges(db, window, cands, below, below & uncapped, segment=segment, tables=tables)
 
 
-def checked_graph_use(db, window, cands, below, uncapped, segment, found=None, attempts: int = 4):
+def checked_graph_use(db, window, cands, below, uncapped, segment, found=None, attempts: int = 4, tables=None):
     """``graph_use`` with the bridges and anchors blend-checked like the
     capped ones (``found``: the graph's candidates, with their
     ``BlendChecker``; None: no check): rough ones are dropped and the choice
     made again without them (a few times; rough ones of the last choice are
     dropped without replacement)."""
-    use = graph_use(db, window, cands, below, uncapped, segment)
+    use = graph_use(db, window, cands, below, uncapped, segment, tables)
     if found is None:
         return use
     for attempt in range(attempts):
@@ -98,20 +107,19 @@ def checked_graph_use(db, window, cands, below, uncapped, segment, found=None, a
         if clean.all() or attempt == attempts - 1:
             break
         below = below & found.blend_ok
-        use = graph_use(db, window, cands, below, uncapped, segment)
+        use = graph_use(db, window, cands, below, uncapped, segment, tables)
     return use & found.blend_ok
 
 
-def with_bridges(db, window, cands, below, base, *, segment, per_pair: int = 8, rounds: int = 6):
+def with_bridges(db, window, cands, below, base, *, segment, per_pair: int = 8, rounds: int = 6, tables=None):
     """``base`` plus the bridges and anchors among ``below`` (candidates
     sorted best first; ``base`` the capped ones under the threshold).
-    Returns the mask of candidates to use."""
+    Returns the mask of candidates to use.  ``tables``: see ``graph_use``."""
     use = base.copy()
     if not below.any() or not use.any():
         return use
     ca, ti, cb, ts = cands
-    seg = ca * (int(ti.max()) // max(1, int(segment)) + 1) + ti // max(1, int(segment))
-    at = places(db, window, cands)
+    at, seg = bridge_tables(db, window, cands, segment) if tables is None else tables
     for _ in range(rounds):
         idx = np.flatnonzero(below & ~use)
         la, lb, labels, _ = island_of(db, window, cands, use, idx, at)

@@ -147,6 +147,18 @@ def frame_accelerations(positions) -> np.ndarray:
     return np.linalg.norm(p[2:] - 2.0 * p[1:-1] + p[:-2], axis=-1).max(axis=1)
 
 
+def source_jump_p99(db) -> float:
+    """``source_stats(db)["source_jump_p99_m"]`` without the rest of the
+    statistics (the graph build's blend check needs only this one; the foot
+    and toe skate of an hour of takes cost seconds): the same jumps, in the
+    same order, so the same value."""
+    cached = getattr(db, "_quality_source_stats", None)
+    if cached is not None:
+        return cached["source_jump_p99_m"]
+    allj = np.concatenate([frame_jumps(db.positions(c)) for c in range(len(db.clips))]) if db.clips else np.zeros(0)
+    return float(np.percentile(allj, 99)) if len(allj) else 0.0
+
+
 def source_stats(db) -> dict:
     """Frame-to-frame statistics of the source clips (cached on the database):
     per-frame largest joint displacement (p99, max, mean) and foot skate."""

@@ -13,7 +13,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from .bridges import checked_graph_use
+from .bridges import bridge_tables, checked_graph_use
 from .progress import check
 from .pruning import coverage as graph_coverage
 from .pruning import key_poses_on_clip_edges, prune
@@ -59,6 +59,11 @@ def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
     counts = np.bincount(kp_t[possible], minlength=len(spans.types))
     asked = int((counts.sum() - counts[kp_t[targets]]).sum())
     yes = 0
+    # the reversed graph of each type pair, as CSR rows read straight off the
+    # edges sorted by destination (no COO sort and duplicate sum per pair:
+    # only which nodes reach which matters, parallel edges change nothing)
+    by_dst = np.argsort(dst, kind="stable")
+    dst_sorted, src_by_dst, mask_by_dst = dst[by_dst], src[by_dst].astype(np.int32), mask[by_dst]
     for tb in range(len(spans.types)):
         b_all = targets[kp_t[targets] == tb]
         for ta in range(len(spans.types)):
@@ -70,8 +75,10 @@ def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
             bs = b_all[(tail[b_all] & ~allowed) == 0]
             if len(a_idx) == 0 or len(bs) == 0:
                 continue
-            ok = (mask & ~allowed) == 0
-            rev = sparse.csr_matrix((np.ones(int(ok.sum())), (dst[ok], src[ok])), shape=(n, n))
+            ok = (mask_by_dst & ~allowed) == 0
+            indptr = np.r_[0, np.cumsum(np.bincount(dst_sorted[ok], minlength=n))].astype(np.int32)
+            indices = src_by_dst[ok]
+            rev = sparse.csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n))
             yes += _pairs_joined(rev, spans, allowed, a_idx, dst[holder[a_idx]], bs, src[holder[bs]])
     return yes, asked
 
@@ -179,10 +186,12 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
         what = "frames"
     target = int(np.ceil(coverage * possible))
     cache = {}
+    tables = bridge_tables(db, window, cands, segment) if segment is not None else None
 
     def score(idx):
         if idx not in cache:
-            use = checked_graph_use(db, window, cands, minima <= steps[idx], uncapped, segment, checked)
+            use = checked_graph_use(db, window, cands, minima <= steps[idx], uncapped, segment, checked,
+                                    tables=tables)
             pruned = prune(db, window, cands, use)
             kp, frames = graph_coverage(db, window, pruned)
             yes, asked = type_connectivity(db, window, pruned, cands)

@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from .blend_check import BlendTables, transition_blend_steps
-from .quality import source_stats
+from .quality import source_jump_p99
 from .windowed import window_alignment
 
 
@@ -180,7 +180,7 @@ class BlendChecker:
     def __init__(self, db, window, *, frame_weights=None, tolerance: float = 1e-6):
         self.db, self.window = db, int(window)
         self.frame_weights, self.tolerance = frame_weights, tolerance
-        self.p99 = source_stats(db)["source_jump_p99_m"]
+        self.p99 = source_jump_p99(db)
         self.frames = np.concatenate([db.positions(c) for c in range(len(db.clips))], axis=0)
         self.starts = np.concatenate([[0], np.cumsum([c.n_frames for c in db.clips])])
         self.tables = None

@@ -115,3 +115,14 @@ def test_random_graphs_join_the_same_pairs_either_way(fight_db):
         allowed = spans.bits[0] | spans.bits[1 + trial % (len(spans.types) - 1)]
         assert (threshold._pairs_joined(rev, spans, allowed, a_idx, a_node, b_idx, b_node)
                 == _pairs_joined_per_b(rev, spans, allowed, a_idx, a_node, b_idx, b_node))
+
+
+def test_source_jump_p99_is_source_stats_value(fight_db):
+    from keypose_addon.core.database import MotionDatabase
+    from keypose_addon.core.quality import source_jump_p99, source_stats
+    fresh = MotionDatabase(fight_db.skeleton, fight_db.clips, fight_db.key_poses, up_axis=fight_db.up_axis,
+                           root=fight_db.root, joint_weights=fight_db.joint_weights)
+    value = source_jump_p99(fresh)                      # computed on its own
+    assert value > 0
+    assert value == source_stats(fresh)["source_jump_p99_m"]
+    assert source_jump_p99(fresh) == value              # and from the cached statistics
