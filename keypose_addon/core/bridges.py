@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .pruning import assemble, key_poses_on_clip_edges, prune, strong_labels
-from .transitions import rank_within, stable_order
+from .transitions import rank_within
 
 
 def places(db, window, cands):
@@ -151,20 +151,35 @@ def _anchor_key_poses(db, window, cands, below, use, at=None):
     lost_clip[[db.key_poses[q].clip for q in np.flatnonzero(held < 0)]] = True
     if not lost_clip.any():
         return
+    at = places(db, window, cands) if at is None else at
     idx = np.flatnonzero(below & ~use & (lost_clip[ca] | lost_clip[cb]))
     la, lb, _, main = island_of(db, window, cands, use, idx, at)
-    arrive = idx[(la == main) & lost_clip[cb[idx]]]       # best first, like ``idx``
+    arrive = idx[(la == main) & lost_clip[cb[idx]]]
     leave = idx[(lb == main) & lost_clip[ca[idx]]]
-    arrive = arrive[stable_order(cb[arrive])]
-    leave = leave[stable_order(ca[leave])]
-    a_bounds = np.searchsorted(cb[arrive], np.arange(len(db.clips) + 1))
-    l_bounds = np.searchsorted(ca[leave], np.arange(len(db.clips) + 1))
-    for q in np.flatnonzero(held < 0):      # lost key poses are few; each is one masked pick
-        kp = db.key_poses[q]
-        a = arrive[a_bounds[kp.clip]:a_bounds[kp.clip + 1]]
-        a = a[ts[a] + window <= kp.row]
-        d = leave[l_bounds[kp.clip]:l_bounds[kp.clip + 1]]
-        d = d[ti[d] > kp.row]
-        if len(a) and len(d):
-            use[a.min()] = True          # the smallest index is the best candidate
-            use[d.min()] = True
+    # per place of the table (``places``): the best (smallest index) candidate
+    # arriving at or before it on its clip, and leaving after it; a lost key
+    # pose at row r takes the arrival at or before r and the departure after r
+    leave_at, arrive_at, offset = at
+    n, n_clips = len(ca), len(offset) - 1
+    clip_of = np.repeat(np.arange(n_clips), np.diff(offset))
+    best_in = np.full(int(offset[-1]), n, dtype=np.int64)
+    np.minimum.at(best_in, arrive_at[arrive], arrive)
+    best_out = np.full(int(offset[-1]), n, dtype=np.int64)
+    np.minimum.at(best_out, leave_at[leave], leave)
+    by_then = _clip_running_min(best_in, clip_of, n)
+    from_next = _clip_running_min(best_out[::-1], n_clips - 1 - clip_of[::-1], n)[::-1]
+    lost = np.flatnonzero(held < 0)
+    spot = offset[[db.key_poses[q].clip for q in lost]] + np.array([db.key_poses[q].row for q in lost], dtype=np.int64)
+    a, d = by_then[spot], from_next[spot + 1]      # row + 1 <= n_frames: still the clip's own places
+    both = (a < n) & (d < n)
+    use[a[both]] = True
+    use[d[both]] = True
+
+
+def _clip_running_min(values, clip_of, none):
+    """Running minimum of ``values`` (each in 0 .. ``none``) that starts
+    afresh at every clip (``clip_of``, non-decreasing): one accumulate over
+    ``clip * (none + 1) + none - value``, whose clip part outweighs any value."""
+    base = clip_of.astype(np.int64) * (int(none) + 1)
+    running = np.maximum.accumulate(base + (int(none) - values))
+    return int(none) - (running - base)

@@ -126,3 +126,17 @@ def test_source_jump_p99_is_source_stats_value(fight_db):
     assert value > 0
     assert value == source_stats(fresh)["source_jump_p99_m"]
     assert source_jump_p99(fresh) == value              # and from the cached statistics
+
+
+def test_running_minimum_starts_afresh_at_every_clip():
+    from keypose_addon.core.bridges import _clip_running_min
+    rng = np.random.default_rng(5)
+    none = 1000
+    clip_of = np.sort(rng.integers(0, 30, 2000))
+    values = np.where(rng.random(2000) < 0.7, none, rng.integers(0, none, 2000))
+    got = _clip_running_min(values, clip_of, none)
+    expect = values.copy()
+    for n in range(1, len(values)):
+        if clip_of[n] == clip_of[n - 1]:
+            expect[n] = min(expect[n - 1], values[n])
+    assert np.array_equal(got, expect)
