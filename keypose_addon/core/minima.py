@@ -26,14 +26,17 @@ except ImportError:
     threadpool_limits = None
 
 
-def minima_in_block(engine, r0, r1, *, radius, gap, ceiling, col_tile, work=None):
+def minima_in_block(engine, r0, r1, *, radius, gap, ceiling, col_tile, work=None, bound=None):
     """Local minima of rows ``r0 .. r1-1`` of the grid, upper triangle only
     (columns ``s >= i``).  The grid is symmetric (the windowed distance of
     (A_i, B_s) equals that of (B_s, A_i): the optimal T of one is the inverse
     of the other's), so a minimum at (i, s) is also one at (s, i); the caller
     mirrors.  Work goes tile by tile (``col_tile`` columns plus a halo of
     ``radius`` on every side, so each point's neighbourhood is computed):
-    the scratch memory is a few tiles, whatever the number of frames."""
+    the scratch memory is a few tiles, whatever the number of frames.
+    Returns ``(rows, cols, values, smallest, over)``: the minima ``<=
+    ceiling``, less those above ``bound()`` (the scan's memory bound so
+    far, if given), which ``over`` counts."""
     n = engine.n_windows
     cw, fw = engine.clip_of_window, engine.frame_of_window
     lo, hi = max(0, r0 - radius), min(n, r1 + radius)
@@ -88,7 +91,13 @@ def minima_in_block(engine, r0, r1, *, radius, gap, ceiling, col_tile, work=None
     np.maximum(vals, 0.0, out=vals)
     smallest = float(vals.min()) if len(vals) else np.inf
     sel = vals <= ceiling
-    return rows[sel], cols[sel], vals[sel], smallest
+    over = 0
+    cut = np.inf if bound is None else bound()
+    if cut < ceiling:
+        within = vals <= cut
+        over = int(np.count_nonzero(sel & ~within))
+        sel &= within
+    return rows[sel], cols[sel], vals[sel], smallest, over
 
 
 def _padded(work, shape, radius, dtype):
@@ -166,28 +175,35 @@ def scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, work
     gathered in block order, so the output does not depend on the
     scheduling.  Memory bound: when more than ``max_minima`` minima (upper
     triangle) pile up, only the ``max_minima`` smallest are kept (ties
-    included); ``stats['minima_dropped']`` says how many went."""
+    included); ``stats['minima_dropped']`` says how many went.  Once a cut
+    has been made, blocks drop the minima above its limit themselves (they
+    would go at the next cut: the limit only falls, and the final one is the
+    ``max_minima``-th smallest of all), so fewer pile up; the kept minima and
+    the count are the same whenever the cuts come."""
     n = engine.n_windows
     starts = list(range(0, n, block))
     workers = max(1, min(os.cpu_count() or 1, 4) if workers is None else int(workers))
     found = []
 
     local = threading.local()
+    limit = [np.inf]              # the last cut's limit, read by the blocks
 
     def job(r0):
         if not hasattr(local, "work"):
             local.work = Workspace()
         return minima_in_block(engine, r0, min(n, r0 + block), radius=radius, gap=gap, ceiling=ceiling,
-                                col_tile=col_tile, work=local.work)
+                                col_tile=col_tile, work=local.work,
+                                bound=lambda: limit[0])
 
     with blas_single_thread() if workers > 1 else nullcontext():
         with ThreadPoolExecutor(max_workers=workers) as pool:
             held, dropped = 0, 0
             for done, result in enumerate(pool.map(job, starts), 1):
-                found.append(result)
+                found.append(result[:4])
                 held += len(result[2])
+                dropped += result[4]
                 if held > 2 * max_minima:
-                    found, cut = _keep_smallest(found, max_minima)
+                    found, cut, limit[0] = _keep_smallest(found, max_minima)
                     held -= cut
                     dropped += cut
                 if progress is not None:
@@ -196,7 +212,7 @@ def scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, work
         z = np.zeros(0, np.int64)
         return z, z.copy(), np.zeros(0), np.inf, 0
     if held > max_minima:
-        found, cut = _keep_smallest(found, max_minima)
+        found, cut, _ = _keep_smallest(found, max_minima)
         dropped += cut
     ga = np.concatenate([f[0] for f in found])
     gb = np.concatenate([f[1] for f in found])
@@ -209,16 +225,16 @@ def scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, work
 
 def _keep_smallest(found, count):
     """The block results with only the ``count`` smallest distances (and
-    their ties) left; returns (results, number dropped)."""
+    their ties) left; returns (results, number dropped, the limit kept)."""
     d = np.concatenate([f[2] for f in found])
     if len(d) <= count:
-        return found, 0
+        return found, 0, np.inf
     limit = np.partition(d, count - 1)[count - 1]
     out = []
     for ga, gb, dd, smallest in found:
         keep = dd <= limit
         out.append((ga[keep], gb[keep], dd[keep], smallest))
-    return out, int(len(d) - sum(len(f[2]) for f in out))
+    return out, int(len(d) - sum(len(f[2]) for f in out)), float(limit)
 
 
 def nullcontext():

@@ -140,3 +140,22 @@ def test_running_minimum_starts_afresh_at_every_clip():
         if clip_of[n] == clip_of[n - 1]:
             expect[n] = min(expect[n - 1], values[n])
     assert np.array_equal(got, expect)
+
+
+@pytest.mark.parametrize("max_minima", [300, 1000])
+def test_scan_memory_bound_keeps_exactly_the_smallest(fight_db, max_minima):
+    """Blocks drop minima above the last cut's limit themselves: the kept
+    minima are still exactly the ``max_minima`` smallest (ties included),
+    in the order of the unbounded scan, and the dropped count is the rest."""
+    from keypose_addon.core.minima import scan_minima
+    from keypose_addon.core.windowed import WindowedDistance
+    eng = WindowedDistance([fight_db.positions(c) for c in range(len(fight_db.clips))],
+                           fight_db.joint_weights, 6, up=fight_db.up, stride=3, separation=1)
+    kw = dict(radius=1, gap=12, ceiling=np.inf, block=32, col_tile=256, progress=None, workers=2)
+    ga, gb, d, smallest, dropped = scan_minima(eng, **kw)
+    ga2, gb2, d2, smallest2, dropped2 = scan_minima(eng, max_minima=max_minima, **kw)
+    upper = d[ga <= gb]
+    limit = np.partition(upper, max_minima - 1)[max_minima - 1]
+    keep = d <= limit
+    assert dropped == 0 and dropped2 == len(d) - keep.sum() > 0 and smallest2 == smallest
+    assert np.array_equal(ga2, ga[keep]) and np.array_equal(gb2, gb[keep]) and np.array_equal(d2, d[keep])
