@@ -27,7 +27,9 @@ def places(db, window, cands):
     Returns ``(leave, arrive, offset)``; ``offset[-1]`` is the table's size."""
     ca, ti, cb, ts = cands
     offset = np.r_[0, np.cumsum(np.diff(db.clip_offsets) + 1)]
-    return offset[ca] + ti, offset[cb] + ts + int(window), offset
+    # 32-bit when the table allows: millions of candidates are looked up per round
+    kind = np.int32 if offset[-1] < 2 ** 31 - int(window) else np.int64
+    return (offset[ca] + ti).astype(kind), (offset[cb] + ts + int(window)).astype(kind), offset
 
 
 def island_of(db, window, cands, use, subset, at=None):
@@ -66,7 +68,8 @@ def island_of(db, window, cands, use, subset, at=None):
     first = np.minimum.accumulate(first[::-1])[::-1]
     to_here = np.where(clip_of[np.minimum(first, size - 1)] == clip_of, label_at[first], -1)
     main = labels[np.argmax(sizes[labels])] if n else -1        # the largest component (by nodes)
-    return from_here[leave[subset]], to_here[arrive[subset]], labels, main
+    small = np.int32 if n < 2 ** 31 else np.int64                   # halves the memory traffic of the look-ups
+    return from_here.astype(small)[leave[subset]], to_here.astype(small)[arrive[subset]], labels, main
 
 
 def bridge_tables(db, window, cands, segment):
