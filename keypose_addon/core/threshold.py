@@ -190,8 +190,7 @@ def auto_threshold(db, window, minima, uncapped, cands, *, coverage=0.95, type_c
 
     def score(idx):
         if idx not in cache:
-            use = checked_graph_use(db, window, cands, minima <= steps[idx], uncapped, segment, checked,
-                                    tables=tables)
+            use = checked_graph_use(db, window, cands, minima <= steps[idx], uncapped, segment, checked, tables=tables)
             pruned = prune(db, window, cands, use)
             kp, frames = graph_coverage(db, window, pruned)
             yes, asked = type_connectivity(db, window, pruned, cands)
