@@ -212,9 +212,12 @@ def _load_inputs(args, report):
         if not args.quiet:
             cli_report.progress_line("import", time.perf_counter() - t, f"{len(result.actions)} actions, "
                                      f"{len(result.markers)} markers ({result.importer})")
-        settings.armature = result.armature
+        # cleared first: setting the armature lists its actions (properties.py), all
+        # included; listing them a second time cost seconds at a thousand takes
         settings.actions.clear()
-        scene_read.sync_actions(settings, result.armature)
+        settings.armature = result.armature
+        if not len(settings.actions):
+            scene_read.sync_actions(settings, result.armature)
         report["import"] = {"armature": result.armature.name, "importer": result.importer, "actions": len(result.actions),
                             "markers": len(result.markers), "scale": result.scale, "warnings": result.warnings,
                             "fps": result.fps, "rate": result.rate,

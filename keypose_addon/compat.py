@@ -67,6 +67,12 @@ def object_slot(obj, action):
     action, then a slot named after the object, then the first object slot."""
     if not SLOTTED_ACTIONS:
         return None
+    all_slots = action.slots
+    if len(all_slots) == 1 and all_slots[0].target_id_type in {'OBJECT', 'UNSPECIFIED'}:
+        # the only slot: whatever the object or a strip uses for this action is
+        # this slot, and so is the fallback -- without scanning every NLA strip
+        # (per action, that scan made reading a library of 1,000 takes quadratic)
+        return all_slots[0]
     ad = getattr(obj, "animation_data", None) if obj is not None else None
     if ad is not None:
         if ad.action == action and ad.action_slot is not None:

@@ -90,6 +90,28 @@ def playing_strips(animation_data, *, top_first: bool = False, muted: bool = Fal
                 yield strip
 
 
+class StripIndex:
+    """``playing_strips(ad, top_first=True, muted=...)`` for many scene frames:
+    the strips and their frame ranges are read once, and ``at(frame, muted)``
+    gives the strips that may play at ``frame`` (the ones whose range holds it,
+    with the tolerance of ``strip_action_frame``), in the same order.  Mapping
+    each of 1,851 markers through all of 1,049 strips was the read's largest
+    cost at an hour of capture."""
+
+    def __init__(self, animation_data):
+        self._groups = {}
+        for muted in (False, True):
+            strips = list(playing_strips(animation_data, top_first=True, muted=muted))
+            starts = np.array([s.frame_start for s in strips], dtype=np.float64)
+            ends = np.array([s.frame_end for s in strips], dtype=np.float64)
+            self._groups[muted] = (strips, starts, ends)
+
+    def at(self, frame, muted=False):
+        strips, starts, ends = self._groups[muted]
+        hit = np.flatnonzero((frame >= starts - 1e-6) & (frame <= ends + 1e-6))
+        return [strips[i] for i in hit]
+
+
 def active_action(animation_data):
     """The action played outside the NLA (None in tweak mode, where
     ``animation_data.action`` plays through the tweaked strip)."""

@@ -50,6 +50,19 @@ def action_rows(action):
     return first, max(last - first + 1, 1)
 
 
+_FRAMES: dict = {}      # (first, n) -> float32 frames first .. first+n-1, shared by every curve of a clip
+
+
+def _whole_frames(first, n):
+    key = (first, n)
+    frames = _FRAMES.get(key)
+    if frames is None:
+        if len(_FRAMES) > 4096:
+            _FRAMES.clear()
+        frames = _FRAMES[key] = np.arange(first, first + n, dtype=np.float32)
+    return frames
+
+
 def sample(fc, first, n, at=None):
     """Values of one F-curve on frames first .. first+n-1, or on the action
     frames ``at`` (an (n,) array) when given."""
@@ -60,8 +73,7 @@ def sample(fc, first, n, at=None):
     if count == n and not len(fc.modifiers):
         co = np.empty(2 * n, dtype=np.float32)
         fc.keyframe_points.foreach_get("co", co)
-        frames = co[0::2]
-        if np.array_equal(frames, np.arange(first, first + n, dtype=np.float32)):
+        if (co[0::2] == _whole_frames(first, n)).all():
             return co[1::2].astype(np.float64)
     evaluate = fc.evaluate
     return np.fromiter((evaluate(f) for f in range(first, first + n)), dtype=np.float64, count=n)
@@ -78,31 +90,41 @@ def _channel(curves, key, n, first, at):
     return out
 
 
-def _to_quat(mode, curves, bone, n, first, at):
-    """scipy (x, y, z, w) quaternions of one bone in its rotation mode."""
-    if mode == 'QUATERNION':
-        wxyz = _channel(curves, (bone, "rotation_quaternion"), n, first, at)
-        q = wxyz[:, [1, 2, 3, 0]]
-        bad = np.linalg.norm(q, axis=1) < 1e-12
-        q[bad] = (0.0, 0.0, 0.0, 1.0)
-        return q
-    if mode == 'AXIS_ANGLE':
-        aa = _channel(curves, (bone, "rotation_axis_angle"), n, first, at)
-        axis = aa[:, 1:]
-        norm = np.linalg.norm(axis, axis=1, keepdims=True)
-        axis = np.where(norm > 1e-12, axis / np.maximum(norm, 1e-12), 0.0)
-        return Rotation.from_rotvec(axis * aa[:, :1]).as_quat()
-    euler = _channel(curves, (bone, "rotation_euler"), n, first, at)
+def _quaternion_rows(wxyz):
+    q = wxyz[..., [1, 2, 3, 0]]
+    bad = np.linalg.norm(q, axis=-1) < 1e-12
+    q[bad] = (0.0, 0.0, 0.0, 1.0)
+    return q
+
+
+def _axis_angle_quats(aa):
+    axis = aa[..., 1:]
+    norm = np.linalg.norm(axis, axis=-1, keepdims=True)
+    axis = np.where(norm > 1e-12, axis / np.maximum(norm, 1e-12), 0.0)
+    rotvec = axis * aa[..., :1]
+    return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_quat().reshape(rotvec.shape[:-1] + (4,))
+
+
+def _euler_quats(mode, euler):
+    """(..., 4) quaternions of Euler angles (..., 3) stored as (x, y, z)."""
     # Blender's 'XYZ' applies X, then Y, then Z about fixed axes = scipy
     # extrinsic 'xyz'; the angles stay stored as (x, y, z).
     cols = ["XYZ".index(a) for a in mode]
-    return Rotation.from_euler(mode.lower(), euler[:, cols]).as_quat()
+    flat = euler[..., cols].reshape(-1, 3)
+    return Rotation.from_euler(mode.lower(), flat).as_quat().reshape(euler.shape[:-1] + (4,))
+
+
+_ROTATION_PATH = {'QUATERNION': "rotation_quaternion", 'AXIS_ANGLE': "rotation_axis_angle"}
 
 
 def read_action(action, obj, names, timing=None):
     """Rotations (F, J, 4), translations (F, J, 3), first_frame of one action:
     its own frames, or the rows of ``timing`` (``nla.Timing``: the action
-    frames a strip plays on the scene's frames)."""
+    frames a strip plays on the scene's frames).
+
+    The channels are sampled curve by curve, then converted to quaternions
+    for all bones of one rotation mode at once (one scipy call per mode, not
+    per bone: at a thousand takes the per-call cost was most of the read)."""
     if timing is None or timing.plain:
         first, n = action_rows(action) if timing is None else (int(timing.start), timing.rows)
         at = None
@@ -114,11 +136,32 @@ def read_action(action, obj, names, timing=None):
     bones = obj.data.bones
     rotations = np.empty((n, len(names), 4))
     translations = np.zeros((n, len(names), 3))
+    by_mode: dict = {}
     for j, name in enumerate(names):
-        rotations[:, j] = _to_quat(pose[name].rotation_mode, curves, name, n, first, at)
+        mode = pose[name].rotation_mode
+        path = _ROTATION_PATH.get(mode, "rotation_euler")
+        by_mode.setdefault(mode, []).append((j, _channel(curves, (name, path), n, first, at)))
         # Blender ignores the location of a connected bone
         if not bones[name].use_connect and (name, "location") in curves:
             translations[:, j] = _channel(curves, (name, "location"), n, first, at)
+    for mode, columns in by_mode.items():
+        cols = [j for j, _v in columns]
+        values = np.stack([v for _j, v in columns], axis=1)      # (F, k, channels)
+        if mode == 'QUATERNION':
+            rotations[:, cols] = _quaternion_rows(values)
+        elif mode == 'AXIS_ANGLE':
+            rotations[:, cols] = _axis_angle_quats(values)
+        else:
+            rotations[:, cols] = _euler_quats(mode, values)
+    if not (np.isfinite(rotations).all() and np.isfinite(translations).all()):
+        _raise_not_finite(action, names, rotations, translations, first)
+    return rotations, translations, first
+
+
+def _raise_not_finite(action, names, rotations, translations, first):
+    """The first bone (in ``names`` order, rotation before location) with a
+    value that is not a finite number, as the user-facing error."""
+    for j, name in enumerate(names):
         for what, values in (("rotation", rotations[:, j]), ("location", translations[:, j])):
             bad = np.flatnonzero(~np.all(np.isfinite(values), axis=1))
             if len(bad):
@@ -126,4 +169,3 @@ def read_action(action, obj, names, timing=None):
                                  f"finite numbers (NaN or infinite) at frame {first + int(bad[0])}"
                                  f"{f' and {len(bad) - 1} more' if len(bad) > 1 else ''}; "
                                  f"fix those keys or exclude the action")
-    return rotations, translations, first

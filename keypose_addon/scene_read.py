@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from . import compat, nla, scene_controls, scene_evaluate
-from .scene_channels import BONE_PATH as _PATH, action_rows, bone_curves, read_action, sample as _sample  # noqa: F401
+from .scene_channels import BONE_PATH as _PATH, action_rows, bone_curves, read_action, sample as _sample, unescape  # noqa: F401
 from .core.database import Clip, KeyPose, MotionDatabase, Skeleton, estimate_database_bytes, key_pose_type
 from .core.progress import drain, scaled_steps
 
@@ -51,9 +51,20 @@ def armature_actions(obj):
     for action in bpy.data.actions:
         if is_generated(action):
             continue
-        if bone_curves(action, obj):
+        if animates_bones(action, obj):
             found.append(action)
     return sorted(found, key=lambda a: a.name)
+
+
+def animates_bones(action, obj) -> bool:
+    """``bool(bone_curves(action, obj))``, stopping at the first such curve
+    (the action list is synced over every action of the file)."""
+    bones = obj.pose.bones
+    for fc in compat.action_fcurves(action, obj):
+        m = _PATH.match(fc.data_path)
+        if m and not fc.mute and unescape(m.group(1)) in bones:
+            return True
+    return False
 
 
 def sync_actions(settings, obj=None):
@@ -78,12 +89,15 @@ def sync_actions(settings, obj=None):
             item.action = act
             item.include = True
             added.append(act.name)
-    # keep the list in name order so the panel is stable
+    # keep the list in name order so the panel is stable; ``names`` mirrors the
+    # collection's order through the moves (re-reading the names from Blender
+    # after every move made this quadratic in RNA access: seconds at 1,000 takes)
     names = [it.action.name for it in settings.actions]
     for target, name in enumerate(sorted(names)):
-        src = [it.action.name for it in settings.actions].index(name)
+        src = names.index(name, target)
         if src != target:
             settings.actions.move(src, target)
+            names.insert(target, names.pop(src))
     settings.action_index = min(settings.action_index, max(len(settings.actions) - 1, 0))
     return added, removed[::-1]
 
@@ -106,7 +120,7 @@ def included_actions_steps(settings, obj, *, sync=True):
     items = [it.action for it in settings.actions if it.include and it.action is not None]
     out = []
     for i, action in enumerate(items):
-        if not is_generated(action) and bone_curves(action, obj):
+        if not is_generated(action) and animates_bones(action, obj):
             out.append(action)
         yield (i + 1) / len(items)
     return out
@@ -185,9 +199,10 @@ def check_memory(actions, n_joints, window=10, obj=None):
 # ---------------------------------------------------------------------------
 # markers
 # ---------------------------------------------------------------------------
-def _playing_at(obj, frame, usable):
+def _playing_at(obj, frame, usable, strips=None):
     """(action, action_frame) playing on obj at scene ``frame`` among ``usable``
-    actions, else (None, None) and the name of an unusable action found there."""
+    actions, else (None, None) and the name of an unusable action found there.
+    ``strips``: an ``nla.StripIndex`` of obj's animation data, for many frames."""
     ad = obj.animation_data
     if ad is None:
         return None, None, None
@@ -206,7 +221,9 @@ def _playing_at(obj, frame, usable):
                 return active, float(frame), None
             other = active.name
     for muted in (False, True):
-        for strip in nla.playing_strips(ad, top_first=True, muted=muted):
+        found = (nla.playing_strips(ad, top_first=True, muted=muted) if strips is None
+                 else strips.at(frame, muted))
+        for strip in found:
             af = nla.strip_action_frame(strip, frame)
             if af is None:
                 continue
@@ -325,6 +342,7 @@ def read_scene_steps(scene, obj, settings=None, *, actions=None):
 
     raw = []  # (clip, row, type, name, source, where)
     markers = sorted(scene.timeline_markers, key=lambda m: (m.frame, m.name))
+    strips = nla.StripIndex(obj.animation_data) if obj.animation_data is not None else None
     for m, marker in enumerate(markers):
         if m % 20 == 19:      # finding the playing strip costs per strip: a few markers per step
             yield 0.8 + 0.2 * m / len(markers)
@@ -333,7 +351,7 @@ def read_scene_steps(scene, obj, settings=None, *, actions=None):
             warnings.append(f"Marker {marker.name!r} at frame {marker.frame} has no key-pose type "
                             f"(name it like 'punch' or 'punch.001'); ignored")
             continue
-        action, af, other = _playing_at(obj, marker.frame, usable)
+        action, af, other = _playing_at(obj, marker.frame, usable, strips)
         if action is None:
             if other is not None:
                 continue  # on an action the user excluded: not a problem
