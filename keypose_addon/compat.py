@@ -153,7 +153,10 @@ class FCurveWriter:
 def new_action_for(obj, name):
     """A new empty action prepared to animate ``obj``: ``(action, writer)``."""
     action = bpy.data.actions.new(name)
-    if HAS_ACTION_ID_ROOT:   # gone in 5.0 (slots carry the ID type)
+    # Before 4.4 the ID type is the action's; from 4.4 the slot carries it, and
+    # setting the legacy ``id_root`` (gone in 5.0) would add an empty "Legacy
+    # Slot" beside the writer's (and make ``object_slot`` search every strip)
+    if HAS_ACTION_ID_ROOT and not SLOTTED_ACTIONS:
         action.id_root = 'OBJECT'
     return action, FCurveWriter(action, obj)
 

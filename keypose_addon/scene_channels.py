@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from . import compat
+from .core.euler import euler_quats
 
 BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]\.(location|rotation_quaternion|rotation_euler|'
                        r'rotation_axis_angle)$')
@@ -106,12 +107,10 @@ def _axis_angle_quats(aa):
 
 
 def _euler_quats(mode, euler):
-    """(..., 4) quaternions of Euler angles (..., 3) stored as (x, y, z)."""
-    # Blender's 'XYZ' applies X, then Y, then Z about fixed axes = scipy
-    # extrinsic 'xyz'; the angles stay stored as (x, y, z).
-    cols = ["XYZ".index(a) for a in mode]
-    flat = euler[..., cols].reshape(-1, 3)
-    return Rotation.from_euler(mode.lower(), flat).as_quat().reshape(euler.shape[:-1] + (4,))
+    """(..., 4) quaternions of Euler angles (..., 3) stored as (x, y, z).
+    Blender's 'XYZ' applies X, then Y, then Z about fixed axes = scipy
+    extrinsic 'xyz' (core.euler.euler_quats gives scipy's quaternions)."""
+    return euler_quats(euler, mode)
 
 
 _ROTATION_PATH = {'QUATERNION': "rotation_quaternion", 'AXIS_ANGLE': "rotation_axis_angle"}

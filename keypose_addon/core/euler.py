@@ -62,3 +62,34 @@ def continuous_euler(quats, order: str) -> np.ndarray:
     for k, axis in enumerate(order):
         xyz[..., "XYZ".index(axis)] = angles[..., k]
     return xyz
+
+
+def euler_quats(euler, order: str) -> np.ndarray:
+    """xyzw quaternions (..., 4) of Euler angles (..., 3) stored in Blender's
+    (X, Y, Z) slots, rotation mode ``order`` (X applied first for ``'XYZ'``):
+    what ``Rotation.from_euler(order.lower(), angles in order)`` gives (the
+    same composition, the same sign), written out in numpy: scipy's per-call
+    and per-rotation costs were most of reading a thousand short takes."""
+    order = order.upper()
+    if order not in _ORDERS:
+        raise ValueError(f"not a Blender Euler rotation mode: {order!r}")
+    half = 0.5 * np.asarray(euler, dtype=np.float64)
+    q = None
+    for axis in order:
+        k = "XYZ".index(axis)
+        e = np.zeros(half.shape[:-1] + (4,))
+        e[..., k] = np.sin(half[..., k])
+        e[..., 3] = np.cos(half[..., k])
+        # extrinsic: each later axis turns the result about the fixed frame (left product)
+        q = e if q is None else _hamilton(e, q)
+    return q
+
+
+def _hamilton(a, b):
+    """Hamilton product a b of xyzw quaternions (..., 4)."""
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)

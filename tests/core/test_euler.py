@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from keypose_addon.core.euler import continuous_euler
+from keypose_addon.core.euler import continuous_euler, euler_quats
 
 ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 
@@ -58,3 +58,24 @@ def test_single_frame_and_bad_mode():
     assert xyz.shape == (1, 3) and np.allclose(xyz, 0.0)
     with pytest.raises(ValueError, match="Euler rotation mode"):
         continuous_euler([[0.0, 0.0, 0.0, 1.0]], "QUATERNION")
+
+
+@pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"])
+def test_euler_quats_are_scipys(order):
+    """The numpy composition gives scipy's quaternions, sign included (the
+    read of an action must not change by replacing scipy's call), also at the
+    lock and at zero, for (F, 3) and (F, J, 3) input."""
+    rng = np.random.default_rng(7)
+    angles = rng.uniform(-7.0, 7.0, (400, 3))
+    angles[:20, "XYZ".index(order[1])] = np.pi / 2
+    angles[20:30] = 0.0
+    cols = ["XYZ".index(a) for a in order]
+    expected = Rotation.from_euler(order.lower(), angles[:, cols]).as_quat()
+    np.testing.assert_allclose(euler_quats(angles, order), expected, rtol=0, atol=1e-15)
+    got = euler_quats(angles.reshape(100, 4, 3), order)
+    np.testing.assert_allclose(got.reshape(400, 4), expected, rtol=0, atol=1e-15)
+
+
+def test_euler_quats_refuses_other_modes():
+    with pytest.raises(ValueError):
+        euler_quats(np.zeros((1, 3)), "QUATERNION")
