@@ -88,3 +88,73 @@ def test_a_file_the_strict_reader_refuses_names_the_other_importer(addon_module,
     assert "broken.bvh" in message and "'1.0e'" in message
     assert "Importer: Blender" in message and "--importer blender" in message
     assert (len(bpy.data.objects), len(bpy.data.actions)) == before, "nothing stays after a refused import"
+
+
+# ---------------------------------------------------------------------------
+# reading the import back at scale: the shortcuts give what the plain path gives
+# ---------------------------------------------------------------------------
+def _mod(addon_module, name):
+    return importlib.import_module(f"{addon_module.__name__}.{name}")
+
+
+def test_imported_actions_have_one_slot_the_strip_plays(addon_module, clean_scene, fight_dir):
+    """4.4+: each clip's action has exactly its writer's slot (no empty
+    "Legacy Slot"), so ``object_slot`` answers without scanning the strips,
+    and it is the slot the clip's strip plays."""
+    compat = _mod(addon_module, "compat")
+    if not compat.SLOTTED_ACTIONS:
+        pytest.skip("no action slots before Blender 4.4")
+    result = _mod(addon_module, "bvh_import").import_bvh(clean_scene, fight_dir, importer='KEYPOSE')
+    obj = result.armature
+    strips = {s.action.name: s for s in obj.animation_data.nla_tracks[0].strips}
+    assert len(strips) == 11
+    for name in result.actions:
+        action = bpy.data.actions[name]
+        assert len(action.slots) == 1, [s.identifier for s in action.slots]
+        assert compat.object_slot(obj, action) == strips[name].action_slot == action.slots[0]
+        assert len(compat.action_fcurves(action, obj)) == 22 * 6
+
+
+def test_markers_map_the_same_through_the_strip_index(addon_module, clean_scene, fight_dir):
+    """``nla.StripIndex`` (one pass over the strips for all markers) maps every
+    frame -- on strips, on their ends, between and outside them, on a muted
+    strip and one the user excluded -- as the per-frame scan of every strip."""
+    scene_read, nla = _mod(addon_module, "scene_read"), _mod(addon_module, "nla")
+    result = _mod(addon_module, "bvh_import").import_bvh(clean_scene, fight_dir, importer='KEYPOSE')
+    obj = result.armature
+    strips = list(obj.animation_data.nla_tracks[0].strips)
+    strips[3].mute = True
+    usable = {bpy.data.actions[n] for n in result.actions[1:]}      # the first clip excluded
+    frames = [-3.0, 0.0, 0.5, clean_scene.frame_end + 4.0]
+    for s in strips:
+        frames += [s.frame_start - 0.5, s.frame_start, s.frame_start + 7.25, s.frame_end, s.frame_end + 0.5]
+    index = nla.StripIndex(obj.animation_data)
+    seen = set()
+    for frame in frames:
+        plain = scene_read._playing_at(obj, frame, usable)
+        assert scene_read._playing_at(obj, frame, usable, index) == plain, frame
+        seen.add((plain[0] is None, plain[2] is None))
+    assert seen == {(False, True), (True, True), (True, False)}    # found, nothing there, excluded clip
+
+
+def test_read_action_is_the_per_bone_reading(addon_module, clean_scene, fight_dir):
+    """The read converts all bones of one rotation mode at once: every bone
+    still gets scipy's quaternions of its own F-curves, evaluated by Blender."""
+    from scipy.spatial.transform import Rotation
+    scene_read = _mod(addon_module, "scene_read")
+    result = _mod(addon_module, "bvh_import").import_bvh(clean_scene, fight_dir, importer='KEYPOSE')
+    obj = result.armature
+    action = bpy.data.actions[result.actions[2]]
+    names = scene_read.bone_order(obj)
+    rot, trans, first = scene_read.read_action(action, obj, names)
+    frames = range(first, first + rot.shape[0])
+    curves = scene_read.bone_curves(action, obj)
+    for j, name in enumerate(names):
+        mode = obj.pose.bones[name].rotation_mode
+        xyz = np.array([[curves[(name, "rotation_euler")][i].evaluate(f) for i in range(3)] for f in frames])
+        want = Rotation.from_euler(mode.lower(), xyz[:, ["XYZ".index(a) for a in mode]]).as_quat()
+        np.testing.assert_allclose(rot[:, j], want, rtol=0, atol=1e-12, err_msg=name)
+        if not obj.data.bones[name].use_connect:
+            loc = np.array([[curves[(name, "location")][i].evaluate(f) for i in range(3)] for f in frames])
+            np.testing.assert_allclose(trans[:, j], loc, rtol=0, atol=1e-12, err_msg=name)
+    assert np.ptp(rot, axis=0).max() > 0.5
