@@ -18,6 +18,7 @@ from mathutils import Matrix
 
 from .core.bvh import Y_UP_TO_Z_UP, BVHFile
 from .core.bvh_layout import BoneLayout, bone_layout, pose_channels
+from .scene_channels import Keyed
 from .scene_write import write_action
 
 
@@ -63,7 +64,12 @@ def rest_in_file_axes(obj, names) -> np.ndarray:
 
 def key_clip(obj, bvh: BVHFile, layout: BoneLayout, rest, name: str):
     """A new action on ``obj`` playing ``bvh``'s clip from frame 1, keyed on
-    the channels the importer keys.  Returns ``(action, slot)``."""
+    the channels the importer keys.  Returns ``(action, slot, keyed)``:
+    ``keyed`` (scene_channels.Keyed) holds the values as keyed, for a build
+    in the same run to read instead of the F-curves."""
     rotations, locations = pose_channels(bvh, rest)
-    return write_action(obj, rotations, locations, layout.names, name=name, start_frame=1,
-                        location_joints=layout.has_location, rotation_joints=layout.has_rotation)
+    keyed = Keyed(first=1, n=len(rotations))
+    action, slot = write_action(obj, rotations, locations, layout.names, name=name, start_frame=1,
+                                location_joints=layout.has_location, rotation_joints=layout.has_rotation,
+                                keep=keyed.curves)
+    return action, slot, keyed

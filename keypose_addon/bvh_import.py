@@ -55,6 +55,9 @@ class ImportResult:
     fps: float = 0.0                                   # the scene rate every clip now plays at
     rate: str = ""                                     # why that rate, and what was resampled
     resampled: list = field(default_factory=list)      # core.resample.Resampled per resampled file
+    # action name -> scene_channels.Keyed: the keys as written (the add-on's importer
+    # only), for a build in the same run (the CLI's) to skip reading them back
+    keyed: dict = field(default_factory=dict)
 
 
 def bvh_paths(sources) -> list:
@@ -299,10 +302,10 @@ def _import_files_keypose(scene, paths, scale, made_objects, made_actions, progr
             clip, done = resample_clip(bvh.clip, rates.fps)
             rates.changes[path] = done
             bvh = replace(bvh, clip=clip, frame_time=1.0 / rates.fps)
-        action, slot = bvh_armature.key_clip(target, bvh, layout, rest, stem)
+        action, slot, keyed = bvh_armature.key_clip(target, bvh, layout, rest, stem)
         made_actions.append(action)
         action.name = stem
-        placed.append((action, slot, path))
+        placed.append((action, slot, path, keyed))
         if progress:
             progress((i + 1) / len(paths))
     return target, placed
@@ -367,6 +370,9 @@ def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progre
         rates = bvh_rates.choose_rate(scene, paths, fps)
         run = _import_files_keypose if importer == 'KEYPOSE' else _import_files_blender
         target, layout = run(scene, paths, scale, made_objects, made_actions, progress, rates)
+        if importer == 'KEYPOSE':
+            keyed = [k for _a, _s, _p, k in layout]
+            layout = [(a, s, p) for a, s, p, _k in layout]
         bvh_rates.report(result, rates, paths)
 
         starts = _lay_out(scene, target, layout, result)
@@ -376,6 +382,8 @@ def import_bvh(scene, sources, *, scale="AUTO", keyposes=None, name=None, progre
         if name:
             target.name = name
             target.data.name = name
+        if importer == 'KEYPOSE':
+            result.keyed = {a.name: k for (a, _s, _p), k in zip(layout, keyed)}
         if table is not None:
             _mark_key_poses(scene, table, layout, starts, result, rates)
         for o in scene.objects:

@@ -182,15 +182,16 @@ def _drop_stale_steps(*_args):
     _STALE_STEPS.clear()
 
 
-def build(scene, obj, settings=None, *, progress=None, force=False, actions=None) -> Entry:
+def build(scene, obj, settings=None, *, progress=None, force=False, actions=None, keyed=None) -> Entry:
     """Read the scene and build the motion graph and the full latent map
     (or return the cached entry when nothing changed).  ``progress(f)``
     gets fractions 0..1 (a ``core.progress.Progress`` also the stages read,
-    distance, graph, map).  Raises ValueError with a user-facing message."""
-    return drain(build_steps(scene, obj, settings, progress=progress, force=force, actions=actions))
+    distance, graph, map).  ``keyed``: see ``scene_read.read_clips_steps``.
+    Raises ValueError with a user-facing message."""
+    return drain(build_steps(scene, obj, settings, progress=progress, force=force, actions=actions, keyed=keyed))
 
 
-def build_steps(scene, obj, settings=None, *, progress=None, force=False, actions=None, threaded=False):
+def build_steps(scene, obj, settings=None, *, progress=None, force=False, actions=None, threaded=False, keyed=None):
     """``build`` as a generator of main-thread steps (for a modal operator):
     the scene is read in steps between redraws; with ``threaded`` the
     bpy-free graph and map are built in a worker thread while the steps
@@ -200,15 +201,15 @@ def build_steps(scene, obj, settings=None, *, progress=None, force=False, action
     if obj is None or obj.type != 'ARMATURE':
         raise ValueError("Choose an armature first (KeyPose panel > Armature)")
     if not threaded:
-        return (yield from _build_steps(scene, obj, settings, progress, force, actions, threaded))
+        return (yield from _build_steps(scene, obj, settings, progress, force, actions, threaded, keyed))
     _BUILDING.append(obj.name)
     try:
-        return (yield from _build_steps(scene, obj, settings, progress, force, actions, threaded))
+        return (yield from _build_steps(scene, obj, settings, progress, force, actions, threaded, keyed))
     finally:
         _BUILDING.remove(obj.name)
 
 
-def _build_steps(scene, obj, settings, progress, force, actions, threaded):
+def _build_steps(scene, obj, settings, progress, force, actions, threaded, keyed=None):
     report = progress or (lambda f: None)
     stage(report, "read")
     t = time.perf_counter()
@@ -221,7 +222,7 @@ def _build_steps(scene, obj, settings, progress, force, actions, threaded):
     entry = _ENTRIES.get(obj.name)
     if entry is not None and entry.key == key and not force:
         return entry
-    data = yield from scaled_steps(scene_read.read_scene_steps(scene, obj, settings, actions=actions),
+    data = yield from scaled_steps(scene_read.read_scene_steps(scene, obj, settings, actions=actions, keyed=keyed),
                                    0.04, 0.1, report)
     timings = {"read": time.perf_counter() - t}
     report(0.1)

@@ -212,8 +212,7 @@ def _load_inputs(args, report):
         if not args.quiet:
             cli_report.progress_line("import", time.perf_counter() - t, f"{len(result.actions)} actions, "
                                      f"{len(result.markers)} markers ({result.importer})")
-        # cleared first: setting the armature lists its actions (properties.py), all
-        # included; listing them a second time cost seconds at a thousand takes
+        # cleared first: setting the armature lists its actions (properties.py), all included
         settings.actions.clear()
         settings.armature = result.armature
         if not len(settings.actions):
@@ -222,7 +221,7 @@ def _load_inputs(args, report):
                             "markers": len(result.markers), "scale": result.scale, "warnings": result.warnings,
                             "fps": result.fps, "rate": result.rate,
                             "resampled": [r.describe() for r in result.resampled]}
-        report["_bvh_scale"] = result.scale
+        report["_bvh_scale"], report["_keyed"] = result.scale, (result.armature, result.keyed)
     elif args.keyposes:
         raise CLIError("--keyposes needs --bvh-dir")
     report.setdefault("timings_s", {})["import"] = round(time.perf_counter() - t, 3)
@@ -262,7 +261,9 @@ def _op_message(exc) -> str:
 
 def _build(obj, report, quiet=False):
     progress = Progress(on_stage=None if quiet else cli_report.progress_line)
-    entry = pipeline.build_for_scene(bpy.context.scene, obj, progress=progress)
+    # the import's keys as written: the build need not read them back (not after --bake: another armature)
+    imported, keyed = report.pop("_keyed", (None, None))
+    entry = pipeline.build_for_scene(bpy.context.scene, obj, progress=progress, keyed=keyed if imported == obj else None)
     progress.end()
     report.update(cli_report.build_entries(entry))
     report.setdefault("timings_s", {}).update({k: round(v, 4) for k, v in entry.timings.items()})
@@ -454,7 +455,7 @@ def run(argv) -> int:
         except RuntimeError as exc:
             raise CLIError(f"--out: cannot save {args.out}: {_op_message(exc)}") from None
     report["timings_s"]["total"] = round(time.perf_counter() - t0, 3)
-    report.pop("_bvh_scale", None)
+    report.pop("_bvh_scale", None), report.pop("_keyed", None)
     if args.report:
         os.makedirs(os.path.dirname(os.path.abspath(args.report)) or ".", exist_ok=True)
         with open(args.report, "w", encoding="utf-8") as fh:

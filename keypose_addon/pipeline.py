@@ -27,10 +27,11 @@ from .core.synthesis import synthesize
 MAX_SEGMENT_S = 20000 / 30.0   # the longest segment generated at once: 11 minutes (20,000 frames at 30 fps)
 
 
-def build_for_scene(scene, obj=None, *, progress=None, force=False):
-    """Sync the action list if needed and build (or fetch) the graph."""
+def build_for_scene(scene, obj=None, *, progress=None, force=False, keyed=None):
+    """Sync the action list if needed and build (or fetch) the graph
+    (``keyed``: the import's keys, see ``scene_read.read_clips_steps``)."""
     settings, obj = _source(scene, obj)
-    return cache.build(scene, obj, settings, progress=progress, force=force)
+    return cache.build(scene, obj, settings, progress=progress, force=force, keyed=keyed)
 
 
 def build_for_scene_steps(scene, obj=None, *, progress=None, force=False):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -80,15 +81,30 @@ def sample(fc, first, n, at=None):
     return np.fromiter((evaluate(f) for f in range(first, first + n)), dtype=np.float64, count=n)
 
 
-def _channel(curves, key, n, first, at):
+def _channel(curves, key, n, first, at, get=sample):
     size = _CHANNELS[key[1]]
     default = _DEFAULTS[key[1]]
     out = np.empty((n, size))
     by_index = curves.get(key, {})
     for i in range(size):
         fc = by_index.get(i)
-        out[:, i] = default[i] if fc is None else sample(fc, first, n, at)
+        out[:, i] = default[i] if fc is None else get(fc, first, n, at)
     return out
+
+
+@dataclass
+class Keyed:
+    """The keys an action was just written with (scene_write.write_action's
+    ``keep``): ``curves`` {(bone, channel): {index: (n,) float32 values}} on
+    frames ``first .. first + n - 1`` -- the very numbers Blender stores, so
+    reading them gives what reading the F-curves back would give."""
+    first: int
+    n: int
+    curves: dict = field(default_factory=dict)
+
+
+def _kept(values, first, n, at):
+    return values.astype(np.float64)
 
 
 def _quaternion_rows(wxyz):
@@ -116,10 +132,13 @@ def _euler_quats(mode, euler):
 _ROTATION_PATH = {'QUATERNION': "rotation_quaternion", 'AXIS_ANGLE': "rotation_axis_angle"}
 
 
-def read_action(action, obj, names, timing=None):
+def read_action(action, obj, names, timing=None, keyed=None):
     """Rotations (F, J, 4), translations (F, J, 3), first_frame of one action:
     its own frames, or the rows of ``timing`` (``nla.Timing``: the action
-    frames a strip plays on the scene's frames).
+    frames a strip plays on the scene's frames).  ``keyed`` (``Keyed``): the
+    keys the action was written with in this process, read instead of its
+    F-curves when they cover exactly the frames to read (after an import,
+    the build need not fetch 138,000 curves back from Blender).
 
     The channels are sampled curve by curve, then converted to quaternions
     for all bones of one rotation mode at once (one scipy call per mode, not
@@ -130,7 +149,10 @@ def read_action(action, obj, names, timing=None):
     else:
         at = timing.action_frames()
         first, n = int(round(timing.start)), timing.rows
-    curves = bone_curves(action, obj)
+    if keyed is not None and at is None and (keyed.first, keyed.n) == (first, n):
+        curves, get = keyed.curves, _kept
+    else:
+        curves, get = bone_curves(action, obj), sample
     pose = obj.pose.bones
     bones = obj.data.bones
     rotations = np.empty((n, len(names), 4))
@@ -139,10 +161,10 @@ def read_action(action, obj, names, timing=None):
     for j, name in enumerate(names):
         mode = pose[name].rotation_mode
         path = _ROTATION_PATH.get(mode, "rotation_euler")
-        by_mode.setdefault(mode, []).append((j, _channel(curves, (name, path), n, first, at)))
+        by_mode.setdefault(mode, []).append((j, _channel(curves, (name, path), n, first, at, get)))
         # Blender ignores the location of a connected bone
         if not bones[name].use_connect and (name, "location") in curves:
-            translations[:, j] = _channel(curves, (name, "location"), n, first, at)
+            translations[:, j] = _channel(curves, (name, "location"), n, first, at, get)
     for mode, columns in by_mode.items():
         cols = [j for j, _v in columns]
         values = np.stack([v for _j, v in columns], axis=1)      # (F, k, channels)

@@ -282,8 +282,10 @@ def read_clips(scene, obj, actions, window=10):
     return drain(read_clips_steps(scene, obj, actions, window))
 
 
-def read_clips_steps(scene, obj, actions, window=10):
-    """``read_clips`` in steps: yields the fraction read after every action."""
+def read_clips_steps(scene, obj, actions, window=10, keyed=None):
+    """``read_clips`` in steps: yields the fraction read after every action.
+    ``keyed``: {action name: scene_channels.Keyed} of actions written in this
+    run (the add-on's BVH import), read from those values on the F-curve path."""
     reasons = scene_evaluate.evaluation_reasons(obj, actions)
     if reasons:
         skeleton = scene_evaluate.evaluated_skeleton(obj, scene_evaluate.deform_bones(obj))
@@ -306,21 +308,22 @@ def read_clips_steps(scene, obj, actions, window=10):
                     scene, obj, action, skeleton, timing.action_frames(), extra, solo)
                 evaluated.append((mats, world))
             else:
-                rot, trans, first = read_action(action, obj, skeleton.names, timing)
+                rot, trans, first = read_action(action, obj, skeleton.names, timing,
+                                                (keyed or {}).get(action.name))
             clips.append(Clip(name=action.name, rotations=rot, translations=trans, fps=fps, first_frame=first))
             yield len(clips) / len(actions)
     return skeleton, clips, reasons, evaluated
 
 
-def read_scene(scene, obj, settings=None, *, actions=None) -> SceneData:
+def read_scene(scene, obj, settings=None, *, actions=None, keyed=None) -> SceneData:
     """Read ``obj``'s included source actions and key-pose markers.
 
-    ``actions`` overrides the include list.  Raises ValueError with a
-    user-facing message when there is nothing to read."""
-    return drain(read_scene_steps(scene, obj, settings, actions=actions))
+    ``actions`` overrides the include list; ``keyed``: see ``read_clips_steps``.
+    Raises ValueError with a user-facing message when there is nothing to read."""
+    return drain(read_scene_steps(scene, obj, settings, actions=actions, keyed=keyed))
 
 
-def read_scene_steps(scene, obj, settings=None, *, actions=None):
+def read_scene_steps(scene, obj, settings=None, *, actions=None, keyed=None):
     """``read_scene`` in steps (a generator: yields fractions 0..1 after
     every action and every 20 markers, returns the SceneData), so
     the panel can read on the main thread between redraws."""
@@ -334,7 +337,8 @@ def read_scene_steps(scene, obj, settings=None, *, actions=None):
     if not actions:
         raise ValueError(f"No source actions: no included action animates the bones of {obj.name!r}")
     window = int(getattr(settings, "window", 10) or 10)
-    skeleton, clips, reasons, evaluated = yield from scaled_steps(read_clips_steps(scene, obj, actions, window), 0.0, 0.8)
+    skeleton, clips, reasons, evaluated = yield from scaled_steps(read_clips_steps(scene, obj, actions, window, keyed),
+                                                                  0.0, 0.8)
     warnings = []
     timings = nla.clip_timings(obj, actions, [action_rows(a) for a in actions])
     clip_of = {a.name: i for i, a in enumerate(actions)}

@@ -75,12 +75,14 @@ def _key_curve(writer, data_path, index, group, co, values, interp):
 
 
 def write_action(obj, rotations, translations, names, *, name="KeyPose Result", start_frame=1,
-                 interpolation='LINEAR', location_joints=None, rotation_joints=None, more=None):
+                 interpolation='LINEAR', location_joints=None, rotation_joints=None, more=None, keep=None):
     """A new action for ``obj`` keying ``rotations`` (F, J, 4, xyzw) and
     ``translations`` (F, J, 3) of the joints ``names`` (bone names) from
     ``start_frame``.  ``location_joints`` / ``rotation_joints``: (J,) bool,
     which joints get location / rotation curves (default: all).  ``more(key)``
     adds further curves through ``key(data_path, index, group, values)``.
+    ``keep`` (a dict): receives the bone curves' keyed values as Blender
+    stores them, ``{(bone, channel): {index: (F,) float32}}`` (scene_channels.Keyed).
     Returns ``(action, slot)``; nothing is assigned."""
     rotations = np.asarray(rotations, dtype=np.float64)
     translations = np.asarray(translations, dtype=np.float64)
@@ -104,6 +106,8 @@ def write_action(obj, rotations, translations, names, *, name="KeyPose Result", 
         if location_joints is None or location_joints[j]:
             for i in range(3):
                 _key_curve(writer, base + "location", i, bone, co, translations[:, j, i], interp)
+                if keep is not None:
+                    keep.setdefault((bone, "location"), {})[i] = co[:, 1].copy()
         if rotation_joints is not None and not rotation_joints[j]:
             continue
         if j in eulers:
@@ -112,6 +116,8 @@ def write_action(obj, rotations, translations, names, *, name="KeyPose Result", 
             suffix, values = bone_channels(pb.rotation_mode, rotations[:, j])
         for i in range(values.shape[1]):
             _key_curve(writer, base + suffix, i, bone, co, values[:, i], interp)
+            if keep is not None:
+                keep.setdefault((bone, suffix), {})[i] = co[:, 1].copy()
     if more is not None:
         more(lambda path, index, group, values: _key_curve(writer, path, index, group, co, values, interp))
     for fc in compat.action_fcurves(action, obj):

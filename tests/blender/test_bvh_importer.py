@@ -158,3 +158,34 @@ def test_read_action_is_the_per_bone_reading(addon_module, clean_scene, fight_di
             loc = np.array([[curves[(name, "location")][i].evaluate(f) for i in range(3)] for f in frames])
             np.testing.assert_allclose(trans[:, j], loc, rtol=0, atol=1e-12, err_msg=name)
     assert np.ptp(rot, axis=0).max() > 0.5
+
+
+def test_the_build_reads_the_import_keys_as_it_reads_the_curves(addon_module, clean_scene, fight_dir):
+    """After the add-on's import the CLI's build reads the keys as written
+    (``ImportResult.keyed``) instead of the F-curves: the same database to
+    the bit (rows, key poses, warnings), and the keys really are what is read."""
+    scene_read = _mod(addon_module, "scene_read")
+    result = _mod(addon_module, "bvh_import").import_bvh(clean_scene, fight_dir, keyposes=fight_dir / "keyposes.json",
+                                                         importer='KEYPOSE')
+    obj = result.armature
+    assert sorted(result.keyed) == sorted(result.actions)
+    plain = scene_read.read_scene(clean_scene, obj)
+    kept = scene_read.read_scene(clean_scene, obj, keyed=result.keyed)
+    assert len(plain.db.clips) == len(kept.db.clips) == 11
+    for a, b in zip(plain.db.clips, kept.db.clips):
+        assert (a.name, a.first_frame, a.fps) == (b.name, b.first_frame, b.fps)
+        assert np.array_equal(a.rotations, b.rotations) and np.array_equal(a.translations, b.translations), a.name
+    assert [(k.clip, k.row, k.type, k.label) for k in plain.db.key_poses] == \
+           [(k.clip, k.row, k.type, k.label) for k in kept.db.key_poses]
+    assert len(kept.db.key_poses) == 114 and plain.warnings == kept.warnings
+    # not vacuous: a changed kept value shows in the read (so the keys, not the curves, were read)
+    name = plain.db.clips[4].name
+    hips = result.keyed[name].curves[("Hips", "location")][0]
+    hips[10] += 1.0
+    moved = scene_read.read_scene(clean_scene, obj, keyed=result.keyed)
+    j = plain.db.skeleton.names.index("Hips")
+    assert moved.db.clips[4].translations[10, j, 0] == pytest.approx(plain.db.clips[4].translations[10, j, 0] + 1.0)
+    # keys that do not cover the frames to read are not used
+    result.keyed[name].n -= 1
+    again = scene_read.read_scene(clean_scene, obj, keyed=result.keyed)
+    assert np.array_equal(again.db.clips[4].translations, plain.db.clips[4].translations)
