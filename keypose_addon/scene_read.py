@@ -285,7 +285,9 @@ def read_clips(scene, obj, actions, window=10):
 def read_clips_steps(scene, obj, actions, window=10, keyed=None):
     """``read_clips`` in steps: yields the fraction read after every action.
     ``keyed``: {action name: scene_channels.Keyed} of actions written in this
-    run (the add-on's BVH import), read from those values on the F-curve path."""
+    run (the add-on's BVH import), read from those values on the F-curve path;
+    each entry read is taken out of ``keyed`` (its arrays are freed before the
+    graph is built, not held through it)."""
     reasons = scene_evaluate.evaluation_reasons(obj, actions)
     if reasons:
         skeleton = scene_evaluate.evaluated_skeleton(obj, scene_evaluate.deform_bones(obj))
@@ -309,7 +311,7 @@ def read_clips_steps(scene, obj, actions, window=10, keyed=None):
                 evaluated.append((mats, world))
             else:
                 rot, trans, first = read_action(action, obj, skeleton.names, timing,
-                                                (keyed or {}).get(action.name))
+                                                keyed.pop(action.name, None) if keyed else None)
             clips.append(Clip(name=action.name, rotations=rot, translations=trans, fps=fps, first_frame=first))
             yield len(clips) / len(actions)
     return skeleton, clips, reasons, evaluated

@@ -92,6 +92,7 @@ def write_action(obj, rotations, translations, names, *, name="KeyPose Result", 
     interp = np.full(n, _interpolation_value(interpolation), dtype=np.int32)
     action, writer = compat.new_action_for(obj, name)
     pose = obj.pose.bones
+    kept = []
     # Euler curves of all bones in one rotation mode in one pass
     modes = [pose[b].rotation_mode if b in pose else None for b in names]
     eulers = {}
@@ -107,7 +108,7 @@ def write_action(obj, rotations, translations, names, *, name="KeyPose Result", 
             for i in range(3):
                 _key_curve(writer, base + "location", i, bone, co, translations[:, j, i], interp)
                 if keep is not None:
-                    keep.setdefault((bone, "location"), {})[i] = co[:, 1].copy()
+                    kept.append(((bone, "location"), i, co[:, 1].copy()))
         if rotation_joints is not None and not rotation_joints[j]:
             continue
         if j in eulers:
@@ -117,7 +118,13 @@ def write_action(obj, rotations, translations, names, *, name="KeyPose Result", 
         for i in range(values.shape[1]):
             _key_curve(writer, base + suffix, i, bone, co, values[:, i], interp)
             if keep is not None:
-                keep.setdefault((bone, suffix), {})[i] = co[:, 1].copy()
+                kept.append(((bone, suffix), i, co[:, 1].copy()))
+    if kept:
+        # one (F, curves) block per action: a thousand takes' keys are a few
+        # hundred large arrays, freed as a whole once read, not 138,000 small ones
+        block = np.stack([values for _k, _i, values in kept], axis=1)
+        for c, (key, i, _values) in enumerate(kept):
+            keep.setdefault(key, {})[i] = block[:, c]
     if more is not None:
         more(lambda path, index, group, values: _key_curve(writer, path, index, group, co, values, interp))
     for fc in compat.action_fcurves(action, obj):

@@ -100,7 +100,8 @@ def stages_worker(folder: pathlib.Path) -> dict:
         scene.keypose.armature = obj
         scene_read.sync_actions(scene.keypose, obj)
         out["import"] = {"clips": len(result.actions), "markers": len(result.markers)}
-        entry = pipeline.build_for_scene(scene, obj, progress=progress)
+        # as the CLI builds after its import: from the keys as written (bvh_import.ImportResult.keyed)
+        entry = pipeline.build_for_scene(scene, obj, progress=progress, keyed=result.keyed)
         db, graph = entry.db, entry.graph
         progress.stage("all_pairs")
         first = {}

@@ -170,7 +170,9 @@ def test_the_build_reads_the_import_keys_as_it_reads_the_curves(addon_module, cl
     obj = result.armature
     assert sorted(result.keyed) == sorted(result.actions)
     plain = scene_read.read_scene(clean_scene, obj)
-    kept = scene_read.read_scene(clean_scene, obj, keyed=result.keyed)
+    keyed = dict(result.keyed)
+    kept = scene_read.read_scene(clean_scene, obj, keyed=keyed)
+    assert not keyed                    # each entry taken out once read: freed before the graph
     assert len(plain.db.clips) == len(kept.db.clips) == 11
     for a, b in zip(plain.db.clips, kept.db.clips):
         assert (a.name, a.first_frame, a.fps) == (b.name, b.first_frame, b.fps)
@@ -182,10 +184,10 @@ def test_the_build_reads_the_import_keys_as_it_reads_the_curves(addon_module, cl
     name = plain.db.clips[4].name
     hips = result.keyed[name].curves[("Hips", "location")][0]
     hips[10] += 1.0
-    moved = scene_read.read_scene(clean_scene, obj, keyed=result.keyed)
+    moved = scene_read.read_scene(clean_scene, obj, keyed=dict(result.keyed))
     j = plain.db.skeleton.names.index("Hips")
     assert moved.db.clips[4].translations[10, j, 0] == pytest.approx(plain.db.clips[4].translations[10, j, 0] + 1.0)
     # keys that do not cover the frames to read are not used
     result.keyed[name].n -= 1
-    again = scene_read.read_scene(clean_scene, obj, keyed=result.keyed)
+    again = scene_read.read_scene(clean_scene, obj, keyed=dict(result.keyed))
     assert np.array_equal(again.db.clips[4].translations, plain.db.clips[4].translations)
