@@ -67,6 +67,12 @@ def object_slot(obj, action):
     action, then a slot named after the object, then the first object slot."""
     if not SLOTTED_ACTIONS:
         return None
+    all_slots = action.slots
+    if len(all_slots) == 1 and all_slots[0].target_id_type in {'OBJECT', 'UNSPECIFIED'}:
+        # the only slot: whatever the object or a strip uses for this action is
+        # this slot, and so is the fallback -- without scanning every NLA strip
+        # (per action, that scan made reading a library of 1,000 takes quadratic)
+        return all_slots[0]
     ad = getattr(obj, "animation_data", None) if obj is not None else None
     if ad is not None:
         if ad.action == action and ad.action_slot is not None:
@@ -147,7 +153,10 @@ class FCurveWriter:
 def new_action_for(obj, name):
     """A new empty action prepared to animate ``obj``: ``(action, writer)``."""
     action = bpy.data.actions.new(name)
-    if HAS_ACTION_ID_ROOT:   # gone in 5.0 (slots carry the ID type)
+    # Before 4.4 the ID type is the action's; from 4.4 the slot carries it, and
+    # setting the legacy ``id_root`` (gone in 5.0) would add an empty "Legacy
+    # Slot" beside the writer's (and make ``object_slot`` search every strip)
+    if HAS_ACTION_ID_ROOT and not SLOTTED_ACTIONS:
         action.id_root = 'OBJECT'
     return action, FCurveWriter(action, obj)
 
