@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .database import Clip, KeyPose, MotionDatabase, Skeleton
+from .euler import quat_multiply
 from .resample import common_rate, nominal_fps, resample_clip, resample_row, same_rate
 
 # Y-up file -> Blender Z-up, the default axis conversion of Blender's importer.
@@ -67,16 +68,6 @@ def _motion_values(lines, first_line, count):
     return None, len(words)
 
 
-# Hamilton product of (..., 4) xyzw quaternions, written out (vectorised over frames and joints)
-def _quat_multiply(a, b):
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
-
-
 def _intrinsic_euler_quats(axes: str, degrees):
     """Quaternions of intrinsic rotations about ``axes`` (e.g. 'ZXY') by
     ``degrees`` (..., len(axes)): R = R_axes[0] @ R_axes[1] @ ..., as scipy's
@@ -87,7 +78,7 @@ def _intrinsic_euler_quats(axes: str, degrees):
         q = np.zeros(half.shape[:-1] + (4,))
         q[..., "XYZ".index(axis)] = np.sin(half[..., i])
         q[..., 3] = np.cos(half[..., i])
-        quat = q if quat is None else _quat_multiply(quat, q)
+        quat = q if quat is None else quat_multiply(quat, q)
     return quat
 
 

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .bvh import BVHFile, _quat_multiply
+from .bvh import BVHFile
+from .euler import quat_multiply
 
 
 @dataclass
@@ -132,6 +133,6 @@ def pose_channels(bvh: BVHFile, rest_matrices):
     q_rest = Rotation.from_matrix(m).as_quat()                   # (J, 4), a few bones
     q_rest_inv = q_rest * np.array([-1.0, -1.0, -1.0, 1.0])
     # M^T E M as quaternions, all frames and joints at once
-    rotations = _quat_multiply(_quat_multiply(q_rest_inv[None], clip.rotations), q_rest[None])
+    rotations = quat_multiply(quat_multiply(q_rest_inv[None], clip.rotations), q_rest[None])
     locations = np.einsum("jba,fjb->fja", m, clip.translations)  # M^T (p - offset)
     return rotations, locations

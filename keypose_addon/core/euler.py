@@ -81,12 +81,13 @@ def euler_quats(euler, order: str) -> np.ndarray:
         e[..., k] = np.sin(half[..., k])
         e[..., 3] = np.cos(half[..., k])
         # extrinsic: each later axis turns the result about the fixed frame (left product)
-        q = e if q is None else _hamilton(e, q)
+        q = e if q is None else quat_multiply(e, q)
     return q
 
 
-def _hamilton(a, b):
-    """Hamilton product a b of xyzw quaternions (..., 4)."""
+def quat_multiply(a, b):
+    """Hamilton product a b of xyzw quaternions (..., 4), vectorised over the
+    leading axes (frames, joints): one pass instead of a Rotation per joint."""
     ax, ay, az, aw = np.moveaxis(a, -1, 0)
     bx, by, bz, bw = np.moveaxis(b, -1, 0)
     return np.stack([aw * bx + ax * bw + ay * bz - az * by,

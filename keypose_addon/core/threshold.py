@@ -92,7 +92,6 @@ def _pairs_joined(rev, spans, allowed, a_idx, a_node, b_idx, b_node) -> int:
     slower for the same answer): nodes of one component reach the same
     nodes, and the b of a type mostly share one (the hour set: 4-5x fewer
     searches)."""
-    kp_c, kp_f = spans.kp_clip, spans.kp_row
     n = rev.shape[0]
     hit = np.zeros((len(b_idx), len(a_idx)), dtype=bool)
     b_node = np.asarray(b_node, dtype=np.int64)
@@ -105,12 +104,19 @@ def _pairs_joined(rev, spans, allowed, a_idx, a_node, b_idx, b_node) -> int:
         reach = np.zeros(n, dtype=bool)
         reach[csgraph.breadth_first_order(rev, int(b_node[j]), directed=True, return_predecessors=False)] = True
         hit[which == u] = reach[a_node]
+    return int(along_clips(hit, spans, allowed, a_idx, b_idx).sum())
+
+
+def along_clips(hit, spans, allowed, a_idx, b_idx):
+    """``hit`` (b, a) with the pairs that no walk joins but a run straight
+    along one clip does (a before b, no foreign type between) set too."""
+    kp_c, kp_f = spans.kp_clip, spans.kp_row
     same = (kp_c[a_idx][None, :] == kp_c[b_idx][:, None]) & (kp_f[a_idx][None, :] <= kp_f[b_idx][:, None]) & ~hit
     bi, ai = np.nonzero(same)
     if len(bi):
         between = spans.within(kp_c[b_idx][bi], kp_f[a_idx][ai] + 1, kp_f[b_idx][bi])
         hit[bi, ai] = (between & ~allowed) == 0
-    return int(hit.sum())
+    return hit
 
 
 def structurally_reachable(db, window: int) -> np.ndarray:

@@ -57,18 +57,12 @@ def test_caps_redone_after_removals_equal_fresh_caps(seed):
 
 def _pairs_joined_per_b(rev, spans, allowed, a_idx, a_node, b_idx, b_node):
     """The plain form: one breadth-first search per b."""
-    kp_c, kp_f = spans.kp_clip, spans.kp_row
     hit = np.zeros((len(b_idx), len(a_idx)), dtype=bool)
     for j, node in enumerate(b_node):
         reach = np.zeros(rev.shape[0], dtype=bool)
         reach[csgraph.breadth_first_order(rev, int(node), directed=True, return_predecessors=False)] = True
         hit[j] = reach[a_node]
-    same = (kp_c[a_idx][None, :] == kp_c[b_idx][:, None]) & (kp_f[a_idx][None, :] <= kp_f[b_idx][:, None]) & ~hit
-    bi, ai = np.nonzero(same)
-    if len(bi):
-        between = spans.within(kp_c[b_idx][bi], kp_f[a_idx][ai] + 1, kp_f[b_idx][bi])
-        hit[bi, ai] = (between & ~allowed) == 0
-    return int(hit.sum())
+    return int(threshold.along_clips(hit, spans, allowed, a_idx, b_idx).sum())
 
 
 def test_one_search_per_component_joins_the_same_pairs(fight_db, monkeypatch):
