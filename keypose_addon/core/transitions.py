@@ -185,18 +185,31 @@ class BlendChecker:
         self.starts = np.concatenate([[0], np.cumsum([c.n_frames for c in db.clips])])
         self.tables = None
         self.seconds = 0.0
+        self.chunk = 4096           # candidates per block of __call__
 
     def __call__(self, ca, ti, cb, ts):
         t0 = time.perf_counter()
-        dd, th, x0, z0 = window_alignment(self.frames, self.frames, self.starts[ca] + ti, self.starts[cb] + ts,
-                                          self.db.joint_weights, self.window, up=self.db.up,
-                                          frame_weights=self.frame_weights)
         if self.tables is None:
             self.tables = BlendTables(self.db)
-        steps, _ = transition_blend_steps(self.db, ca, ti, cb, ts, np.stack([th, x0, z0], axis=1), self.window,
-                                          tables=self.tables)
+        n = len(ca)
+        clean = np.zeros(n, dtype=bool)
+        align = np.zeros((n, 4))
+        # blockwise: the first call gets every candidate the caps keep (the
+        # hour set: some 100,000), and the window clouds of all of them at
+        # once (n x k*J x 3 float64, twice, and their products) were the
+        # graph stage's peak memory; each candidate's arithmetic is its own
+        for lo in range(0, n, self.chunk):
+            sl = slice(lo, lo + self.chunk)
+            a, i, b, s = ca[sl], ti[sl], cb[sl], ts[sl]
+            dd, th, x0, z0 = window_alignment(self.frames, self.frames, self.starts[a] + i, self.starts[b] + s,
+                                              self.db.joint_weights, self.window, up=self.db.up,
+                                              frame_weights=self.frame_weights)
+            steps, _ = transition_blend_steps(self.db, a, i, b, s, np.stack([th, x0, z0], axis=1), self.window,
+                                              tables=self.tables)
+            clean[sl] = (steps <= self.p99 - self.tolerance).all(axis=1)
+            align[sl] = np.stack([dd, th, x0, z0], axis=1)
         self.seconds += time.perf_counter() - t0
-        return (steps <= self.p99 - self.tolerance).all(axis=1), np.stack([dd, th, x0, z0], axis=1)
+        return clean, align
 
 
 def rank_within(keys):
