@@ -100,7 +100,7 @@ def checked_graph_use(db, window, cands, below, uncapped, segment, found=None, a
     if found is None:
         return use
     for attempt in range(attempts):
-        extra = np.flatnonzero(use & ~uncapped & np.isnan(found.checked_align[:, 0]))
+        extra = np.flatnonzero(use & ~uncapped & found.checked_align.unchecked())
         if len(extra) == 0:
             break
         ca, ti, cb, ts = (c[extra] for c in cands)

@@ -248,7 +248,7 @@ class _Candidates:
     uncapped: np.ndarray   # kept by the caps
     blend_ok: np.ndarray   # not rejected by the blend check
     n_checked: int
-    checked_align: np.ndarray | None
+    checked_align: object          # transitions.CheckedAlignment (check_blends) or None
     blends: object = None  # transitions.BlendChecker (check_blends), for bridges chosen later
 
     @property

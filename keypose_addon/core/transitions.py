@@ -61,8 +61,14 @@ class _Caps:
         pa, pb = ca * per_clip + ti // part, cb * per_clip + ts // part
         n_parts = int(max(pa.max(), pb.max())) + 1
         seg = ca * (int(ti.max()) // segment + 1) + ti // segment
-        self.keys = (seg * n_parts + pb, seg, pa * n_parts + pb)
+        keys = (seg * n_parts + pb, seg, pa * n_parts + pb)
         self.n_segments = int(seg.max()) + 1
+        del pa, pb, seg
+        # held for the whole blend check: 32-bit where every key fits (the
+        # hour set: 8 M candidates, 96 MB less); only compared and indexed with
+        self.keys = tuple(key.astype(np.int32) if int(key.max()) < 2 ** 31 and int(key.min()) >= -2 ** 31 else key
+                          for key in keys)
+        del keys
 
     def first(self, idx):
         """The indices ``idx`` (priority order) that the caps keep."""
@@ -128,7 +134,7 @@ def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
     or above the limit), so the unchecked rejected ones need no test.  The
     work stays about the size of the capped list, linear in the data.
     Returns ``(uncapped mask, clean mask (False = checked and dropped),
-    number checked, alignment, checker)``: ``alignment`` (n, 4) holds the exact
+    number checked, alignment, checker)``: ``alignment`` (a ``CheckedAlignment``, read as (n, 4)) holds the exact
     float64 (distance, theta, x0, z0) of every checked candidate (NaN for
     the others), which the graph reuses for the kept ones; ``checker``: the
     ``BlendChecker`` (its ``seconds``: time spent aligning and blending), for
@@ -138,7 +144,7 @@ def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
     n = len(ca)
     clean = np.ones(n, dtype=bool)
     checked = np.zeros(n, dtype=bool)
-    alignment = np.full((n, 4), np.nan)
+    alignment = CheckedAlignment(n)
     caps = _Caps(ca, ti, cb, ts, segment=segment, max_per_segment=max_per_segment, max_per_pair=max_per_pair,
                  part=part)
     seg_key = caps.keys[1]
@@ -167,6 +173,54 @@ def cap_clean_blends(db, window, ca, ti, cb, ts, *, segment, max_per_segment,
     uncapped = np.zeros(n, dtype=bool)
     uncapped[kept] = True
     return uncapped, clean, int(checked.sum()), alignment, blends
+
+
+class CheckedAlignment:
+    """The (n, 4) alignment of n candidates of which only the checked ones
+    have one: reads give NaN rows for the others, as a full NaN array
+    would, but only the checked rows are stored (the hour set: 130,000 of
+    8 M candidates; the full array was 256 MB through the graph stage).
+    ``a[idx]`` -> (len(idx), 4); ``a[idx] = rows``; ``unchecked()``: the
+    mask of candidates without one."""
+
+    def __init__(self, n):
+        self.slot = np.full(n, -1, dtype=np.int32 if n < 2 ** 31 else np.int64)
+        self._parts, self._rows = [], np.zeros((0, 4))
+
+    def rows(self):
+        if self._parts:
+            self._rows = np.concatenate([self._rows] + self._parts)
+            self._parts = []
+        return self._rows
+
+    def unchecked(self):
+        """Where the row reads NaN (``np.isnan(a[:, 0])`` of the full array)."""
+        mask = self.slot < 0
+        have = np.flatnonzero(~mask)
+        mask[have] = np.isnan(self.rows()[self.slot[have], 0])
+        return mask
+
+    def __getitem__(self, idx):
+        slot = self.slot[idx]
+        out = np.full(slot.shape + (4,), np.nan)
+        have = slot >= 0
+        out[have] = self.rows()[slot[have]]
+        return out
+
+    def __setitem__(self, idx, values):
+        idx = np.asarray(idx)
+        values = np.asarray(values, dtype=np.float64).reshape(-1, 4)
+        if idx.dtype == bool:
+            idx = np.flatnonzero(idx)
+        slot = self.slot[idx]
+        old = slot >= 0
+        if old.any():
+            self.rows()[slot[old]] = values[old]
+        new = np.flatnonzero(~old)
+        if len(new):
+            base = len(self._rows) + sum(len(p) for p in self._parts)
+            self.slot[idx[new]] = base + np.arange(len(new))
+            self._parts.append(values[new].copy())
 
 
 class BlendChecker:
@@ -217,15 +271,20 @@ def rank_within(keys):
     item among the items with the same key (from a stable sort of the keys,
     ``stable_order``)."""
     n = len(keys)
-    keys = np.asarray(keys, dtype=np.int64)
+    keys = np.asarray(keys)
+    if keys.dtype.kind not in "iu":
+        keys = keys.astype(np.int64)
     if n == 0:
         return np.zeros(0, dtype=np.int64)
+    # integer keys as given (the caps' are 32-bit): only the comparisons below read them
     order = stable_order(keys)
     sk = keys[order]
     start = np.r_[0, np.flatnonzero(sk[1:] != sk[:-1]) + 1]
-    counts = np.diff(np.r_[start, len(sk)])
-    ranks_sorted = np.arange(len(sk)) - np.repeat(start, counts)
-    ranks = np.empty(len(sk), dtype=np.int64)
+    del sk                            # each full-length temporary freed when done (8 M candidates: 64 MB each)
+    counts = np.diff(np.r_[start, n])
+    ranks_sorted = np.arange(n)
+    ranks_sorted -= np.repeat(start, counts)
+    ranks = np.empty(n, dtype=np.int64)
     ranks[order] = ranks_sorted
     return ranks
 
@@ -242,9 +301,15 @@ def stable_order(keys):
     lo = int(keys.min())
     span = int(keys.max()) - lo
     if span < 2 ** 16:
-        return np.argsort((keys - lo).astype(np.uint16), kind="stable")
+        return np.argsort((keys - keys.dtype.type(lo)).astype(np.uint16), kind="stable")
     if span < 2 ** 32:
-        k = (keys - lo).astype(np.uint32)
-        order = np.argsort((k & 0xFFFF).astype(np.uint16), kind="stable")
-        return order[np.argsort((k[order] >> 16).astype(np.uint16), kind="stable")]
+        # keys - lo in 32-bit unsigned arithmetic (exact: it lies in 0 .. span,
+        # and the casts and the subtraction wrap modulo 2^32), without an
+        # int64 temporary; astype(uint16) keeps the low 16 bits
+        k = keys.astype(np.uint32)
+        k -= np.uint32(lo % 2 ** 32)
+        high = (k >> 16).astype(np.uint16)
+        order = np.argsort(k.astype(np.uint16), kind="stable")
+        del k
+        return order[np.argsort(high[order], kind="stable")]
     return np.argsort(keys, kind="stable")
