@@ -239,7 +239,11 @@ class BlendChecker:
         self.starts = np.concatenate([[0], np.cumsum([c.n_frames for c in db.clips])])
         self.tables = None
         self.seconds = 0.0
-        self.chunk = 4096           # candidates per block of __call__
+        # candidates per block of __call__: a power of two, so every candidate
+        # keeps its place in the BLAS kernels' row groups (the matrix-vector
+        # products of window_alignment take rows by 4 here, the rows past the
+        # last full group another path) and its bits are those of one call
+        self.chunk = 4096
 
     def __call__(self, ca, ti, cb, ts):
         t0 = time.perf_counter()

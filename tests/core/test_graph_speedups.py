@@ -153,3 +153,45 @@ def test_scan_memory_bound_keeps_exactly_the_smallest(fight_db, max_minima):
     keep = d <= limit
     assert dropped == 0 and dropped2 == len(d) - keep.sum() > 0 and smallest2 == smallest
     assert np.array_equal(ga2, ga[keep]) and np.array_equal(gb2, gb[keep]) and np.array_equal(d2, d[keep])
+
+
+def test_blend_checker_in_blocks_equals_one_block(fight_db):
+    """The checker's blocks (bounded memory) give every candidate the bits
+    one call over all of them gives, when a block holds a multiple of the
+    BLAS row group (the alignment's matrix-vector products take rows by 4
+    here, and the rows past the last full group another path: blocks of 97
+    change the last bits of some alignments)."""
+    from keypose_addon.core.transitions import BlendChecker
+    rng = np.random.default_rng(11)
+    k, n = 6, 701                       # a last partial group
+    lengths = np.array([c.n_frames for c in fight_db.clips])
+    ca, cb = rng.integers(0, len(lengths), n), rng.integers(0, len(lengths), n)
+    ti, ts = rng.integers(0, lengths[ca] - k), rng.integers(0, lengths[cb] - k)
+    whole = BlendChecker(fight_db, k)
+    whole.chunk = n
+    blocks = BlendChecker(fight_db, k)
+    blocks.chunk = 96                   # a multiple of 4 but not of the blend's own chunks of 256
+    clean_w, align_w = whole(ca, ti, cb, ts)
+    clean_b, align_b = blocks(ca, ti, cb, ts)
+    assert 0 < clean_w.sum() < n        # both answers occur
+    assert np.array_equal(clean_w, clean_b) and np.array_equal(align_w, align_b)
+
+
+def test_checked_alignment_reads_like_a_full_nan_array():
+    from keypose_addon.core.transitions import CheckedAlignment
+    rng = np.random.default_rng(2)
+    n = 5000
+    full, sparse_rows = np.full((n, 4), np.nan), CheckedAlignment(n)
+    for _ in range(12):
+        idx = rng.choice(n, int(rng.integers(1, 400)), replace=False)      # new and already set rows
+        values = rng.normal(size=(len(idx), 4))
+        values[rng.random(len(idx)) < 0.05, 0] = np.nan                    # a NaN distance reads as unchecked
+        full[idx] = values
+        sparse_rows[idx] = values
+        sel = rng.integers(0, n, 900)
+        assert np.array_equal(sparse_rows[sel], full[sel], equal_nan=True)
+        assert np.array_equal(sparse_rows.unchecked(), np.isnan(full[:, 0]))
+    mask = rng.random(n) < 0.3
+    full[mask] = 1.5
+    sparse_rows[mask] = np.full((int(mask.sum()), 4), 1.5)                  # a boolean index too
+    assert np.array_equal(sparse_rows[np.arange(n)], full, equal_nan=True)
