@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .pruning import assemble, key_poses_on_clip_edges, prune, strong_labels
-from .transitions import rank_within
+from .transitions import rank_within, source_segments
 
 
 def places(db, window, cands):
@@ -76,8 +76,7 @@ def bridge_tables(db, window, cands, segment):
     """What ``with_bridges`` reads of the candidates whatever the threshold
     (their places and source segments): for callers that try many."""
     ca, ti = cands[0], cands[1]
-    seg = ca * (int(ti.max()) // max(1, int(segment)) + 1) + ti // max(1, int(segment)) if len(ca) else ca
-    return places(db, window, cands), seg
+    return places(db, window, cands), source_segments(ca, ti, segment)
 
 
 def graph_use(db, window, cands, below, uncapped, segment, tables=None):

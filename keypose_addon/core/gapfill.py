@@ -299,14 +299,14 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
     # a gap of exact length to a target: every run of that many rows of any clip is a candidate too,
     # and all are ranked by how the fill will look once its ends are corrected (core.gapfill_shape)
     shaped = target is not None and total is not None
-    scored = {}
+    runs = set()          # ids of the contiguous runs: already scored as they will look
     if shaped:
         tpos0 = forward_kinematics(db.skeleton, target.rotations[:1], target.translations[:1])[0]
         for sc, c, r, ent, th, x0, z0 in contiguous_candidates(db, start_pos[-w_in:], tpos0, total,
                                                                int(candidates), same=place_end):
             ent_c = _Entry(c, r, ent, _Placement.from_align(db.up, th, x0, z0), None, 0)
             cands.append(_Candidate(sc, ent_c, [], (c, r + 1, r + 1 + total), 0, 0))
-            scored[id(cands[-1])] = sc
+            runs.add(id(cands[-1]))
     retime = False
     if not cands and total is not None:
         # no walk of exactly that length: the best free-length one, time-warped
@@ -328,13 +328,11 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
             cd_score[id(cd)] += PLACEMENT_COST * float(d[a] ** 2 + d[b] ** 2) + TURN_COST * float(turn) ** 2
     if shaped:
         for cd in cands:
-            if id(cd) not in scored:     # a graph walk: score it as it will play
+            if id(cd) not in runs:       # a graph walk: score it as it will play
                 e = cd.entry
                 placed = played_positions(db, k, [Segment("clip", e.clip, e.row - w_in + 1, e.row + 1)] +
                                           _segments(graph, e, cd.walk, cd.tail), e.place)
                 cd_score[id(cd)] = float(walk_scores(db, start_pos[-w_in:], tpos0, placed[None], same=place_end)[0])
-            else:
-                cd_score[id(cd)] = scored[id(cd)]
     ranked = sorted(cands, key=lambda cd: cd_score[id(cd)])
     cand = ranked[0]
     start_row = _row(start_run, len(start) - 1)

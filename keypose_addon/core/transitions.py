@@ -39,6 +39,14 @@ def cap(ca, ti, cb, ts, *, segment, max_per_segment, max_per_pair, part=600):
     return keep
 
 
+def source_segments(ca, ti, segment):
+    """The source segment of each candidate (clip ``ca``, row ``ti``): runs
+    of ``segment`` rows, numbered across clips; the unit the caps and the
+    bridges count candidates in."""
+    segment = max(1, int(segment))
+    return ca * (int(ti.max()) // segment + 1) + ti // segment if len(ca) else ca
+
+
 class _Caps:
     """``cap``'s three passes on index subsets of one candidate list, and
     again after candidates are removed (``without``), touching only the
@@ -60,7 +68,7 @@ class _Caps:
         per_clip = int(max(ti.max(), ts.max())) // part + 1
         pa, pb = ca * per_clip + ti // part, cb * per_clip + ts // part
         n_parts = int(max(pa.max(), pb.max())) + 1
-        seg = ca * (int(ti.max()) // segment + 1) + ti // segment
+        seg = source_segments(ca, ti, segment)
         keys = (seg * n_parts + pb, seg, pa * n_parts + pb)
         self.n_segments = int(seg.max()) + 1
         del pa, pb, seg
