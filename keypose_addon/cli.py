@@ -212,11 +212,7 @@ def _load_inputs(args, report):
         if not args.quiet:
             cli_report.progress_line("import", time.perf_counter() - t, f"{len(result.actions)} actions, "
                                      f"{len(result.markers)} markers ({result.importer})")
-        # cleared first: setting the armature lists its actions (properties.py), all included
-        settings.actions.clear()
-        settings.armature = result.armature
-        if not len(settings.actions):
-            scene_read.sync_actions(settings, result.armature)
+        scene_read.use_imported_armature(settings, result.armature)
         report["import"] = {"armature": result.armature.name, "importer": result.importer, "actions": len(result.actions),
                             "markers": len(result.markers), "scale": result.scale, "warnings": result.warnings,
                             "fps": result.fps, "rate": result.rate,
@@ -455,7 +451,8 @@ def run(argv) -> int:
         except RuntimeError as exc:
             raise CLIError(f"--out: cannot save {args.out}: {_op_message(exc)}") from None
     report["timings_s"]["total"] = round(time.perf_counter() - t0, 3)
-    report.pop("_bvh_scale", None), report.pop("_keyed", None)
+    report.pop("_bvh_scale", None)
+    report.pop("_keyed", None)
     if args.report:
         os.makedirs(os.path.dirname(os.path.abspath(args.report)) or ".", exist_ok=True)
         with open(args.report, "w", encoding="utf-8") as fh:

@@ -387,12 +387,7 @@ class KEYPOSE_OT_import_bvh(bpy.types.Operator):
                                                progress=progress, importer=self.importer,
                                                fps=self.fps if self.rate_mode == 'CUSTOM' else self.rate_mode)
             settings = context.scene.keypose
-            # cleared first: setting the armature lists its actions (properties.py), all
-            # included; listing them a second time cost seconds at a thousand takes
-            settings.actions.clear()
-            settings.armature = result.armature
-            if not len(settings.actions):
-                scene_read.sync_actions(settings, result.armature)
+            scene_read.use_imported_armature(settings, result.armature)
         except Exception as exc:
             return _fail(self, exc)
         _report_warnings(self, result.warnings)

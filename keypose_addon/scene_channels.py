@@ -122,13 +122,6 @@ def _axis_angle_quats(aa):
     return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_quat().reshape(rotvec.shape[:-1] + (4,))
 
 
-def _euler_quats(mode, euler):
-    """(..., 4) quaternions of Euler angles (..., 3) stored as (x, y, z).
-    Blender's 'XYZ' applies X, then Y, then Z about fixed axes = scipy
-    extrinsic 'xyz' (core.euler.euler_quats gives scipy's quaternions)."""
-    return euler_quats(euler, mode)
-
-
 _ROTATION_PATH = {'QUATERNION': "rotation_quaternion", 'AXIS_ANGLE': "rotation_axis_angle"}
 
 
@@ -173,7 +166,9 @@ def read_action(action, obj, names, timing=None, keyed=None):
         elif mode == 'AXIS_ANGLE':
             rotations[:, cols] = _axis_angle_quats(values)
         else:
-            rotations[:, cols] = _euler_quats(mode, values)
+            # Euler angles stored as (x, y, z); Blender's 'XYZ' applies X, then Y,
+            # then Z about fixed axes (scipy's extrinsic 'xyz', which euler_quats matches)
+            rotations[:, cols] = euler_quats(values, mode)
     if not (np.isfinite(rotations).all() and np.isfinite(translations).all()):
         _raise_not_finite(action, names, rotations, translations, first)
     return rotations, translations, first

@@ -67,6 +67,17 @@ def animates_bones(action, obj) -> bool:
     return False
 
 
+def use_imported_armature(settings, obj):
+    """Make the just-imported ``obj`` the armature, with every one of its
+    actions listed and included.  The list is cleared first: setting the
+    armature lists its actions (properties.py), so listing them a second
+    time (seconds at a thousand takes) is needed only when that did not."""
+    settings.actions.clear()
+    settings.armature = obj
+    if not len(settings.actions):
+        sync_actions(settings, obj)
+
+
 def sync_actions(settings, obj=None):
     """Bring ``settings.actions`` in line with the armature's actions: new ones
     are added (included), vanished ones removed, toggles kept.  Returns
