@@ -122,8 +122,11 @@ def scenario(h):
                                 "thread_stop_s": round(stopped, 3)}
     # the build's own steps (reading on the main thread, handing over to the
     # thread) are what it adds to the window's frame time; redraws under Xvfb
-    # are slow on a busy machine and are reported, not judged (max_tick_gap)
-    h.check("the window kept handling events", job.steps > 10 and longest[0] < 0.5,
+    # are slow on a busy machine and are reported, not judged (max_tick_gap).
+    # How many steps there were depends on the machine's redraw pace (a CI
+    # run had 9 where this one has 20+); a build done in one or two calls
+    # would still fail here.
+    h.check("the window kept handling events", job.steps >= 3 and longest[0] < 0.5,
             f"{job.steps} steps, the longest {longest[0]:.2f} s (in {longest[1]}); longest pause between "
             f"this timer's ticks {worst[0]:.2f} s (in {worst[1]} at {worst[2]:.0%})")
     yield from h.redraw(2)
