@@ -35,16 +35,114 @@ def _show(tok: str) -> str:
     return repr(tok) if len(tok) <= 32 else repr(tok[:32]) + "..."
 
 
-def _header_tokens(lines):
+def _header_tokens(lines, first=0):
     """(line number, token) of the hierarchy and the MOTION header, and the
-    index of the first line of motion data (after ``Frame Time:``)."""
+    index of the first line of motion data (after ``Frame Time:``);
+    ``lines`` begin at line ``first + 1`` of the file."""
     toks = []
-    for i, line in enumerate(lines):
+    for i, line in enumerate(lines, first):
         words = line.split()
         toks.extend((i + 1, tok) for tok in words)
         if len(words) >= 2 and words[0].lower() == "frame" and words[1].lower() == "time:":
             return toks, i + 1
-    return toks, len(lines)
+    return toks, first + len(lines)
+
+
+class _Tokens:
+    """A cursor over (line, token) pairs; errors name the line."""
+
+    def __init__(self, toks, pos=0):
+        self.toks, self.pos = toks, pos
+
+    def take(self, expected=None):
+        if self.pos >= len(self.toks):
+            raise BVHError("unexpected end of file" + (f" (expected {expected!r})" if expected else ""))
+        line, tok = self.toks[self.pos]
+        self.pos += 1
+        if expected is not None and tok.upper() != expected.upper():
+            raise BVHError(f"line {line}: expected {expected!r}, found {_show(tok)}")
+        return line, tok
+
+    def number(self):
+        line, tok = self.take()
+        try:
+            value = float(tok)
+        except ValueError:
+            raise BVHError(f"line {line}: expected a number, found {_show(tok)}") from None
+        if not np.isfinite(value):
+            raise BVHError(f"line {line}: value {_show(tok)} is not finite")
+        return value
+
+
+_CHANNELS = {"xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation"}
+
+
+def _parse_hierarchy(toks):
+    """The HIERARCHY section: ``((names, parents, offsets, channels,
+    end_sites), position of the next token)``; offsets in file units."""
+    cur = _Tokens(toks)
+    take, number = cur.take, cur.number
+    names, parents, offsets, channels = [], [], [], []
+    end_sites: dict = {}
+    take("HIERARCHY")
+
+    def joint(parent):
+        # after ROOT/JOINT keyword
+        _, jname = take()
+        if jname in names:
+            raise BVHError(f"joint name {jname!r} appears twice")
+        index = len(names)
+        names.append(jname)
+        parents.append(parent)
+        take("{")
+        take("OFFSET")
+        offsets.append([number(), number(), number()])
+        take("CHANNELS")
+        line, count = take()
+        if not count.isdigit():
+            raise BVHError(f"line {line}: channel count {count!r} is not a number")
+        chans = [take()[1] for _ in range(int(count))]
+        for c in chans:
+            if c.lower() not in _CHANNELS:
+                raise BVHError(f"line {line}: unknown channel {_show(c)}")
+        channels.append(chans)
+        while True:
+            line, tok = take()
+            key = tok.upper()
+            if key == "JOINT":
+                joint(index)
+            elif key == "END":
+                take("Site")
+                take("{")
+                take("OFFSET")
+                end_sites.setdefault(index, []).append([number(), number(), number()])
+                take("}")
+            elif key == "}":
+                return
+            else:
+                raise BVHError(f"line {line}: unexpected {_show(tok)} in joint {jname!r}")
+
+    take("ROOT")
+    joint(-1)
+    if cur.pos < len(toks) and toks[cur.pos][1].upper() == "ROOT":
+        raise BVHError(f"line {toks[cur.pos][0]}: several ROOT joints are not supported")
+    return (names, parents, offsets, channels, end_sites), cur.pos
+
+
+def _parse_motion_header(toks, pos):
+    """``MOTION``, ``Frames: n``, ``Frame Time: t`` from ``toks[pos:]``."""
+    cur = _Tokens(toks, pos)
+    cur.take("MOTION")
+    cur.take("Frames:")
+    line, tok = cur.take()
+    if not tok.isdigit() or int(tok) < 1:
+        raise BVHError(f"line {line}: frame count {tok!r} must be a positive integer")
+    cur.take("Frame")
+    cur.take("Time:")
+    frame_time = cur.number()
+    if frame_time <= 0:
+        raise BVHError("frame time must be positive")
+    return int(tok), frame_time
 
 
 def _motion_values(lines, first_line, count):
@@ -125,88 +223,37 @@ def read_bvh_file(path, *, scale: float = 1.0, y_up: bool = True) -> BVHFile:
         raise BVHError(f"{path}: {exc}") from None
 
 
+_HIERARCHIES: dict = {}     # hierarchy lines -> what they parse to (bounded: a library has few skeletons)
+
+
+def _motion_start(lines):
+    """Index of the line that begins with ``MOTION`` (len(lines) if none)."""
+    for i, line in enumerate(lines):
+        if line.lstrip()[:6].upper() == "MOTION":
+            return i
+    return len(lines)
+
+
 def _parse(text, name, scale, y_up):
-    # Over 80 lines: one recursive-descent pass over the tokens; the cursor and
-    # the error messages (file, line) live in its closures.
     lines = text.splitlines()
-    toks, motion_line = _header_tokens(lines)
-    pos = 0
-
-    def take(expected=None):
-        nonlocal pos
-        if pos >= len(toks):
-            raise BVHError("unexpected end of file" + (f" (expected {expected!r})" if expected else ""))
-        line, tok = toks[pos]
-        pos += 1
-        if expected is not None and tok.upper() != expected.upper():
-            raise BVHError(f"line {line}: expected {expected!r}, found {_show(tok)}")
-        return line, tok
-
-    def number():
-        line, tok = take()
-        try:
-            value = float(tok)
-        except ValueError:
-            raise BVHError(f"line {line}: expected a number, found {_show(tok)}") from None
-        if not np.isfinite(value):
-            raise BVHError(f"line {line}: value {_show(tok)} is not finite")
-        return value
-
-    names, parents, offsets, channels = [], [], [], []
-    end_sites: dict = {}
-    take("HIERARCHY")
-
-    def joint(parent):
-        # after ROOT/JOINT keyword
-        _, jname = take()
-        if jname in names:
-            raise BVHError(f"joint name {jname!r} appears twice")
-        index = len(names)
-        names.append(jname)
-        parents.append(parent)
-        take("{")
-        take("OFFSET")
-        offsets.append([number(), number(), number()])
-        take("CHANNELS")
-        line, count = take()
-        if not count.isdigit():
-            raise BVHError(f"line {line}: channel count {count!r} is not a number")
-        chans = [take()[1] for _ in range(int(count))]
-        for c in chans:
-            if c.lower() not in {"xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation"}:
-                raise BVHError(f"line {line}: unknown channel {_show(c)}")
-        channels.append(chans)
-        while True:
-            line, tok = take()
-            key = tok.upper()
-            if key == "JOINT":
-                joint(index)
-            elif key == "END":
-                take("Site")
-                take("{")
-                take("OFFSET")
-                end_sites.setdefault(index, []).append([number(), number(), number()])
-                take("}")
-            elif key == "}":
-                return
-            else:
-                raise BVHError(f"line {line}: unexpected {_show(tok)} in joint {jname!r}")
-
-    take("ROOT")
-    joint(-1)
-    while pos < len(toks) and toks[pos][1].upper() == "ROOT":
-        raise BVHError(f"line {toks[pos][0]}: several ROOT joints are not supported")
-    take("MOTION")
-    take("Frames:")
-    line, tok = take()
-    if not tok.isdigit() or int(tok) < 1:
-        raise BVHError(f"line {line}: frame count {tok!r} must be a positive integer")
-    n_frames = int(tok)
-    take("Frame")
-    take("Time:")
-    frame_time = number()
-    if frame_time <= 0:
-        raise BVHError("frame time must be positive")
+    # a library's files share one hierarchy: parsed once, the files' own
+    # lines compared as text (the tokenising was a fifth of a short take's read)
+    i = _motion_start(lines)
+    key = "\n".join(lines[:i])
+    known = _HIERARCHIES.get(key)
+    if known is not None:
+        toks, motion_line = _header_tokens(lines[i:], first=i)
+        pos = 0
+    else:
+        toks, motion_line = _header_tokens(lines)
+        known, pos = _parse_hierarchy(toks)
+        if pos < len(toks) and toks[pos][0] == i + 1:     # the hierarchy ends where MOTION begins
+            if len(_HIERARCHIES) >= 16:
+                _HIERARCHIES.clear()
+            _HIERARCHIES[key] = known
+    names, parents, offsets, channels, end_sites = known
+    names, parents, channels = list(names), list(parents), [list(c) for c in channels]     # each file its own lists
+    n_frames, frame_time = _parse_motion_header(toks, pos)
     n_channels = sum(len(c) for c in channels)
     data, have = _motion_values(lines, motion_line, n_frames * n_channels)
     if data is None:

@@ -115,6 +115,30 @@ def test_malformed_bvh_names_file_and_line(tmp_path):
         read_bvh(path)
 
 
+def test_files_of_one_hierarchy_read_as_each_on_its_own(tmp_path):
+    """A library's files share their hierarchy text (parsed once): each file
+    still gets its own frames, and errors after the hierarchy name its line."""
+    first, again, longer = tmp_path / "a.bvh", tmp_path / "b.bvh", tmp_path / "c.bvh"
+    first.write_text(TINY_BVH)
+    again.write_text(TINY_BVH)
+    body = TINY_BVH.split("Frames: 2")
+    longer.write_text(body[0] + "Frames: 3" + body[1] + "20 100 0 0 0 0 0 0 90\n")
+    sk_a, clip_a, ch_a = read_bvh(first, scale=0.01)
+    sk_b, clip_b, ch_b = read_bvh(again, scale=0.01)
+    sk_c, clip_c, _ = read_bvh(longer, scale=0.01)
+    assert sk_a.names == sk_b.names == sk_c.names and ch_a == ch_b
+    ch_b[0].append("changed")                           # each file its own lists
+    assert ch_a[0][-1] != "changed"
+    assert (clip_a.n_frames, clip_c.n_frames) == (2, 3)
+    np.testing.assert_array_equal(clip_c.rotations[:2], clip_a.rotations)
+    assert not np.allclose(clip_c.rotations[2], clip_a.rotations[1])
+    line = TINY_BVH.splitlines().index("Frames: 2") + 1
+    bad = tmp_path / "bad.bvh"
+    bad.write_text(TINY_BVH.replace("Frames: 2", "Frames: two"))
+    with pytest.raises(BVHError, match=rf"bad\.bvh: line {line}: frame count 'two'"):
+        read_bvh(bad)
+
+
 def test_missing_bvh_names_the_file(tmp_path):
     with pytest.raises(BVHError, match=r"nowhere\.bvh: cannot read"):
         read_bvh(tmp_path / "nowhere.bvh")
