@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from keypose_addon.core.euler import continuous_euler, euler_quats
+from keypose_addon.core.euler import canonical_euler, continuous_euler, euler_quats
 
 ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 
@@ -79,3 +79,22 @@ def test_euler_quats_are_scipys(order):
 def test_euler_quats_refuses_other_modes():
     with pytest.raises(ValueError):
         euler_quats(np.zeros((1, 3)), "QUATERNION")
+
+
+@pytest.mark.parametrize("order", ORDERS)
+def test_canonical_euler_is_scipys(order):
+    """The numpy decomposition gives scipy's angles, at and near the lock (both
+    signs), for unnormalised and negated quaternions, (n, 4) and (F, J, 4)."""
+    seq = order.lower()
+    near = [np.pi / 2, -np.pi / 2, np.pi / 2 - 5e-8, -np.pi / 2 + 5e-8, np.pi / 2 - 1e-5]
+    rng = np.random.default_rng(3)
+    locked = [Rotation.from_euler(seq, np.column_stack([rng.uniform(-3, 3, 20), np.full(20, m), rng.uniform(-3, 3, 20)]))
+              for m in near]
+    quats = np.concatenate([Rotation.random(2000, random_state=4).as_quat()] + [r.as_quat() for r in locked])
+    quats = np.concatenate([quats, -quats[:500], 2.5 * quats[:500], [[0.0, 0.0, 0.0, 1.0]]])
+    with pytest.warns(UserWarning, match="Gimbal lock"):
+        expected = Rotation.from_quat(quats).as_euler(seq)
+    got = canonical_euler(quats, seq)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(canonical_euler(quats[:2000].reshape(100, 20, 4), seq).reshape(2000, 3),
+                               expected[:2000], rtol=0, atol=1e-13)
