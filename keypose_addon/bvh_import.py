@@ -38,6 +38,7 @@ from . import bvh_armature, bvh_rates, compat, scene_read, scene_write
 from .core.bvh import BVHError, check_same_skeleton, read_bvh, read_bvh_file
 from .core.bvh_layout import bone_layout
 from .core.database import forward_kinematics
+from .core.read_ahead import ordered_map
 from .core.resample import resample_clip, resample_row
 
 TRACK_NAME = "BVH Clips"
@@ -288,27 +289,37 @@ def _import_files_keypose(scene, paths, scale, made_objects, made_actions, progr
     made_objects.append(target)
     rest = bvh_armature.rest_in_file_axes(target, layout.names)
     placed = []
-    for i, path in enumerate(paths):
-        bvh = first if i == 0 else _read_strict(path, scale)
-        if i:
-            try:
-                check_same_skeleton(first.skeleton, bvh.skeleton, os.path.basename(path))
-            except ValueError as exc:
-                detail = str(exc).split("(", 1)[-1].rstrip(")")
-                raise ValueError(f"{os.path.basename(path)}: bones differ from "
-                                 f"{os.path.basename(paths[0])} ({detail}); import refused") from None
-        stem = os.path.splitext(os.path.basename(path))[0]
-        if path in rates.changes:
-            clip, done = resample_clip(bvh.clip, rates.fps)
-            rates.changes[path] = done
-            bvh = replace(bvh, clip=clip, frame_time=1.0 / rates.fps)
-        action, slot, keyed = bvh_armature.key_clip(target, bvh, layout, rest, stem)
-        made_actions.append(action)
-        action.name = stem
-        placed.append((action, slot, path, keyed))
-        if progress:
-            progress((i + 1) / len(paths))
+    # the next files are parsed in a second process while Blender keys this
+    # one (core/read_ahead.py); not in Blender's window, where a fork is unsafe
+    files = ordered_map(_read_strict, paths[1:], (scale,), ahead=bool(bpy.app.background))
+    try:
+        for i, path in enumerate(paths):
+            bvh = first if i == 0 else next(files)
+            if i:
+                _check_bones(first, bvh, path, paths[0])
+            stem = os.path.splitext(os.path.basename(path))[0]
+            if path in rates.changes:
+                clip, done = resample_clip(bvh.clip, rates.fps)
+                rates.changes[path] = done
+                bvh = replace(bvh, clip=clip, frame_time=1.0 / rates.fps)
+            action, slot, keyed = bvh_armature.key_clip(target, bvh, layout, rest, stem)
+            made_actions.append(action)
+            action.name = stem
+            placed.append((action, slot, path, keyed))
+            if progress:
+                progress((i + 1) / len(paths))
+    finally:
+        files.close()
     return target, placed
+
+
+def _check_bones(first, bvh, path, first_path):
+    try:
+        check_same_skeleton(first.skeleton, bvh.skeleton, os.path.basename(path))
+    except ValueError as exc:
+        detail = str(exc).split("(", 1)[-1].rstrip(")")
+        raise ValueError(f"{os.path.basename(path)}: bones differ from "
+                         f"{os.path.basename(first_path)} ({detail}); import refused") from None
 
 
 def _read_strict(path, scale):

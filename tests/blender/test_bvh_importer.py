@@ -74,18 +74,25 @@ def test_the_same_armature_markers_strips_and_scene(both):
     assert (ours["result"].importer, blenders["result"].importer) == ("KEYPOSE", "BLENDER")
 
 
-def test_a_file_the_strict_reader_refuses_names_the_other_importer(addon_module, clean_scene, tmp_path, fight_dir):
+@pytest.mark.parametrize("among", [0, 10], ids=["alone", "8th of 11 (parsed ahead)"])
+def test_a_file_the_strict_reader_refuses_names_the_other_importer(addon_module, clean_scene, tmp_path, fight_dir,
+                                                                   among):
     bvh_import = importlib.import_module(addon_module.__name__ + ".bvh_import")
     text = (fight_dir / "dataset-1_kick_normal_001.bvh").read_text()
     lines = text.splitlines()
     lines[-3] = lines[-3].replace(lines[-3].split()[4], "1.0e", 1)  # a damaged number near the end
-    broken = tmp_path / "broken.bvh"
+    broken = tmp_path / "g_broken.bvh"
     broken.write_text("\n".join(lines) + "\n")
+    # among other takes the broken one is read by the second process (core/read_ahead.py)
+    # while the takes before it are keyed: its error must still stop the import
+    others = sorted(fight_dir.glob("*.bvh"))[:among]
+    for i, path in enumerate(others):
+        (tmp_path / f"{'a' if i < 7 else 'z'}{i:02d}.bvh").symlink_to(path)
     before = (len(bpy.data.objects), len(bpy.data.actions))
     with pytest.raises(ValueError) as err:
-        bvh_import.import_bvh(clean_scene, [broken])
+        bvh_import.import_bvh(clean_scene, [tmp_path] if among else [broken])
     message = str(err.value)
-    assert "broken.bvh" in message and "'1.0e'" in message
+    assert "g_broken.bvh" in message and "'1.0e'" in message
     assert "Importer: Blender" in message and "--importer blender" in message
     assert (len(bpy.data.objects), len(bpy.data.actions)) == before, "nothing stays after a refused import"
 
