@@ -12,8 +12,10 @@ Here the same arithmetic runs on flat arrays:
 * slerp is written once for all transitions, rows and joints;
 * forward kinematics sets the root's blended world transform directly
   (what ``solve_root`` + ``forward_kinematics`` reproduce, ancestors at
-  rest) and walks the joints with the 3x3 products spelled out on
-  component arrays (numpy's batched 3x3 matmul costs far more per product).
+  rest) and walks the joints one depth level at a time (all joints of a
+  level in one batch; the hour set's 22 joints are 6 levels below the
+  root), the 3x3 products spelled out on component arrays (numpy's
+  batched 3x3 matmul costs far more per product and sums in another order).
 
 The results equal what synthesize plays to rounding (1e-15 m):
 ``tests/core/test_blend_check.py`` plays one-transition paths through
@@ -46,30 +48,46 @@ def _quat_mul(q, r):
 
 
 def _matrices(q):
-    """Rotation matrix entries ``m[r][c]`` (each shaped like ``q[0]``) of
+    """Rotation matrix entries ``m[r, c]`` (each shaped like ``q[0]``) of
     unit xyzw quaternions, components first."""
     x, y, z, w = q
     x2, y2, z2, w2 = x * x, y * y, z * z, w * w
     xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
-    return [[x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw)],
-            [2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw)],
-            [2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2]]
+    m = np.empty((3, 3) + np.shape(x))
+    m[0, 0], m[0, 1], m[0, 2] = x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw)
+    m[1, 0], m[1, 1], m[1, 2] = 2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw)
+    m[2, 0], m[2, 1], m[2, 2] = 2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2
+    return m
 
 
 def _matmul(a, b):
-    """3x3 product of entry lists (entries broadcast: arrays or scalars)."""
-    return [[a[r][0] * b[0][c] + a[r][1] * b[1][c] + a[r][2] * b[2][c] for c in range(3)] for r in range(3)]
+    """3x3 products of entry arrays ``(3, 3, ...)`` (broadcast), every entry
+    summed in the order ``a[r,0] b[0,c] + a[r,1] b[1,c] + a[r,2] b[2,c]``
+    (elementwise: whole stacks of joints in a few calls, the bits of one
+    product at a time; ``np.matmul`` / ``einsum`` may sum otherwise)."""
+    return (a[:, 0, None] * b[None, 0] + a[:, 1, None] * b[None, 1]) + a[:, 2, None] * b[None, 2]
 
 
 def _apply(a, v):
-    """3x3 entry list times a vector of 3 entries."""
-    return [a[r][0] * v[0] + a[r][1] * v[1] + a[r][2] * v[2] for r in range(3)]
+    """3x3 entry arrays ``(3, 3, ...)`` times vectors ``(3, ...)``."""
+    return (a[:, 0] * v[0] + a[:, 1] * v[1]) + a[:, 2] * v[2]
+
+
+def _levels(parent, root, fixed):
+    """The joints forward kinematics computes (not the root, not the fixed
+    ancestors), grouped by depth below a joint already known: every joint
+    of a group only needs its parent, so a group is one batch.  Returns
+    ``[(joints, parents), ...]`` (parent -1: the armature itself)."""
+    depth = np.zeros(len(parent), dtype=np.int64)
+    for j in range(len(parent)):
+        if j != root and j not in fixed:
+            depth[j] = (depth[parent[j]] if parent[j] >= 0 else 0) + 1
+    return [(np.flatnonzero(depth == d), parent[depth == d]) for d in range(1, int(depth.max(initial=0)) + 1)]
 
 
 class BlendTables:
     """Per-row facts of the source clips the batched blend reads, computed
-    once per build, components first and joint-major so that every
-    per-joint slice of a gathered run is contiguous: the blended channels
+    once per build: the blended channels
     (the root's world orientation in place of its local rotation; the
     root's ancestors are not channels, the output keeps them at rest), the
     running product of their sign flips, the skeleton."""
@@ -88,7 +106,9 @@ class BlendTables:
         quat = np.array(rot[:, joints], dtype=np.float64)
         quat[:, self.channel[root]] = _root_orientation(rig, sk, rot)
         quat = np.ascontiguousarray(quat.transpose(2, 1, 0))             # (4, channels, F)
-        self.quat = quat
+        # stored row-major (F, 4 * channels): a blend gathers whole rows, one
+        # contiguous run each instead of 4 * channels scattered values
+        self.quat_rows = np.ascontiguousarray(quat.reshape(-1, quat.shape[-1]).T)
         flips = np.ones(quat.shape[1:], dtype=np.int8)
         flips[:, 1:] = np.where(_dot4(quat[:, :, 1:], quat[:, :, :-1]) < 0, -1, 1)
         self.sign = np.cumprod(flips, axis=1, dtype=np.int8)                # (channels, F)
@@ -112,22 +132,24 @@ class BlendTables:
         self.has_children = np.zeros(n_joints, dtype=bool)
         self.has_children[self.parent[self.parent >= 0]] = True
         rest = _quat_matrices(np.asarray(sk.rest_rotations, dtype=np.float64))
-        self.rest = [None if np.array_equal(r, np.eye(3)) else r.tolist() for r in rest]
+        # only rest rotations off identity are multiplied in (BVH imports have none)
+        self.has_rest = np.array([not np.array_equal(r, np.eye(3)) for r in rest], dtype=bool)
         self.rest_m = rest
         self.bone = np.asarray(sk.offsets, dtype=np.float64)
         world = np.asarray(sk.world_matrix, dtype=np.float64)
-        self.world_lin = world[:3, :3].tolist()
-        self.world_shift = world[:3, 3].tolist()
         # children hang off the root's world orientation through
         # world_matrix @ world_rot^-1 (solve_root's inverse)
-        self.root_lin = (world[:3, :3] @ np.linalg.inv(rig.world_rot)).tolist()
-        # the ancestors at rest: fixed world transforms (world_matrix included)
+        self.root_lin = world[:3, :3] @ np.linalg.inv(rig.world_rot)
+        # the ancestors at rest: fixed world transforms (world_matrix included);
+        # slot -1 (n_joints): the armature itself, the parent of top bones
         self.fixed = {}
         for j in rig.ancestors:
             p = int(self.parent[j])
             g_p, x_p = self.fixed.get(p, (world[:3, :3], world[:3, 3]))
             self.fixed[j] = (g_p @ rest[j], x_p + g_p @ self.bone[j])
-        self.fixed = {j: (g.tolist(), x.tolist()) for j, (g, x) in self.fixed.items()}
+        self.preset = [(n_joints, world[:3, :3], world[:3, 3])] + [(j, g, x) for j, (g, x) in self.fixed.items()]
+        self.levels = _levels(self.parent, root, self.fixed)
+        self.measured = np.array([j for j in range(root, n_joints) if j not in self.fixed], dtype=np.int64)
         self.up = int(db.up)
         self.floor = floor_axes(db.up)
         # BVH joints below the root have rotation channels only: constant heads
@@ -135,7 +157,7 @@ class BlendTables:
         trans = np.concatenate([c.translations for c in db.clips]).astype(np.float64, copy=False)
         self.const_heads = not np.any(trans[:, others] != trans[:1, others])
         if self.const_heads:
-            self.head = (self.bone + np.einsum("jab,jb->ja", rest, trans[0])).tolist()
+            self.head = self.bone + np.einsum("jab,jb->ja", rest, trans[0])
         else:
             self.trans = np.ascontiguousarray(trans[:, joints].transpose(2, 1, 0))   # (3, channels, F)
 
@@ -174,8 +196,8 @@ def _blend_chunk(tab: BlendTables, ca, sa, cb, sb, align, w_in):
     rel = np.arange(k)[:, None]
     fa0, fb0 = tab.offsets[ca] + sa, tab.offsets[cb] + sb
     ra, rb = fa0[None] + rel, fb0[None] + rel                     # (k, m) rows
-    qa = tab.quat[:, :, ra]                                       # (4, channels, k, m)
-    qb = tab.quat[:, :, rb]
+    qa, qb = (np.ascontiguousarray(tab.quat_rows[r].transpose(2, 0, 1)).reshape(4, -1, k, m)
+              for r in (ra, rb))                                  # (4, channels, k, m)
     theta = align[:, 0]
     # B placed by its alignment: the root's world orientation turns about up
     rc = int(tab.channel[tab.root])
@@ -208,51 +230,42 @@ def _blend_chunk(tab: BlendTables, ca, sa, cb, sb, align, w_in):
     if not tab.const_heads:
         tra, trb = tab.trans[:, :, ra], tab.trans[:, :, rb]       # (3, channels, k, m)
         trans = tra + (trb - tra) * w
-    before = tab.before[:, :, np.where(sa > 0, fa0 - 1, fa0)]     # (3, J - root, m)
-    best = np.zeros((k, m))
-    d = np.empty((3, k, m))
-
-    def measure(j, pos):
-        for a in range(3):
-            x = np.broadcast_to(pos[a], (k, m))        # a joint fixed in the world is a plain number
-            np.subtract(x[0], before[a, j - tab.root], out=d[a, 0])
-            np.subtract(x[1:], x[:-1], out=d[a, 1:])
-        np.multiply(d, d, out=d)
-        np.maximum(best, np.sqrt((d[0] + d[1]) + d[2]), out=best)
-
-    def local(j):
-        cj = int(tab.channel[j])
-        mat = [[rot[r][col][cj] for col in range(3)] for r in range(3)]
-        return mat if tab.rest[j] is None else _matmul(tab.rest[j], mat)
-
-    # world-space frames: world[j] = world_matrix's 3x3 times the joint's
-    # world rotation, positions[j] in world coordinates
-    world = [None] * tab.n_joints
-    positions = [None] * tab.n_joints
-    for j in range(tab.n_joints):
-        p = int(tab.parent[j])
-        if j in tab.fixed:
-            world[j], positions[j] = tab.fixed[j]
-            continue
-        if j == tab.root:
-            positions[j] = pos_root
-            if tab.has_children[j]:
-                world[j] = _matmul(tab.root_lin, [[rot[r][col][rc] for col in range(3)] for r in range(3)])
+    # world-space frames of every joint, slots as joint ids (slot -1: the
+    # armature): world = world_matrix's 3x3 times the joint's world rotation,
+    # pos in world coordinates; forward kinematics one depth level at a time
+    world = np.empty((3, 3, tab.n_joints + 1, k, m))
+    pos = np.empty((3, tab.n_joints + 1, k, m))
+    for j, g, x in tab.preset:
+        world[:, :, j] = g[:, :, None, None]
+        pos[:, j] = x[:, None, None]
+    pos[:, tab.root] = pos_root
+    if tab.has_children[tab.root]:
+        world[:, :, tab.root] = _matmul(tab.root_lin[:, :, None, None], rot[:, :, rc])
+    for joints, parents in tab.levels:
+        g_p = world[:, :, parents]                                  # (3, 3, joints, k, m)
+        if tab.const_heads:
+            head = tab.head[joints].T[:, :, None, None]
         else:
-            if tab.const_heads:
-                head = tab.head[j]
-            else:
-                tj = trans[:, int(tab.channel[j])]
-                rj = tab.rest_m[j]
-                head = [tab.bone[j, a] + rj[a, 0] * tj[0] + rj[a, 1] * tj[1] + rj[a, 2] * tj[2]
-                        for a in range(3)]
-            g_p, x_p = (world[p], positions[p]) if p >= 0 else (tab.world_lin, tab.world_shift)
-            off = _apply(g_p, head)
-            positions[j] = [x_p[a] + off[a] for a in range(3)]
-            if tab.has_children[j]:
-                world[j] = _matmul(g_p, local(j))
-        if j >= tab.root:
-            measure(j, positions[j])
+            tj = trans[:, tab.channel[joints]]
+            rj = tab.rest_m[joints].transpose(1, 2, 0)[:, :, :, None, None]
+            head = ((tab.bone[joints].T[:, :, None, None] + rj[:, 0] * tj[0]) + rj[:, 1] * tj[1]) + rj[:, 2] * tj[2]
+        pos[:, joints] = pos[:, parents] + _apply(g_p, head)
+        inner = tab.has_children[joints]
+        if inner.any():
+            local = rot[:, :, tab.channel[joints[inner]]]
+            turned = tab.has_rest[joints[inner]]
+            if turned.any():
+                rest = tab.rest_m[joints[inner][turned]].transpose(1, 2, 0)[:, :, :, None, None]
+                local[:, :, turned] = _matmul(rest, local[:, :, turned])
+            world[:, :, joints[inner]] = _matmul(g_p[:, :, inner], local)
+    # the largest step of any body joint: entering from the row before, then within
+    body = pos[:, tab.measured]                                     # (3, measured, k, m)
+    d = np.empty_like(body)
+    before = tab.before[:, (tab.measured - tab.root)[:, None], np.where(sa > 0, fa0 - 1, fa0)[None]]
+    np.subtract(body[:, :, 0], before, out=d[:, :, 0])
+    np.subtract(body[:, :, 1:], body[:, :, :-1], out=d[:, :, 1:])
+    np.multiply(d, d, out=d)
+    best = np.maximum(np.zeros((k, m)), np.sqrt((d[0] + d[1]) + d[2]).max(axis=0))
     return best.T
 
 
