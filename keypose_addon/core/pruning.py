@@ -20,20 +20,25 @@ def assemble(db, window, trans_a, trans_i, trans_b, trans_s):
     window = int(window)
     lengths = np.array([c.n_frames for c in db.clips], dtype=np.int64)
     n_clips = len(lengths)
-    node_c = np.concatenate([np.arange(n_clips), np.arange(n_clips), trans_a, trans_b])
-    node_f = np.concatenate([np.zeros(n_clips, np.int64), lengths, trans_i, trans_s + window])
-    key = np.unique(node_c * (int(lengths.max()) + 1) + node_f)        # sorted by (clip, frame)
-    node_clip = key // (int(lengths.max()) + 1)
-    node_frame = key % (int(lengths.max()) + 1)
-
-    def node_id(c, f):
-        return np.searchsorted(key, np.asarray(c) * (int(lengths.max()) + 1) + np.asarray(f))
-
+    # every (clip, frame) as a place in one table (one spare row per clip for
+    # frame n_frames), ordered by (clip, frame): node ids are read from a
+    # running count over it, no sort of the nodes and no binary searches
+    offset = np.r_[0, np.cumsum(lengths + 1)]
+    starts = np.concatenate([offset[:-1], offset[:-1] + lengths])
+    t_from = offset[trans_a] + trans_i
+    t_to = offset[trans_b] + trans_s + window
+    present = np.zeros(int(offset[-1]), dtype=bool)
+    for places in (starts, t_from, t_to):
+        present[places] = True
+    key = np.flatnonzero(present)                                      # sorted by (clip, frame)
+    node_clip = np.repeat(np.arange(n_clips, dtype=np.int64), lengths + 1)[key]
+    node_frame = key - offset[node_clip]
+    node_of = np.cumsum(present, dtype=np.int64) - 1
     same = node_clip[1:] == node_clip[:-1]
     clip_src = np.flatnonzero(same)
     clip_dst = clip_src + 1
-    t_src = node_id(trans_a, trans_i)
-    t_dst = node_id(trans_b, trans_s + window)
+    t_src = node_of[t_from]
+    t_dst = node_of[t_to]
     return node_clip, node_frame, clip_src, clip_dst, t_src, t_dst
 
 
