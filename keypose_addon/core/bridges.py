@@ -32,18 +32,17 @@ def places(db, window, cands):
     return (offset[ca] + ti).astype(kind), (offset[cb] + ts + int(window)).astype(kind), offset
 
 
-def island_of(db, window, cands, use, subset, at=None):
-    """For the candidates ``subset`` (indices): the island (strongly connected component holding
-    a transition, of the graph of the candidates ``use``) that reaches its
-    leaving point and the one its arriving point reaches, -1 where none.
-    Along a take the motion only plays forward, so a leaving point is
-    reached from the island of the last node before it on its clip (any
-    node, the clip edges run on from there), and an arriving point reaches
-    the island of the first node after it.  ``at``: ``places(db, window,
-    cands)`` when the caller asks many times.  Returns ``(leaving island,
-    arriving island, node labels, the largest component's label)``."""
+def island_tables(db, window, cands, use, offset):
+    """Per place of the table of ``places`` (``offset``: its clip starts):
+    the island (strongly connected component holding a transition, of the
+    graph of the candidates ``use``) that reaches it and the one it reaches,
+    -1 where none.  Along a take the motion only plays forward, so a place
+    is reached from the island of the last node at or before it on its clip
+    (any node, the clip edges run on from there), and reaches the island of
+    the first node at or after it.  Returns ``(from_here, to_here, node
+    labels, the largest component's label)``; the tables are 32-bit where
+    the labels fit (they are read once per candidate: half the memory traffic)."""
     ca, ti, cb, ts = cands
-    leave, arrive, offset = places(db, window, cands) if at is None else at
     rows = np.flatnonzero(use)
     node_clip, node_frame, clip_src, clip_dst, t_src, t_dst = assemble(
         db, window, ca[rows], ti[rows], cb[rows], ts[rows])
@@ -51,8 +50,6 @@ def island_of(db, window, cands, use, subset, at=None):
     labels = strong_labels(n, np.r_[clip_src, t_src], np.r_[clip_dst, t_dst])
     sizes = np.bincount(labels)
     island = np.where(sizes[labels] > 1, labels, -1)
-    # per place of the table: the island of the last island node at or before
-    # it on its clip, and of the first at or after it (-1: none on that clip)
     size = int(offset[-1])
     spot = offset[node_clip] + node_frame
     on = island >= 0
@@ -68,8 +65,15 @@ def island_of(db, window, cands, use, subset, at=None):
     first = np.minimum.accumulate(first[::-1])[::-1]
     to_here = np.where(clip_of[np.minimum(first, size - 1)] == clip_of, label_at[first], -1)
     main = labels[np.argmax(sizes[labels])] if n else -1        # the largest component (by nodes)
-    small = np.int32 if n < 2 ** 31 else np.int64                   # halves the memory traffic of the look-ups
-    return from_here.astype(small)[leave[subset]], to_here.astype(small)[arrive[subset]], labels, main
+    small = np.int32 if n < 2 ** 31 else np.int64
+    return from_here.astype(small), to_here.astype(small), labels, main
+
+
+def _last_below(below):
+    """One past the last candidate of ``below`` (0: none): the candidates
+    after it are never chosen, so the bridge and anchor passes stop there
+    (the threshold's bisection asks for 40-75% of the hour set's 8 M)."""
+    return len(below) - int(np.argmax(below[::-1])) if below.any() else 0
 
 
 def bridge_tables(db, window, cands, segment):
@@ -122,13 +126,17 @@ def with_bridges(db, window, cands, below, base, *, segment, per_pair: int = 8, 
         return use
     ca, ti, cb, ts = cands
     at, seg = bridge_tables(db, window, cands, segment) if tables is None else tables
+    hi = _last_below(below)
+    leave, arrive = at[0][:hi], at[1][:hi]
     for _ in range(rounds):
-        idx = np.flatnonzero(below & ~use)
-        la, lb, labels, _ = island_of(db, window, cands, use, idx, at)
-        ok = (la >= 0) & (lb >= 0) & (la != lb)
-        idx, la, lb = idx[ok], la[ok], lb[ok]
+        # masks over the candidates up to the last one below, the subset
+        # taken once (most of them are below and unused: no index array first)
+        from_here, to_here, labels, _ = island_tables(db, window, cands, use, at[2])
+        la, lb = from_here[leave], to_here[arrive]
+        idx = np.flatnonzero(below[:hi] & ~use[:hi] & (la >= 0) & (lb >= 0) & (la != lb))
         if len(idx) == 0:
             break
+        la, lb = la[idx], lb[idx]
         n_lab = int(labels.max()) + 1
         first = rank_within(seg[idx] * n_lab + lb) == 0        # one per run of frames and island
         idx, la, lb = idx[first], la[first], lb[first]
@@ -154,10 +162,11 @@ def _anchor_key_poses(db, window, cands, below, use, at=None):
     if not lost_clip.any():
         return
     at = places(db, window, cands) if at is None else at
-    idx = np.flatnonzero(below & ~use & (lost_clip[ca] | lost_clip[cb]))
-    la, lb, _, main = island_of(db, window, cands, use, idx, at)
-    arrive = idx[(la == main) & lost_clip[cb[idx]]]
-    leave = idx[(lb == main) & lost_clip[ca[idx]]]
+    hi = _last_below(below)
+    from_here, to_here, _, main = island_tables(db, window, cands, use, at[2])
+    free = below[:hi] & ~use[:hi]
+    arrive = np.flatnonzero(free & lost_clip[cb[:hi]] & (from_here[at[0][:hi]] == main))
+    leave = np.flatnonzero(free & lost_clip[ca[:hi]] & (to_here[at[1][:hi]] == main))
     # per place of the table (``places``): the best (smallest index) candidate
     # arriving at or before it on its clip, and leaving after it; a lost key
     # pose at row r takes the arrival at or before r and the departure after r
