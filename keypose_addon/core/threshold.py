@@ -66,6 +66,7 @@ def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
     dst_sorted, src_by_dst, mask_by_dst = dst[by_dst], src[by_dst].astype(np.int32), mask[by_dst]
     for tb in range(len(spans.types)):
         b_all = targets[kp_t[targets] == tb]
+        strong = None
         for ta in range(len(spans.types)):
             if ta == tb or len(b_all) == 0:
                 continue
@@ -75,15 +76,25 @@ def type_connectivity(db, window, pruned, cands, max_targets: int = 200):
             bs = b_all[(tail[b_all] & ~allowed) == 0]
             if len(a_idx) == 0 or len(bs) == 0:
                 continue
-            ok = (mask_by_dst & ~allowed) == 0
-            indptr = np.r_[0, np.cumsum(np.bincount(dst_sorted[ok], minlength=n))].astype(np.int32)
-            indices = src_by_dst[ok]
-            rev = sparse.csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n))
-            yes += _pairs_joined(rev, spans, allowed, a_idx, dst[holder[a_idx]], bs, src[holder[bs]])
+            if strong is None:
+                # components of the graph passing type tb only: a subgraph of every
+                # pair's graph (ta, tb), so its components group the b of every pair
+                # (one component search per type instead of one per pair)
+                own = _reversed(n, dst_sorted, src_by_dst, (mask_by_dst & ~spans.bits[tb]) == 0)
+                strong = csgraph.connected_components(own, directed=True, connection="strong")[1]
+            rev = _reversed(n, dst_sorted, src_by_dst, (mask_by_dst & ~allowed) == 0)
+            yes += _pairs_joined(rev, spans, allowed, a_idx, dst[holder[a_idx]], bs, src[holder[bs]], strong)
     return yes, asked
 
 
-def _pairs_joined(rev, spans, allowed, a_idx, a_node, b_idx, b_node) -> int:
+def _reversed(n, dst_sorted, src_by_dst, ok):
+    """The reversed graph of the edges ``ok`` (sorted by destination) as CSR."""
+    indptr = np.r_[0, np.cumsum(np.bincount(dst_sorted[ok], minlength=n))].astype(np.int32)
+    indices = src_by_dst[ok]
+    return sparse.csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n))
+
+
+def _pairs_joined(rev, spans, allowed, a_idx, a_node, b_idx, b_node, strong=None) -> int:
     """How many (a, b) pairs have a walk from a's node to b's node (``rev``:
     the allowed graph reversed, so a search from each b finds every a), or a
     run straight along one clip from a to b with no foreign type between.
@@ -91,11 +102,15 @@ def _pairs_joined(rev, spans, allowed, a_idx, a_node, b_idx, b_node) -> int:
     (a C loop over the edges; a batched shortest_path is several times
     slower for the same answer): nodes of one component reach the same
     nodes, and the b of a type mostly share one (the hour set: 4-5x fewer
-    searches)."""
+    searches).  ``strong``: component labels of any subgraph of ``rev``
+    (its components lie inside rev's, so they group the b as soundly);
+    None: rev's own."""
     n = rev.shape[0]
     hit = np.zeros((len(b_idx), len(a_idx)), dtype=bool)
     b_node = np.asarray(b_node, dtype=np.int64)
-    if len(b_node) > 1:
+    if strong is not None:
+        component = strong[b_node]
+    elif len(b_node) > 1:
         component = csgraph.connected_components(rev, directed=True, connection="strong")[1][b_node]
     else:
         component = b_node

@@ -55,8 +55,8 @@ def test_caps_redone_after_removals_equal_fresh_caps(seed):
         assert np.array_equal(kept, fresh)
 
 
-def _pairs_joined_per_b(rev, spans, allowed, a_idx, a_node, b_idx, b_node):
-    """The plain form: one breadth-first search per b."""
+def _pairs_joined_per_b(rev, spans, allowed, a_idx, a_node, b_idx, b_node, strong=None):
+    """The plain form: one breadth-first search per b (no grouping: ``strong`` unused)."""
     hit = np.zeros((len(b_idx), len(a_idx)), dtype=bool)
     for j, node in enumerate(b_node):
         reach = np.zeros(rev.shape[0], dtype=bool)
