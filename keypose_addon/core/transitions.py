@@ -306,7 +306,9 @@ def stable_order(keys):
     radix-sorts 16-bit integers in linear time, so keys spanning less than
     2^32 values are sorted by their low then their high 16 bits (two stable
     passes: the same permutation).  On 8 M candidates 2-3x faster than the
-    comparison sort it replaces; wider keys take numpy's stable sort."""
+    comparison sort it replaces.  Wider keys that leave room for the index
+    beside them in 63 bits are packed with it (``_packed_order``, another
+    3x on the hour set's caps); the rest take numpy's stable sort."""
     keys = np.asarray(keys)
     if len(keys) == 0:
         return np.zeros(0, dtype=np.int64)
@@ -314,6 +316,9 @@ def stable_order(keys):
     span = int(keys.max()) - lo
     if span < 2 ** 16:
         return np.argsort((keys - keys.dtype.type(lo)).astype(np.uint16), kind="stable")
+    bits = max(1, (len(keys) - 1).bit_length())
+    if span.bit_length() + bits <= 63:
+        return _packed_order(keys, lo, bits)
     if span < 2 ** 32:
         # keys - lo in 32-bit unsigned arithmetic (exact: it lies in 0 .. span,
         # and the casts and the subtraction wrap modulo 2^32), without an
@@ -325,3 +330,21 @@ def stable_order(keys):
         del k
         return order[np.argsort(high[order], kind="stable")]
     return np.argsort(keys, kind="stable")
+
+
+def _packed_order(keys, lo, bits, block: int = 1 << 20):
+    """``stable_order`` as one plain sort: ``(key - lo) << bits | index`` are
+    distinct, so any sort orders them as the stable sort orders the keys,
+    and numpy's int64 sort (vectorised, in place) beats its argsorts; the
+    low ``bits`` are the permutation.  Built blockwise in the output itself:
+    no full-length temporary besides it."""
+    n = len(keys)
+    packed = np.arange(n, dtype=np.int64)
+    for start in range(0, n, block):
+        part = keys[start:start + block].astype(np.int64)
+        part -= lo
+        part <<= bits
+        packed[start:start + block] |= part
+    packed.sort()
+    packed &= (1 << bits) - 1
+    return packed
