@@ -105,10 +105,12 @@ class BlendTables:
         positions = np.concatenate([db.positions(c) for c in range(len(db.clips))])
         quat = np.array(rot[:, joints], dtype=np.float64)
         quat[:, self.channel[root]] = _root_orientation(rig, sk, rot)
-        quat = np.ascontiguousarray(quat.transpose(2, 1, 0))             # (4, channels, F)
-        # stored row-major (F, 4 * channels): a blend gathers whole rows, one
-        # contiguous run each instead of 4 * channels scattered values
-        self.quat_rows = np.ascontiguousarray(quat.reshape(-1, quat.shape[-1]).T)
+        # stored row-major (F, 4 * channels), components first in a row: a
+        # blend gathers whole rows, one contiguous run each instead of
+        # 4 * channels scattered values
+        self.quat_rows = np.ascontiguousarray(quat.transpose(0, 2, 1)).reshape(len(quat), -1)
+        del quat
+        quat = self.quat_rows.reshape(len(self.quat_rows), 4, -1).transpose(1, 2, 0)   # (4, channels, F) view
         flips = np.ones(quat.shape[1:], dtype=np.int8)
         flips[:, 1:] = np.where(_dot4(quat[:, :, 1:], quat[:, :, :-1]) < 0, -1, 1)
         self.sign = np.cumprod(flips, axis=1, dtype=np.int8)                # (channels, F)
