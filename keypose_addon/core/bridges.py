@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .pruning import assemble, key_poses_on_clip_edges, prune, strong_labels
-from .transitions import rank_within, source_segments
+from .transitions import rank_below, source_segments
 
 
 def places(db, window, cands):
@@ -138,9 +138,9 @@ def with_bridges(db, window, cands, below, base, *, segment, per_pair: int = 8, 
             break
         la, lb = la[idx], lb[idx]
         n_lab = int(labels.max()) + 1
-        first = rank_within(seg[idx] * n_lab + lb) == 0        # one per run of frames and island
+        first = rank_below(seg[idx] * n_lab + lb, 1)           # one per run of frames and island
         idx, la, lb = idx[first], la[first], lb[first]
-        use[idx[rank_within(la.astype(np.int64) * n_lab + lb) < per_pair]] = True
+        use[idx[rank_below(la.astype(np.int64) * n_lab + lb, per_pair)]] = True
     _anchor_key_poses(db, window, cands, below, use, at)
     return use
 

@@ -82,7 +82,7 @@ class _Caps:
         """The indices ``idx`` (priority order) that the caps keep."""
         idx = np.asarray(idx, dtype=np.int64)
         for key, limit in zip(self.keys[:2], self.limits[:2]):
-            idx = idx[rank_within(key[idx]) < limit]
+            idx = idx[rank_below(key[idx], limit)]
         self.survivors = idx
         return self._pair_cap()
 
@@ -94,14 +94,14 @@ class _Caps:
         touched[seg[removed]] = True
         again = np.flatnonzero(remaining & touched[seg])
         for key, limit in zip(self.keys[:2], self.limits[:2]):
-            again = again[rank_within(key[again]) < limit]
+            again = again[rank_below(key[again], limit)]
         kept = self.survivors[~touched[seg[self.survivors]]]
         self.survivors = np.sort(np.concatenate([kept, again]))
         return self._pair_cap()
 
     def _pair_cap(self):
         idx = self.survivors
-        return idx[rank_within(self.keys[2][idx]) < self.limits[2]]
+        return idx[rank_below(self.keys[2][idx], self.limits[2])]
 
 
 def best_first(d, key):
@@ -299,6 +299,26 @@ def rank_within(keys):
     ranks = np.empty(n, dtype=np.int64)
     ranks[order] = ranks_sorted
     return ranks
+
+
+def rank_below(keys, limit):
+    """``rank_within(keys) < limit`` (a mask) without the ranks: in the
+    stably sorted keys an item ranks below ``limit`` exactly when the item
+    ``limit`` places before it has another key (or there is none), so one
+    comparison of the sorted keys with themselves shifted replaces the
+    group starts, ranks and their int64 scatter."""
+    keys = np.asarray(keys)
+    n, limit = len(keys), max(0, int(limit))
+    if n == 0 or limit == 0:
+        return np.zeros(n, dtype=bool)
+    order = stable_order(keys)
+    sk = keys[order]
+    ok_sorted = np.ones(n, dtype=bool)
+    np.not_equal(sk[limit:], sk[:-limit], out=ok_sorted[limit:])
+    del sk
+    ok = np.empty(n, dtype=bool)
+    ok[order] = ok_sorted
+    return ok
 
 
 def stable_order(keys):

@@ -8,7 +8,7 @@ from scipy.sparse import csgraph
 
 from keypose_addon.core import threshold
 from keypose_addon.core.graph import build_motion_graph
-from keypose_addon.core.transitions import _Caps, cap, rank_within, stable_order
+from keypose_addon.core.transitions import _Caps, cap, rank_below, rank_within, stable_order
 
 
 @pytest.mark.parametrize("span", [5, 40_000, 3_000_000_000, 2 ** 40])
@@ -27,6 +27,8 @@ def test_stable_order_is_numpys_stable_argsort(span):
         run = run + 1 if n and sk[n] == sk[n - 1] else 0
         expect[order[n]] = run
     assert np.array_equal(ranks, expect)
+    for limit in (0, 1, 2, 3, 600):
+        assert np.array_equal(rank_below(keys, limit), expect < limit)
 
 
 def _candidates(rng, n, clips=12, frames=200):
