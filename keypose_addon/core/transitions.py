@@ -82,7 +82,7 @@ class _Caps:
         """The indices ``idx`` (priority order) that the caps keep."""
         idx = np.asarray(idx, dtype=np.int64)
         for key, limit in zip(self.keys[:2], self.limits[:2]):
-            idx = idx[rank_within(key[idx]) < limit]
+            idx = idx[rank_below(key[idx], limit)]
         self.survivors = idx
         return self._pair_cap()
 
@@ -94,14 +94,14 @@ class _Caps:
         touched[seg[removed]] = True
         again = np.flatnonzero(remaining & touched[seg])
         for key, limit in zip(self.keys[:2], self.limits[:2]):
-            again = again[rank_within(key[again]) < limit]
+            again = again[rank_below(key[again], limit)]
         kept = self.survivors[~touched[seg[self.survivors]]]
         self.survivors = np.sort(np.concatenate([kept, again]))
         return self._pair_cap()
 
     def _pair_cap(self):
         idx = self.survivors
-        return idx[rank_within(self.keys[2][idx]) < self.limits[2]]
+        return idx[rank_below(self.keys[2][idx], self.limits[2])]
 
 
 def best_first(d, key):
@@ -301,12 +301,34 @@ def rank_within(keys):
     return ranks
 
 
+def rank_below(keys, limit):
+    """``rank_within(keys) < limit`` (a mask) without the ranks: in the
+    stably sorted keys an item ranks below ``limit`` exactly when the item
+    ``limit`` places before it has another key (or there is none), so one
+    comparison of the sorted keys with themselves shifted replaces the
+    group starts, ranks and their int64 scatter."""
+    keys = np.asarray(keys)
+    n, limit = len(keys), max(0, int(limit))
+    if n == 0 or limit == 0:
+        return np.zeros(n, dtype=bool)
+    order = stable_order(keys)
+    sk = keys[order]
+    ok_sorted = np.ones(n, dtype=bool)
+    np.not_equal(sk[limit:], sk[:-limit], out=ok_sorted[limit:])
+    del sk
+    ok = np.empty(n, dtype=bool)
+    ok[order] = ok_sorted
+    return ok
+
+
 def stable_order(keys):
     """``np.argsort(keys, kind="stable")`` of integer keys, faster: numpy
     radix-sorts 16-bit integers in linear time, so keys spanning less than
     2^32 values are sorted by their low then their high 16 bits (two stable
     passes: the same permutation).  On 8 M candidates 2-3x faster than the
-    comparison sort it replaces; wider keys take numpy's stable sort."""
+    comparison sort it replaces.  Wider keys that leave room for the index
+    beside them in 63 bits are packed with it (``_packed_order``, another
+    3x on the hour set's caps); the rest take numpy's stable sort."""
     keys = np.asarray(keys)
     if len(keys) == 0:
         return np.zeros(0, dtype=np.int64)
@@ -314,6 +336,9 @@ def stable_order(keys):
     span = int(keys.max()) - lo
     if span < 2 ** 16:
         return np.argsort((keys - keys.dtype.type(lo)).astype(np.uint16), kind="stable")
+    bits = max(1, (len(keys) - 1).bit_length())
+    if span.bit_length() + bits <= 63:
+        return _packed_order(keys, lo, bits)
     if span < 2 ** 32:
         # keys - lo in 32-bit unsigned arithmetic (exact: it lies in 0 .. span,
         # and the casts and the subtraction wrap modulo 2^32), without an
@@ -325,3 +350,21 @@ def stable_order(keys):
         del k
         return order[np.argsort(high[order], kind="stable")]
     return np.argsort(keys, kind="stable")
+
+
+def _packed_order(keys, lo, bits, block: int = 1 << 20):
+    """``stable_order`` as one plain sort: ``(key - lo) << bits | index`` are
+    distinct, so any sort orders them as the stable sort orders the keys,
+    and numpy's int64 sort (vectorised, in place) beats its argsorts; the
+    low ``bits`` are the permutation.  Built blockwise in the output itself:
+    no full-length temporary besides it."""
+    n = len(keys)
+    packed = np.arange(n, dtype=np.int64)
+    for start in range(0, n, block):
+        part = keys[start:start + block].astype(np.int64)
+        part -= lo
+        part <<= bits
+        packed[start:start + block] |= part
+    packed.sort()
+    packed &= (1 << bits) - 1
+    return packed
