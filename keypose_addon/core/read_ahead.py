@@ -24,6 +24,7 @@ import warnings
 from concurrent.futures import ProcessPoolExecutor
 
 BATCH = 4              # items per task: a round trip costs about a millisecond
+DEPTH = 8              # batches computed ahead of the loop at most
 WAIT_S = 120.0         # a batch the other process has not returned by then is read here
 
 
@@ -45,34 +46,47 @@ def _run_batch(fn, items, args):
     return out
 
 
-def ordered_map(fn, items, args=(), *, ahead=True, batch: int = BATCH):
+def ordered_map(fn, items, args=(), *, ahead=True, batch: int = BATCH, depth: int = DEPTH):
     """Yield ``fn(item, *args)`` for ``items`` in order; an exception of
     ``fn`` is raised when the loop reaches its item (the items before it
     were yielded).  With ``ahead`` (and ``can_fork()``, and at least two
     batches of items) a forked process computes them ahead of the loop;
-    ``fn`` must be a module-level function and its results picklable.
-    Closing the generator early stops the other process."""
+    ``fn`` must be a module-level function and its results picklable;
+    at most ``depth`` batches wait ahead of the loop.  Closing the
+    generator early stops the other process."""
     items = list(items)
-    batch = max(1, int(batch))
+    batch, depth = max(1, int(batch)), max(1, int(depth))
     if not (ahead and can_fork() and len(items) >= 2 * batch):
         for item in items:
             yield fn(item, *args)
         return
-    starts = range(0, len(items), batch)
+    starts = list(range(0, len(items), batch))
     pool = None
-    futures = []
-    try:
-        try:
+    futures = {}
+
+    def submit(k):
+        # at most ``depth`` batches ahead: the parsed takes wait in memory
+        # until the loop reaches them (all of an hour's would be 130 MB)
+        if pool is not None and k < len(starts):
             with warnings.catch_warnings():
                 # Python 3.12+ warns of forking a process with threads: the
                 # child only parses (numpy) and never touches Blender's threads
                 warnings.simplefilter("ignore", DeprecationWarning)
-                pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
-                futures = [pool.submit(_run_batch, fn, items[s:s + batch], args) for s in starts]
+                try:
+                    futures[k] = pool.submit(_run_batch, fn, items[starts[k]:starts[k] + batch], args)
+                except Exception:  # noqa: BLE001 - a broken pool: this batch is read here
+                    pass
+
+    try:
+        try:
+            pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
         except Exception:  # noqa: BLE001 - no second process: everything is read here
-            futures = [None] * len(starts)
-        for s, future in zip(starts, futures):
-            results = None
+            pool = None
+        for k in range(depth):
+            submit(k)
+        for k, s in enumerate(starts):
+            future, results = futures.pop(k, None), None
+            submit(k + depth)
             if future is not None:
                 try:
                     results = future.result(timeout=WAIT_S)

@@ -27,8 +27,9 @@ def test_plain_loop_without_ahead():
 
 
 @pytest.mark.skipif(not can_fork(), reason="read-ahead needs fork and two cores (Linux)")
-def test_ahead_runs_in_a_second_process_in_order():
-    got = list(ordered_map(square_with_pid, range(12), (5,), batch=3))
+@pytest.mark.parametrize("depth", [1, 2, 8])
+def test_ahead_runs_in_a_second_process_in_order(depth):
+    got = list(ordered_map(square_with_pid, range(12), (5,), batch=3, depth=depth))
     assert [v for v, _pid in got] == [x * x + 5 for x in range(12)]
     pids = {pid for _v, pid in got}
     assert os.getpid() not in pids and len(pids) == 1
