@@ -267,7 +267,7 @@ def _blend_chunk(tab: BlendTables, ca, sa, cb, sb, align, w_in):
     np.subtract(body[:, :, 0], before, out=d[:, :, 0])
     np.subtract(body[:, :, 1:], body[:, :, :-1], out=d[:, :, 1:])
     np.multiply(d, d, out=d)
-    best = np.maximum(np.zeros((k, m)), np.sqrt((d[0] + d[1]) + d[2]).max(axis=0))
+    best = np.sqrt((d[0] + d[1]) + d[2]).max(axis=0)                  # (k, m); the root is always measured
     return best.T
 
 

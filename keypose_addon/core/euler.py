@@ -13,7 +13,6 @@ Filter do), then whole turns are unwrapped.
 """
 from __future__ import annotations
 
-
 import numpy as np
 
 _ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")

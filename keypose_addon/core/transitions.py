@@ -278,35 +278,13 @@ class BlendChecker:
         return clean, align
 
 
-def rank_within(keys):
-    """For a sequence already in priority order, the 0-based rank of each
-    item among the items with the same key (from a stable sort of the keys,
-    ``stable_order``)."""
-    n = len(keys)
-    keys = np.asarray(keys)
-    if keys.dtype.kind not in "iu":
-        keys = keys.astype(np.int64)
-    if n == 0:
-        return np.zeros(0, dtype=np.int64)
-    # integer keys as given (the caps' are 32-bit): only the comparisons below read them
-    order = stable_order(keys)
-    sk = keys[order]
-    start = np.r_[0, np.flatnonzero(sk[1:] != sk[:-1]) + 1]
-    del sk                            # each full-length temporary freed when done (8 M candidates: 64 MB each)
-    counts = np.diff(np.r_[start, n])
-    ranks_sorted = np.arange(n)
-    ranks_sorted -= np.repeat(start, counts)
-    ranks = np.empty(n, dtype=np.int64)
-    ranks[order] = ranks_sorted
-    return ranks
-
-
 def rank_below(keys, limit):
-    """``rank_within(keys) < limit`` (a mask) without the ranks: in the
-    stably sorted keys an item ranks below ``limit`` exactly when the item
-    ``limit`` places before it has another key (or there is none), so one
-    comparison of the sorted keys with themselves shifted replaces the
-    group starts, ranks and their int64 scatter."""
+    """For a sequence already in priority order, the mask of the items
+    that are among the first ``limit`` of their key (rank among the items
+    with the same key below ``limit``).  In the stably sorted keys an item
+    ranks below ``limit`` exactly when the item ``limit`` places before it
+    has another key (or there is none): one comparison of the sorted keys
+    with themselves shifted, no ranks."""
     keys = np.asarray(keys)
     n, limit = len(keys), max(0, int(limit))
     if n == 0 or limit == 0:
@@ -322,13 +300,12 @@ def rank_below(keys, limit):
 
 
 def stable_order(keys):
-    """``np.argsort(keys, kind="stable")`` of integer keys, faster: numpy
-    radix-sorts 16-bit integers in linear time, so keys spanning less than
-    2^32 values are sorted by their low then their high 16 bits (two stable
-    passes: the same permutation).  On 8 M candidates 2-3x faster than the
-    comparison sort it replaces.  Wider keys that leave room for the index
-    beside them in 63 bits are packed with it (``_packed_order``, another
-    3x on the hour set's caps); the rest take numpy's stable sort."""
+    """``np.argsort(keys, kind="stable")`` of integer keys, faster: keys
+    spanning less than 2^16 values take numpy's linear-time radix sort of
+    16-bit integers; wider keys that leave room for the index beside them in
+    63 bits (any span below 2^32 for up to 2^31 keys) are packed with it
+    into one plain sort (``_packed_order``; on 8 M keys spanning 2^28 about 7x
+    faster than the comparison sort); the rest take numpy's stable sort."""
     keys = np.asarray(keys)
     if len(keys) == 0:
         return np.zeros(0, dtype=np.int64)
@@ -339,16 +316,6 @@ def stable_order(keys):
     bits = max(1, (len(keys) - 1).bit_length())
     if span.bit_length() + bits <= 63:
         return _packed_order(keys, lo, bits)
-    if span < 2 ** 32:
-        # keys - lo in 32-bit unsigned arithmetic (exact: it lies in 0 .. span,
-        # and the casts and the subtraction wrap modulo 2^32), without an
-        # int64 temporary; astype(uint16) keeps the low 16 bits
-        k = keys.astype(np.uint32)
-        k -= np.uint32(lo % 2 ** 32)
-        high = (k >> 16).astype(np.uint16)
-        order = np.argsort(k.astype(np.uint16), kind="stable")
-        del k
-        return order[np.argsort(high[order], kind="stable")]
     return np.argsort(keys, kind="stable")
 
 

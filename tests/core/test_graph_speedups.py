@@ -8,7 +8,7 @@ from scipy.sparse import csgraph
 
 from keypose_addon.core import threshold
 from keypose_addon.core.graph import build_motion_graph
-from keypose_addon.core.transitions import _Caps, cap, rank_below, rank_within, stable_order
+from keypose_addon.core.transitions import _Caps, cap, rank_below, stable_order
 
 
 @pytest.mark.parametrize("span", [5, 40_000, 3_000_000_000, 2 ** 40])
@@ -17,7 +17,6 @@ def test_stable_order_is_numpys_stable_argsort(span):
     keys = rng.integers(0, span, 50_000) - span // 3          # negative keys too
     keys[:500] = keys[0]                                       # long ties
     assert np.array_equal(stable_order(keys), np.argsort(keys, kind="stable"))
-    ranks = rank_within(keys)
     # rank = how many earlier items share the key
     order = np.argsort(keys, kind="stable")
     sk = keys[order]
@@ -26,8 +25,7 @@ def test_stable_order_is_numpys_stable_argsort(span):
     for n in range(len(sk)):
         run = run + 1 if n and sk[n] == sk[n - 1] else 0
         expect[order[n]] = run
-    assert np.array_equal(ranks, expect)
-    for limit in (0, 1, 2, 3, 600):
+    for limit in (0, 1, 2, 3, 499, 500, 501, 600):
         assert np.array_equal(rank_below(keys, limit), expect < limit)
 
 
