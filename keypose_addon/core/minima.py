@@ -12,8 +12,10 @@ parallel too; results come back in block order (deterministic).
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import threading
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -198,7 +200,7 @@ def scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, work
     with blas_single_thread() if workers > 1 else nullcontext():
         with ThreadPoolExecutor(max_workers=workers) as pool:
             held, dropped = 0, 0
-            for done, result in enumerate(pool.map(job, starts), 1):
+            for done, result in enumerate(_bounded_map(pool, job, starts, 2 * workers), 1):
                 found.append(result[:4])
                 held += len(result[2])
                 dropped += result[4]
@@ -221,6 +223,27 @@ def scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, work
     mirror = gb != ga
     return (np.concatenate([ga, gb[mirror]]), np.concatenate([gb, ga[mirror]]),
             np.concatenate([d, d[mirror]]), smallest, 2 * dropped)
+
+
+def _bounded_map(pool, fn, items, window):
+    """``pool.map(fn, items)`` with at most ``window`` items submitted and
+    not yet yielded.  ``Executor.map`` submits every item at once, so after
+    Esc (the loop stops at a progress call) the threads would go on with
+    whatever the main thread had not yet reached; here at most ``window``
+    blocks run on after the cancel, however slow the main thread is."""
+    pending = deque()
+    it = iter(items)
+    try:
+        for item in itertools.islice(it, window):
+            pending.append(pool.submit(fn, item))
+        while pending:
+            result = pending.popleft().result()
+            for item in itertools.islice(it, 1):
+                pending.append(pool.submit(fn, item))
+            yield result
+    finally:
+        for future in pending:
+            future.cancel()
 
 
 def _keep_smallest(found, count):

@@ -1,4 +1,6 @@
 """Progress and cancellation of the graph build (core.progress)."""
+import time
+
 import numpy as np
 import pytest
 
@@ -88,14 +90,24 @@ def test_cancel_in_the_distance_scan_stops_the_pending_blocks(fight_db, monkeypa
 
     monkeypatch.setattr(minima, "minima_in_block", counted)
 
-    p = CancelIn("distance", 0.0)
+    class SlowEsc(CancelIn):
+        # a busy main thread (a slow machine, Blender redrawing): the worker
+        # threads must not run on through the queue while it is away
+        def __call__(self, fraction):
+            if self.name == "distance":
+                time.sleep(0.3)
+            super().__call__(fraction)
+
+    p = SlowEsc("distance", 0.0)
     n_frames = sum(c.n_frames for c in fight_db.clips)
     with pytest.raises(Cancelled):
         build_motion_graph(fight_db, progress=p, workers=2, block=16)
     blocks = int(np.ceil(n_frames / 3 / 16))   # lattice windows (stride 3) per block of 16
     assert p.name == "distance"
     print("blocks computed", len(ran), "of", blocks)
-    assert len(ran) <= 8 < blocks, (len(ran), blocks)
+    # two workers keep at most 2 x 2 blocks in hand, plus the one queued
+    # as the first result is taken
+    assert len(ran) <= 5 < blocks, (len(ran), blocks)
 
 
 def test_cancel_in_the_threshold_bisection(fight_db):
