@@ -1,10 +1,11 @@
-"""The CLI's options that are durations and frame rates.
+"""The CLI's options that are durations and frame rates, and the fill style.
 
 Durations are given in seconds (``--window-s``, ``--transition-cost-s``,
 ``--blend-s``) and turned into frames at the scene's rate
 (``core.timebase``); the former frame options (``--window``,
 ``--transition-cost``) keep working.  ``--fps`` chooses the rate of an
-import (``bvh_import.import_bvh``).  Errors are ValueErrors with the
+import (``bvh_import.import_bvh``), ``--fill`` how an exact gap is filled
+(the scene's ``keypose_continue.fill_style``).  Errors are ValueErrors with the
 option's name: the CLI prints them as one line and exits with 2.
 """
 from __future__ import annotations
@@ -40,6 +41,9 @@ def add_generation_time_arguments(parser):
                         help="the same in frames (the former option)")
     parser.add_argument("--blend-s", type=float, default=None, metavar="SECONDS",
                         help="seconds blended at each transition (default: the transition window)")
+    parser.add_argument("--fill", choices=("agreed", "played"), default=None,
+                        help="a gap of exact length between two frames: the motion the best candidates agree "
+                             "on (agreed, the default) or the best one as captured (played)")
 
 
 def parse_fps(text):
@@ -88,3 +92,6 @@ def apply_time_settings(args, scene, settings):
         if not (np.isfinite(blend_s) and blend_s >= 0):
             raise ValueError(f"--blend-s must be 0 or more seconds, not {blend_s}")
         settings.blend_s = blend_s
+    fill = getattr(args, "fill", None)
+    if fill is not None:
+        scene.keypose_continue.fill_style = 'AGREED' if fill == "agreed" else 'PLAYED'

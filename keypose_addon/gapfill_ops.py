@@ -20,6 +20,7 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, 
 from . import compat, gui, operators, pipeline, scene_read, scene_write
 from .core import timebase
 from .core.gapfill import PoseFrames, clip_pose, fill_gap
+from .core.gapfill_consensus import CONSENSUS
 from .core.synthesis import Motion
 
 def context_frames(scene) -> int:
@@ -126,7 +127,8 @@ def generate_between(scene, obj, start: PoseFrames, end, *, frames=None, place_e
         end = pipeline.resolve_key(entry, end)
     settings = scene.keypose
     motion = fill_gap(entry.db, entry.graph, start, end, frames=frames, place_end=place_end,
-                      avoid_unspecified=settings.avoid_unspecified, transition_cost=settings.transition_cost)
+                      avoid_unspecified=settings.avoid_unspecified, transition_cost=settings.transition_cost,
+                      consensus=CONSENSUS if scene.keypose_continue.fill_style == 'AGREED' else 1)
     label = entry.db.key_poses[end].label if isinstance(end, (int, np.integer)) else end.label
     return _write(scene, obj, entry, motion, name=name or f"KeyPose {start.label} > {label}", mode=mode,
                   start_frame=scene.frame_current + 1 if start_frame is None else start_frame,
@@ -257,6 +259,12 @@ class KEYPOSE_PG_continue(bpy.types.PropertyGroup):
                                                 "(when it is on) instead of the frames below")
     gap_start: IntProperty(name="From", default=1, description="Frame before the gap")
     gap_end: IntProperty(name="To", default=31, description="Frame after the gap")
+    fill_style: EnumProperty(name="Fill", default='AGREED', items=(
+        ('AGREED', "Agreed", "The motion the best candidate fills agree on (closest to the missing frames on "
+                             "average; where they disagree it stays near the straight blend)"),
+        ('PLAYED', "One Take", "The best candidate as it was captured (every detail of one take; a guess "
+                               "where the two poses say little)"),
+    ), description="How a gap of exact length to a pose is filled")
 
 
 def _armature(context):
@@ -354,6 +362,7 @@ class KEYPOSE_PT_continue(gui.Sidebar, bpy.types.Panel):
         col.prop(cs, "gap_end")
         a, b = _gap(scene)
         box.label(text=f"Fills frames {a + 1}..{b - 1} ({max(b - a - 1, 0)} frames)")
+        box.prop(cs, "fill_style", expand=True)
         box.operator(KEYPOSE_OT_fill_gap.bl_idname, icon='IPO_BEZIER')
 
 

@@ -52,6 +52,8 @@ from .alignment import apply_floor_transform, pairwise_posture_distance, posture
 from .database import forward_kinematics
 from .gapfill_frames import (BLOCK, PoseFrames, _end_row, _fade, _interpolated, _placed_onto, _play,  # noqa: F401
                              _pose_run, _root_local_cloud, _row, clip_pose, smoothstep, window_row)
+from .gapfill_consensus import CONSENSUS
+from .gapfill_consensus import consensus as mixed_consensus
 from .gapfill_shape import contiguous_candidates, played_positions, walk_scores
 from .graph import TRANSITION_EDGE
 from .quality import frame_jumps, motion_quality, source_stats
@@ -81,6 +83,8 @@ DETAIL_CANDIDATES = 4
 SHAPED_TRIES = 8
 # shares of the played motion tried, largest first, when a fill would pop (the rest: the straight blend)
 SHARES = (0.75, 0.5, 0.25, 0.0)
+# ends fitting better than this (m^2 per weighted point, ~30 um RMS) are the gap's own take
+EXACT_FIT = 1e-9
 # the foreign key-pose count weighs more than any exit distance (lexicographic)
 FOREIGN = 1e6
 # the transition count sits below this in the walk cost (foreign count above it)
@@ -206,7 +210,7 @@ def _segments(graph, e: _Entry, walk, tail):
 
 def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecified=True,
              transition_cost: float = 0.0, entries: int = ENTRIES, candidates: int = CANDIDATES,
-             max_frames: int | None = None, place_end: bool = True) -> Motion:
+             max_frames: int | None = None, place_end: bool = True, consensus: int = CONSENSUS) -> Motion:
     """Motion from the last frame of ``start`` to ``end`` (a key-pose index or
     label, or PoseFrames whose first frame is the target pose), through the
     motion graph.  ``frames``: exactly that many frames between the two poses
@@ -217,7 +221,10 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
     ``place_end``: for an end pose, True reaches it where it stands (filling a
     gap of one animation); False reaches the posture wherever the motion
     arrives on the floor (a pose of another take: rotated about the vertical
-    and moved on the floor onto the played last row).
+    and moved on the floor onto the played last row).  ``consensus``: a gap
+    of exact length to a target reached where it stands is filled with the
+    agreed motion of that many of the best candidates
+    (``core.gapfill_consensus``); 1 plays the single best one.
     Raises PathError with a user-facing message."""
     # Over 80 lines: entry search, timed walk, exit and placement share one set of candidate
     # arrays and the rig; split further, each part would take and return most of them.
@@ -300,13 +307,15 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
     # and all are ranked by how the fill will look once its ends are corrected (core.gapfill_shape)
     shaped = target is not None and total is not None
     runs = set()          # ids of the contiguous runs: already scored as they will look
+    cd_fit = {}           # and how well their ends fit (the score without the detail)
     if shaped:
         tpos0 = forward_kinematics(db.skeleton, target.rotations[:1], target.translations[:1])[0]
-        for sc, c, r, ent, th, x0, z0 in contiguous_candidates(db, start_pos[-w_in:], tpos0, total,
-                                                               int(candidates), same=place_end):
+        for sc, fit, c, r, ent, th, x0, z0 in contiguous_candidates(db, start_pos[-w_in:], tpos0, total,
+                                                                    int(candidates), same=place_end):
             ent_c = _Entry(c, r, ent, _Placement.from_align(db.up, th, x0, z0), None, 0)
             cands.append(_Candidate(sc, ent_c, [], (c, r + 1, r + 1 + total), 0, 0))
             runs.add(id(cands[-1]))
+            cd_fit[id(cands[-1])] = fit
     retime = False
     if not cands and total is not None:
         # no walk of exactly that length: the best free-length one, time-warped
@@ -332,7 +341,8 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
                 e = cd.entry
                 placed = played_positions(db, k, [Segment("clip", e.clip, e.row - w_in + 1, e.row + 1)] +
                                           _segments(graph, e, cd.walk, cd.tail), e.place)
-                cd_score[id(cd)] = float(walk_scores(db, start_pos[-w_in:], tpos0, placed[None], same=place_end)[0])
+                sc, fit = walk_scores(db, start_pos[-w_in:], tpos0, placed[None], same=place_end)
+                cd_score[id(cd)], cd_fit[id(cd)] = float(sc[0]), float(fit[0])
     ranked = sorted(cands, key=lambda cd: cd_score[id(cd)])
     cand = ranked[0]
     start_row = _row(start_run, len(start) - 1)
@@ -361,7 +371,20 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
         entry_row = e.place.apply(rig.clip_frames(e.clip, e.row, e.row + 1))
         return (segs, natural) + _fade(run, mask, entry_row, start_row, end_at, k) + (end_at,)
 
-    if shaped:
+    agreed = None
+    if shaped and place_end and int(consensus) > 1:
+        # a take of the database that holds the gap itself (its ends fit to
+        # the micrometre) is the answer: nothing to guess, nothing to average
+        exact = [cd for cd in ranked if cd_fit.get(id(cd), np.inf) < EXACT_FIT]
+        pool = exact[:1] or ranked[:int(consensus)]
+        got = [realise(cd) for cd in pool]
+        segs, natural, _, blend_mask, end_row = got[0]
+        cand = pool[0]                   # the report's segments: the best-scored candidate's
+        lin = _interpolated(start_row, end_row, len(got[0][2]))
+        run, agreed = mixed_consensus([g[2] for g in got], np.stack([_root_local_cloud(rig, g[2]) for g in got]),
+                                      lin, _root_local_cloud(rig, lin))
+        pops = frame_jumps(np.concatenate([start_pos[-1:, body], _root_local_cloud(rig, run)[:, body]])).max() > src_max
+    elif shaped:
         # the best-scored candidate whose fill keeps every step within the source's
         best = None
         for cd in ranked[:SHAPED_TRIES]:
@@ -457,7 +480,8 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
         "exit": {"clip": db.clips[cand.tail[0]].name, "frame": int(cand.tail[2] - 1),
                  "distance": float(exit_cost[offsets[cand.tail[0]] + cand.tail[2] - 1])},
         "natural_frames": int(natural),
-        "graph_share": float(share),
+        "graph_share": float(share if agreed is None else share * agreed["share"]),
+        "consensus": agreed,
         "time_scale": float((natural - 1) / max(n - 1, 1)),
         "start_jump_m": float(jumps[0]),
         "end_error_m": end_error,

@@ -54,22 +54,29 @@ def shape_terms(placed, target, weights, up: int, *, same: bool = True):
     return own, same_v, detail
 
 
+def shape_fit(entry_cost, own, same_v):
+    """How well a candidate's ends fit the two poses: its score without the
+    detail (0 for a run of a take that holds the gap itself)."""
+    return np.asarray(entry_cost) + EXIT_OWN * own + EXIT_SAME * same_v
+
+
 def shape_score(entry_cost, own, same_v, detail):
     """The score the candidates are ranked by (lower is better)."""
-    return np.asarray(entry_cost) + EXIT_OWN * own + EXIT_SAME * same_v + DETAIL * detail
+    return shape_fit(entry_cost, own, same_v) + DETAIL * detail
 
 
-def walk_scores(db, context, target, placed, *, same: bool = True) -> np.ndarray:
-    """``shape_score`` of played candidates: ``placed`` (m, k + n, J, 3) is
-    the entry window (its last row the entry row) then the n played rows,
-    placed on the floor as they will play; ``context`` (k, J, 3) the frames
-    before the start, ``target`` (J, 3)."""
+def walk_scores(db, context, target, placed, *, same: bool = True):
+    """``shape_score`` and ``shape_fit`` of played candidates: ``placed``
+    (m, k + n, J, 3) is the entry window (its last row the entry row) then
+    the n played rows, placed on the floor as they will play; ``context``
+    (k, J, 3) the frames before the start, ``target`` (J, 3)."""
     k = len(context)
     w = np.asarray(db.joint_weights, dtype=np.float64)
     placed = np.asarray(placed, dtype=np.float64)
     diff = placed[:, :k] - np.asarray(context, dtype=np.float64)[None]
     ent = np.sum(np.sum(diff * diff, axis=-1) * w, axis=(-1, -2)) / (k * w.sum())
-    return shape_score(ent, *shape_terms(placed[:, k - 1:], target, w, db.up, same=same))
+    own, same_v, detail = shape_terms(placed[:, k - 1:], target, w, db.up, same=same)
+    return shape_score(ent, own, same_v, detail), shape_fit(ent, own, same_v)
 
 
 def _run_detail(p, w, rows: int) -> np.ndarray:
@@ -103,9 +110,10 @@ def contiguous_candidates(db, context, target, rows: int, keep: int, *, same: bo
     """The ``keep`` best runs of ``rows`` rows (the played rows after an entry
     row) of any clip, scored by ``shape_score``.  ``context`` (k, J, 3): the
     frames before the start, compared with the window ending at each entry
-    row; ``target`` (J, 3).  Returns a list of (score, clip, entry row, entry
-    cost, theta, x0, z0), best first; (theta, x0, z0) places the clip's rows
-    onto the context (``alignment.apply_floor_transform``)."""
+    row; ``target`` (J, 3).  Returns a list of (score, fit, clip, entry row,
+    entry cost, theta, x0, z0), best first (``shape_fit``: the score without
+    the detail); (theta, x0, z0) places the clip's rows onto the context
+    (``alignment.apply_floor_transform``)."""
     k = len(context)
     w = np.asarray(db.joint_weights, dtype=np.float64)
     wk = np.tile(w, k)
@@ -130,10 +138,11 @@ def contiguous_candidates(db, context, target, rows: int, keep: int, *, same: bo
                 same_v = np.sum(np.sum(diff * diff, axis=-1) * w, axis=-1) / total
             else:
                 same_v = np.zeros(len(e))
-            score = shape_score(ent, own, same_v, detail[e])
+            fit = shape_fit(ent, own, same_v)
+            score = fit + DETAIL * detail[e]
             best = np.argsort(score, kind="stable")[:keep]
-            found += [(float(score[i]), c, int(e[i]), float(ent[i]), float(th[i]), float(x0[i]), float(z0[i]))
-                      for i in best]
+            found += [(float(score[i]), float(fit[i]), c, int(e[i]), float(ent[i]), float(th[i]), float(x0[i]),
+                       float(z0[i])) for i in best]
     found.sort(key=lambda f: f[0])
     return found[:keep]
 

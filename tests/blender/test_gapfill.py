@@ -156,6 +156,14 @@ def test_fill_a_30_frame_gap_between_two_frames(mods, fight_blend):
     fc = mods["compat"].action_fcurves(result, obj)[0]
     frames = {int(round(k.co[0])) for k in fc.keyframe_points}
     assert set(range(a + 1, b)) <= frames
+    # the default fill is the candidates' agreed motion; One Take plays the best one as captured
+    assert report["consensus"]["candidates"] > 1 and 0.0 < report["consensus"]["share"] <= 1.0
+    obj.animation_data.action = hand
+    cs.fill_style = 'PLAYED'
+    assert bpy.ops.keypose.fill_gap() == {'FINISHED'}
+    played = obj.animation_data.action
+    assert played not in (hand, result) and json.loads(played[mods["scene_read"].REPORT_PROP])["consensus"] is None
+    assert np.abs(heads(scene, obj, names, b)[body] - want_b[body]).max() < MM
 
 
 def test_fill_gap_errors_are_reported(mods, fight_blend):
@@ -178,6 +186,12 @@ def test_cli_fills_between_two_frames_of_an_action(tmp_path):
     assert proc.returncode == 0, proc.stderr
     motion = json.loads(report.read_text())["motions"][0]
     assert motion["frames"] == 31 and motion["from"] == "Fighter_take02:50"   # the 30 between + the end pose
+    # the take is in the graph: its own frames fill the gap, nothing is averaged
+    assert motion["consensus"]["candidates"] == 1 and motion["segments"][0]["clip"] == "Fighter_take02"
+    proc = run_cli("generate", "--blend", blend, "--from-frame", "Fighter_take02:50",
+                   "--to-frame", "Fighter_take02:81", "--fill", "played", "--report", report, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(report.read_text())["motions"][0]["consensus"] is None
     proc = run_cli("generate", "--blend", blend, "--from-frame", "Fighter_take02:50", "--to", "punch",
                    "--frames", "24", "--report", report, "--quiet")
     assert proc.returncode == 0, proc.stderr
