@@ -5,7 +5,9 @@ Leave one clip out at a time; the graph is built from the other clips
 frames start every 10 frames after its first 10; each is filled given the
 10 frames before it and the target frame after it:
 
-  graph         core.gapfill.fill_gap(frames=N)
+  graph         core.gapfill.fill_gap(frames=N): the agreed fill (the default;
+                the best candidates' mean, kept in the share they agree on)
+  played        the same with consensus=1: the single best candidate played
   interpolation slerp of every joint's local rotation, lerp of the local
                 translations (the root's travel), between the last context
                 frame and the target
@@ -51,7 +53,7 @@ FIGHT = MOCAP / "bandai_fight"
 LENGTHS = (5, 15, 30, 45)
 CONTEXT = 10
 STRIDE = 10
-METHODS = ("interpolation", "zero_velocity", "graph")
+METHODS = ("interpolation", "zero_velocity", "graph", "played")
 
 
 def _facing(db, positions_rows, world_rot_root, axis):
@@ -151,7 +153,7 @@ def run(lengths=LENGTHS, clips=None, progress=None) -> dict:
     axis = _root_axis(db, rot0[:, db.root])
     std = position_std(db, axis)
     acc = {n: {m: {"l2p": [], "l2q": []} for m in METHODS} for n in lengths}
-    checks = {n: {"step_ratio": [], "end_error_m": [], "start_jump_m": [], "failed": 0, "seconds": []}
+    checks = {n: {"step_ratio": [], "end_error_m": [], "start_jump_m": [], "failed": 0, "seconds": [], "share": []}
               for n in lengths}
     # steps are measured on the body: the joints above the pelvis (a static joint_Root,
     # where the take was shot) are written at rest by every fill
@@ -188,13 +190,18 @@ def run(lengths=LENGTHS, clips=None, progress=None) -> dict:
                     acc[n][name]["l2q"].append(l2q)
                 start = PoseFrames(clip.rotations[s - CONTEXT:s], clip.translations[s - CONTEXT:s], "context")
                 end = PoseFrames(clip.rotations[s + n:s + n + 1], clip.translations[s + n:s + n + 1], "target")
-                t1 = time.perf_counter()
                 try:
+                    played = fill_gap(sub, graph, start, end, frames=n, consensus=1)
+                    l2p, l2q = _errors(db, std, axis, played.rotations[:n], played.translations[:n], *truth)
+                    acc[n]["played"]["l2p"].append(l2p)
+                    acc[n]["played"]["l2q"].append(l2q)
+                    t1 = time.perf_counter()
                     motion = fill_gap(sub, graph, start, end, frames=n)
                 except PathError:
                     checks[n]["failed"] += 1
                     continue
                 checks[n]["seconds"].append(time.perf_counter() - t1)
+                checks[n]["share"].append(motion.report["graph_share"])
                 l2p, l2q = _errors(db, std, axis, motion.rotations[:n], motion.translations[:n], *truth)
                 acc[n]["graph"]["l2p"].append(l2p)
                 acc[n]["graph"]["l2q"].append(l2q)
@@ -214,6 +221,8 @@ def run(lengths=LENGTHS, clips=None, progress=None) -> dict:
             row[f"{m}_l2q"] = float(np.mean(acc[n][m]["l2q"])) if acc[n][m]["l2q"] else None
         if row["graph_l2p"] is not None:
             row["graph_vs_interpolation_l2p"] = 1.0 - row["graph_l2p"] / row["interpolation_l2p"]
+            row["played_vs_interpolation_l2p"] = 1.0 - row["played_l2p"] / row["interpolation_l2p"]
+            row["graph_share_mean"] = float(np.mean(checks[n]["share"]))
             row["max_step_over_source_max"] = float(np.max(checks[n]["step_ratio"]))
             row["max_end_error_m"] = float(np.max(checks[n]["end_error_m"]))
             row["max_start_jump_m"] = float(np.max(checks[n]["start_jump_m"]))
@@ -257,14 +266,17 @@ def print_table(result):
         return
     print(f"\nGap filling, fight set, leave one clip out ({result['folds']} folds; {result['context_frames']} "
           f"context frames, target frame after; windows every {result['stride']} frames)")
-    print(f"{'frames':>6} {'windows':>7} | {'L2P interp':>10} {'zero-vel':>8} {'graph':>7} {'gain':>6} | "
-          f"{'L2Q interp':>10} {'zero-vel':>8} {'graph':>7} | {'step/max':>8} {'end mm':>7} {'ms':>6}")
+    print(f"{'frames':>6} {'windows':>7} | {'L2P interp':>10} {'zero-vel':>8} {'graph':>7} {'gain':>6} "
+          f"{'played':>7} {'gain':>6} | {'L2Q interp':>10} {'zero-vel':>8} {'graph':>7} {'played':>7} | "
+          f"{'share':>5} {'step/max':>8} {'end mm':>7} {'ms':>6}")
     for r in result["table"]:
         def f(x, nd=3):
             return "-" if x is None else f"{x:.{nd}f}"
         print(f"{r['frames']:>6} {r['windows']:>7} | {f(r['interpolation_l2p']):>10} {f(r['zero_velocity_l2p']):>8} "
-              f"{f(r['graph_l2p']):>7} {f(100 * r.get('graph_vs_interpolation_l2p', float('nan')), 0):>5}% | "
-              f"{f(r['interpolation_l2q']):>10} {f(r['zero_velocity_l2q']):>8} {f(r['graph_l2q']):>7} | "
+              f"{f(r['graph_l2p']):>7} {f(100 * r.get('graph_vs_interpolation_l2p', float('nan')), 0):>5}% "
+              f"{f(r['played_l2p']):>7} {f(100 * r.get('played_vs_interpolation_l2p', float('nan')), 0):>5}% | "
+              f"{f(r['interpolation_l2q']):>10} {f(r['zero_velocity_l2q']):>8} {f(r['graph_l2q']):>7} "
+              f"{f(r['played_l2q']):>7} | {f(r.get('graph_share_mean'), 2):>5} "
               f"{f(r.get('max_step_over_source_max'), 2):>8} {f(1000 * r.get('max_end_error_m', float('nan')), 4):>7} "
               f"{f(r.get('fill_median_ms'), 0):>6}")
     print("acceptance:", result["acceptance"])

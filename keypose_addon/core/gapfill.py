@@ -382,7 +382,7 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
         cand = pool[0]                   # the report's segments: the best-scored candidate's
         lin = _interpolated(start_row, end_row, len(got[0][2]))
         run, agreed = mixed_consensus([g[2] for g in got], np.stack([_root_local_cloud(rig, g[2]) for g in got]),
-                                      lin, _root_local_cloud(rig, lin))
+                                      lin, _root_local_cloud(rig, lin), [cd_fit.get(id(cd), np.inf) for cd in pool])
         pops = frame_jumps(np.concatenate([start_pos[-1:, body], _root_local_cloud(rig, run)[:, body]])).max() > src_max
     elif shaped:
         # the best-scored candidate whose fill keeps every step within the source's

@@ -9,14 +9,15 @@ one added), and on the fight set that made the single played fill no
 closer to the truth than the straight blend of the two poses.
 
 The consensus fill averages the best ``count`` candidates, each already
-corrected to leave the start pose and arrive on the target, and keeps of
+corrected to leave the start pose and arrive on the target, weighted by
+how well their ends fit the two poses (``fit_weights``), and keeps of
 their common motion (the mean's departure from the straight blend) the
 share the candidates agree on:
 
     share = |mean - straight|^2 / (|mean - straight|^2 + spread)
 
-where ``spread`` is the candidates' mean squared distance from their
-mean (joint positions, every frame).  Walks, whose candidates step in
+where ``spread`` is the candidates' (weighted) mean squared distance from
+their mean (joint positions, every frame).  Walks, whose candidates step in
 phase, keep most of their motion (share ~0.9); a strike the database has
 no match for keeps little (share ~0.4) and tends to the straight blend.
 The average is a weighted mean of unit quaternions on one hemisphere, per
@@ -32,6 +33,9 @@ from .synthesis import _blend, _Frames
 
 # candidates averaged by default (the benchmark's best on the fight set: 8 -> 7%, 32 -> 11% at 30 frames)
 CONSENSUS = 32
+# candidate weights: exp(-(fit - best fit) / (FIT_SCALE x median fit)); 0: all alike
+# (fight set, 30 / 45 f gain: 0 -> 13 / 10%, 0.3 -> 14 / 11%, 0.1 -> 12.5 / 9%, 1.0 -> 13.5 / 10.6%)
+FIT_SCALE = 0.3
 
 
 def mean_quaternions(quats: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -59,7 +63,22 @@ def mean_run(runs, weights=None) -> _Frames:
                    mean_quaternions(stack("root_rot"), w), np.tensordot(w, stack("root_pos"), axes=1))
 
 
-def agreement(clouds: np.ndarray, straight: np.ndarray) -> tuple[float, float, float]:
+def fit_weights(fits) -> np.ndarray:
+    """Candidate weights (summing to 1) from how well their ends fit
+    (``gapfill_shape.shape_fit``, lower is better): exp(-(fit - best) /
+    (FIT_SCALE x the median fit)), relative, so the same in any units;
+    uniform when FIT_SCALE is 0.  Unknown fits (inf) count as the worst."""
+    f = np.asarray(fits, dtype=np.float64)
+    finite = np.isfinite(f)
+    if FIT_SCALE <= 0 or len(f) < 2 or not finite.any():
+        return np.full(len(f), 1.0 / len(f))
+    f = np.where(finite, f, f[finite].max())
+    scale = FIT_SCALE * max(float(np.median(f)), 1e-12)
+    w = np.exp(-(f - f.min()) / scale)
+    return w / w.sum()
+
+
+def agreement(clouds: np.ndarray, straight: np.ndarray, weights=None) -> tuple[float, float, float]:
     """How much the candidates agree on the motion they add to the straight
     blend.  ``clouds`` (m, n, J, 3): the candidates' joint positions;
     ``straight`` (n, J, 3): the straight blend's.  Returns (share, signal,
@@ -67,20 +86,22 @@ def agreement(clouds: np.ndarray, straight: np.ndarray) -> tuple[float, float, f
     candidates' squared distance from their mean, both in m^2 per joint and
     frame."""
     c = np.asarray(clouds, dtype=np.float64)
-    mean = c.mean(axis=0)
+    w = np.full(len(c), 1.0 / len(c)) if weights is None else np.asarray(weights, dtype=np.float64) / np.sum(weights)
+    mean = np.tensordot(w, c, axes=1)
     signal = float(np.mean(np.sum((mean - straight) ** 2, axis=-1)))
-    spread = float(np.mean(np.sum((c - mean[None]) ** 2, axis=-1)))
+    spread = float(np.tensordot(w, np.mean(np.sum((c - mean[None]) ** 2, axis=-1), axis=(1, 2)), axes=1))
     total = signal + spread
     # one candidate, or all alike: nothing to disagree on
     return (signal / total if total > 0.0 else 1.0), signal, spread
 
 
-def consensus(runs, clouds, straight_run: _Frames, straight_cloud) -> tuple[_Frames, dict]:
+def consensus(runs, clouds, straight_run: _Frames, straight_cloud, fits=None) -> tuple[_Frames, dict]:
     """The consensus of candidate runs (module docstring): their mean, mixed
     with the straight blend by their agreement.  ``clouds``: the runs' joint
     positions; ``straight_run``/``straight_cloud``: the straight blend of the
     two poses.  Returns (run, facts for the report)."""
-    share, signal, spread = agreement(clouds, straight_cloud)
-    mean = mean_run(runs)
+    w = None if fits is None else fit_weights(fits)
+    share, signal, spread = agreement(clouds, straight_cloud, w)
+    mean = mean_run(runs, w)
     run = _blend(straight_run, mean, np.full(len(mean), 1.0 - share))    # alpha weighs the straight blend
     return run, {"candidates": len(runs), "share": share, "signal_m2": signal, "spread_m2": spread}

@@ -5,7 +5,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from keypose_addon.core.gapfill import PoseFrames, fill_gap
-from keypose_addon.core.gapfill_consensus import agreement, consensus, mean_quaternions, mean_run
+from keypose_addon.core.gapfill_consensus import agreement, consensus, fit_weights, mean_quaternions, mean_run
 from keypose_addon.core.synthesis import _Frames
 
 from tests.core.test_gapfill import fight_left_out, fk  # noqa: F401 - the fixture
@@ -20,6 +20,14 @@ def test_mean_of_rotations_about_one_axis_is_the_mean_angle_on_either_hemisphere
     # weights move the mean towards the heavier rotation
     heavy = Rotation.from_quat(mean_quaternions(np.stack([a, b]), np.array([0.1, 0.9]))).as_rotvec()[2]
     assert 0.5 < heavy < 0.6
+
+
+def test_candidates_that_fit_the_two_poses_better_weigh_more():
+    w = fit_weights([0.02, 0.02, 0.04, np.inf])
+    assert np.isclose(w.sum(), 1.0) and np.isclose(w[0], w[1]) and w[1] > w[2] >= w[3] > 0.0
+    # relative to the fits' own scale: the same weights in any unit
+    assert np.allclose(fit_weights([2.0, 2.0, 4.0, np.inf]), w)
+    assert np.allclose(fit_weights([0.1, 0.1, 0.1]), 1.0 / 3.0)
 
 
 def test_agreement_keeps_what_the_candidates_share_and_drops_what_they_do_not():
