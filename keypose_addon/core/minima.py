@@ -200,7 +200,7 @@ def scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, work
     with blas_single_thread() if workers > 1 else nullcontext():
         with ThreadPoolExecutor(max_workers=workers) as pool:
             held, dropped = 0, 0
-            for done, result in enumerate(_bounded_map(pool, job, starts, 2 * workers), 1):
+            for done, result in enumerate(_bounded_map(pool, job, starts, AHEAD * workers), 1):
                 found.append(result[:4])
                 held += len(result[2])
                 dropped += result[4]
@@ -223,6 +223,12 @@ def scan_minima(engine, *, radius, gap, ceiling, block, col_tile, progress, work
     mirror = gb != ga
     return (np.concatenate([ga, gb[mirror]]), np.concatenate([gb, ga[mirror]]),
             np.concatenate([d, d[mirror]]), smallest, 2 * dropped)
+
+
+# blocks submitted per worker ahead of the loop: enough that a slow block
+# does not leave the other workers idle (results are taken in order), few
+# enough that Esc stops the scan within a few blocks
+AHEAD = 4
 
 
 def _bounded_map(pool, fn, items, window):

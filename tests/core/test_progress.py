@@ -105,9 +105,9 @@ def test_cancel_in_the_distance_scan_stops_the_pending_blocks(fight_db, monkeypa
     blocks = int(np.ceil(n_frames / 3 / 16))   # lattice windows (stride 3) per block of 16
     assert p.name == "distance"
     print("blocks computed", len(ran), "of", blocks)
-    # two workers keep at most 2 x 2 blocks in hand, plus the one queued
+    # two workers keep at most AHEAD x 2 blocks in hand, plus the one queued
     # as the first result is taken
-    assert len(ran) <= 5 < blocks, (len(ran), blocks)
+    assert len(ran) <= minima.AHEAD * 2 + 1 < blocks, (len(ran), blocks)
 
 
 def test_cancel_in_the_threshold_bisection(fight_db):
