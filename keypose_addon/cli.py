@@ -241,6 +241,7 @@ def _load_inputs(args, report):
     if not len(settings.actions):
         scene_read.sync_actions(settings, obj)
     cli_options.apply_time_settings(args, scene, settings)
+    cli_options.apply_fill_setting(args, scene)
     if getattr(args, "threshold", None) is not None:
         if not (np.isfinite(args.threshold) and args.threshold > 0):
             raise CLIError(f"--threshold must be a positive number (m^2 per weighted point), not {args.threshold}")

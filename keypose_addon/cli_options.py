@@ -92,6 +92,10 @@ def apply_time_settings(args, scene, settings):
         if not (np.isfinite(blend_s) and blend_s >= 0):
             raise ValueError(f"--blend-s must be 0 or more seconds, not {blend_s}")
         settings.blend_s = blend_s
+
+
+def apply_fill_setting(args, scene):
+    """--fill into the scene's Continue and Fill setting (kept when not given)."""
     fill = getattr(args, "fill", None)
     if fill is not None:
         scene.keypose_continue.fill_style = 'AGREED' if fill == "agreed" else 'PLAYED'

@@ -355,6 +355,11 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
     if len(start_pos) > 1:
         src_max = max(src_max, float(frame_jumps(start_pos[:, body]).max()))
 
+    def steps_over(cloud):
+        """Whether a fill (joint positions) steps further somewhere than the
+        source ever does, the step from the start pose into it included."""
+        return frame_jumps(np.concatenate([start_pos[-1:, body], cloud[:, body]])).max() > src_max
+
     def realise(cd):
         """Play a candidate and blend it onto the start (and end) pose."""
         segs = _segments(graph, cd.entry, cd.walk, cd.tail)
@@ -383,14 +388,14 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
         lin = _interpolated(start_row, end_row, len(got[0][2]))
         run, agreed = mixed_consensus([g[2] for g in got], np.stack([_root_local_cloud(rig, g[2]) for g in got]),
                                       lin, _root_local_cloud(rig, lin), [cd_fit.get(id(cd), np.inf) for cd in pool])
-        pops = frame_jumps(np.concatenate([start_pos[-1:, body], _root_local_cloud(rig, run)[:, body]])).max() > src_max
+        pops = steps_over(_root_local_cloud(rig, run))
     elif shaped:
         # the best-scored candidate whose fill keeps every step within the source's
         best = None
         for cd in ranked[:SHAPED_TRIES]:
             got = realise(cd)
             cloud = _root_local_cloud(rig, got[2])
-            pops = frame_jumps(np.concatenate([start_pos[-1:, body], cloud[:, body]])).max() > src_max
+            pops = steps_over(cloud)
             if best is None or not pops:
                 best = (pops, cd, got)
             if not pops:
@@ -409,7 +414,7 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
             dev = cloud - lin
             sc = cd_score[id(cd)] + DETAIL_COST * float(np.mean(np.sum(dev * dev, axis=-1)))
             # a fill that steps further than the source ever does comes last
-            pops = frame_jumps(np.concatenate([start_pos[-1:, body], cloud[:, body]])).max() > src_max
+            pops = steps_over(cloud)
             if best is None or (pops, sc) < best[0]:
                 best = ((pops, sc), cd, got)
         (pops, _), cand, (segs, natural, run, blend_mask, end_row) = best
@@ -426,7 +431,7 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
         for share in SHARES:
             mixed = _blend(lin, run, np.full(n, 1.0 - share))   # alpha weighs the straight blend
             cloud = _root_local_cloud(rig, mixed)
-            if frame_jumps(np.concatenate([start_pos[-1:, body], cloud[:, body]])).max() <= src_max:
+            if not steps_over(cloud):
                 break
         run = mixed
     e = cand.entry
@@ -436,8 +441,6 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
     fps = float(db.clips[e.clip].fps)
 
     # report: what was played, continuity at both ends
-    body = np.ones(J, dtype=bool)
-    body[rig.ancestors] = False        # written at rest: where the take was shot, not the pose
     jumps = frame_jumps(np.concatenate([start_pos[-1:, body], positions[:, body]]))
     if target is not None:
         end_rot, end_trans = rig.solve_root(end_row)

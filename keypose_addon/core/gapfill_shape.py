@@ -139,7 +139,7 @@ def contiguous_candidates(db, context, target, rows: int, keep: int, *, same: bo
             else:
                 same_v = np.zeros(len(e))
             fit = shape_fit(ent, own, same_v)
-            score = fit + DETAIL * detail[e]
+            score = shape_score(ent, own, same_v, detail[e])
             best = np.argsort(score, kind="stable")[:keep]
             found += [(float(score[i]), float(fit[i]), c, int(e[i]), float(ent[i]), float(th[i]), float(x0[i]),
                        float(z0[i])) for i in best]
