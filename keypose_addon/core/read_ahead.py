@@ -106,8 +106,16 @@ def ordered_map(fn, items, args=(), *, ahead=True, batch: int = BATCH, depth: in
 def _stop(pool):
     """Shut the pool down without waiting for work nobody will read."""
     procs = list((getattr(pool, "_processes", None) or {}).values())    # shutdown forgets them
+    manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in procs:
         if proc.is_alive():
             proc.terminate()
-        proc.join(5)
+    # The pool's own thread reaps its processes: joining them here as well
+    # raced it for the exit status (the loser's is_alive() said True for a
+    # process already gone).  Wait for that thread instead, boundedly.
+    if manager is not None:
+        manager.join(5)
+    else:
+        for proc in procs:
+            proc.join(5)
