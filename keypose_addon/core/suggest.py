@@ -33,6 +33,14 @@ reads as a punch.  The examples that vote are
 * the candidates the user passed over between two close marks, voting for
   "not a key pose" with a small weight: a candidate they win is dropped.
 
+A type wins only for a candidate that travels like one of its examples:
+the pelvis's forward and sideways speed in the body's own frame, over two
+seconds (a gait keeps it, a strike's step cancels out), within a quarter
+of a body height per second.  A step forward and a diagonal step to the
+left look alike frozen and over a short window; the way they go does not.
+A vote won by a type that travels otherwise goes to the best-voted type
+that travels alike, or else the candidate is unknown.
+
 The confidence is the winning share of the vote times the closeness of the
 nearest example of that type.  A candidate farther from every labelled
 pose than about half the way from that pose's type to its nearest other
@@ -54,12 +62,29 @@ from scipy import ndimage
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
 
-from .alignment import pairwise_posture_distance
+from .suggest_vote import (  # noqa: F401 - re-exported: the typing is part of this module's API
+    NOT_KEY,
+    FEATURE_WEIGHT,
+    VOTE_WIDTH,
+    WELL_KNOWN,
+    NEGATIVE_VOTE,
+    TRAVEL_MARGIN,
+    TRAVEL_COLUMNS,
+    Dissimilarity,
+    chiral_types,
+    type_separation,
+    _pose_part,
+    _sq_distances,
+    _travel_part,
+    _travel_unlike,
+    _type_candidates,
+)
 from .suggest_spacing import TYPE_SPACING_SHARE, body_motion, suppress_per_type, type_spacing
 from .suggest_candidates import (  # noqa: F401 - re-exported: the candidates are part of this module's API
     find_limbs,
     mirror_permutation,
     lateral_speed,
+    body_travel,
     mirror_clouds,
     _frames,
     body_height,
@@ -77,14 +102,10 @@ from .suggest_candidates import (  # noqa: F401 - re-exported: the candidates ar
     _gap_to,
 )
 
-NOT_KEY = ""             # the vote of candidates the user passed over
 
-# typing (times in seconds)
-FEATURE_WEIGHT = 4.0     # pose features against the posture distance, each over its median
-VOTE_WIDTH = 0.25        # width of the vote's kernel, in type separations
+# typing (times in seconds; the vote's own settings are in suggest_vote.py)
 UNKNOWN_AT = 0.55        # unknown beyond this share of the way from every labelled pose to its nearest other type
-WELL_KNOWN = 20          # examples (with mirror images) after which a type's spread is taken as it is
-NEGATIVE_VOTE = 0.1      # a passed-over candidate's vote against a labelled key pose's
+TRAVEL_SPAN_S = 2.0      # travel averaged over this long: a gait keeps it, a strike's step cancels out
 # memory
 BLOCK_ELEMENTS = 1_000_000   # distance-matrix entries per block (candidates x examples)
 MAX_GROUPED = 2000       # unknown suggestions clustered directly; the rest join their nearest
@@ -142,62 +163,6 @@ def _context_weights(weights, context=None):
     return np.tile(np.asarray(weights, dtype=np.float64), len(CONTEXT_S if context is None else context))
 
 
-def _sq_distances(a, b):
-    """Squared Euclidean distances between the rows of ``a`` and ``b`` (GEMM)."""
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    d = (a * a).sum(axis=1)[:, None] + (b * b).sum(axis=1)[None, :] - 2.0 * (a @ b.T)
-    return np.maximum(d, 0.0)
-
-
-class Dissimilarity:
-    """How unlike two candidate poses are: the paper's posture distance over
-    the context window (per unit weight) plus ``FEATURE_WEIGHT`` times the
-    squared distance of the pose features, each divided by its median over
-    the labelled key poses so neither unit dominates.  The posture distance
-    tells a crouched guard from an upright one; the features say which
-    effector is out, whatever the rest of the body does (a punch thrown from
-    a crouch is still a punch)."""
-
-    def __init__(self, weights, up, clouds=None, features=None):
-        self.w = np.asarray(weights, dtype=np.float64)
-        self.up = up
-        self.posture_scale, self.feature_scale = 0.02, 0.05
-        if clouds is not None and len(clouds) >= 2:
-            off = ~np.eye(len(clouds), dtype=bool)
-            dp = self.posture(clouds, clouds)[off]
-            df = _sq_distances(features, features)[off]
-            self.posture_scale = float(np.median(dp)) or self.posture_scale
-            self.feature_scale = float(np.median(df)) or self.feature_scale
-
-    def posture(self, a, b):
-        # float32 like the windowed distance: half the memory traffic, and
-        # its rounding (~1e-5 m^2) is far below the differences that matter
-        d = pairwise_posture_distance(a, b, self.w, up=self.up, dtype=np.float32)
-        return d.astype(np.float64) / float(self.w.sum())
-
-    def __call__(self, clouds_a, feats_a, clouds_b, feats_b):
-        return (self.posture(clouds_a, clouds_b) / self.posture_scale
-                + FEATURE_WEIGHT * _sq_distances(feats_a, feats_b) / self.feature_scale)
-
-
-def type_separation(d, types) -> float:
-    """How far apart the labelled types are: the median, over the labelled
-    key poses, of the dissimilarity (``d``, square) to the nearest key pose
-    of ANOTHER type; and the same per type (how far each type is from its
-    nearest neighbour type).  A candidate much closer than this to a labelled pose
-    is of its type; one as far from every labelled pose as the types are
-    from each other is something new.  Scale-free and meaningful from a
-    single key pose per type (the spread within a type is not: the repeats
-    of one take are nearly identical)."""
-    types = np.asarray(types, dtype=object)
-    if len(types) < 2 or len(set(types)) < 2:
-        return 1.0, {}
-    other = np.where(types[:, None] != types[None, :], np.asarray(d, dtype=np.float64), np.inf).min(axis=1)
-    per_type = {t: max(float(np.median(other[types == t])), 1e-9) for t in set(types)}
-    return max(float(np.median(other)), 1e-9), per_type
-
-
 def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing: float = MIN_SPACING_S,
                       unknown_at: float = UNKNOWN_AT, skip_marked: bool = True, mirror: bool = True,
                       negatives: bool = True, weigh_kinds: bool = True,
@@ -230,11 +195,15 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
     limbs = find_limbs(db.skeleton, db.positions(clips[0] if clips else 0), up)
     height = body_height(db.skeleton, limbs)
     cache = {}
+    perm = mirror_permutation(db.skeleton)
 
     def analyse(c):
         if c not in cache:
-            cache[c] = clip_candidates(db.positions(c), db.clips[c].fps, limbs, db.joint_weights, db.root, names,
-                                       up=up, min_spacing=min_spacing, height=height)
+            rows, kinds, strength, feats = clip_candidates(db.positions(c), db.clips[c].fps, limbs,
+                                                           db.joint_weights, db.root, names, up=up,
+                                                           min_spacing=min_spacing, height=height)
+            travel = body_travel(db.positions(c), db.clips[c].fps, perm, db.root, up, TRAVEL_SPAN_S)
+            cache[c] = rows, kinds, strength, np.concatenate([feats, travel], axis=1)
         return cache[c]
 
     def clouds_of(c, rows):
@@ -244,7 +213,7 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
     lab_clouds = (np.concatenate([clouds_of(kp.clip, [kp.row]) for kp in kps]) if kps
                   else np.zeros((0, n_joints * len(CONTEXT_S), 3)))
     lab_feats = (np.stack([analyse(kp.clip)[3][kp.row] for kp in kps]) if kps
-                 else np.zeros((0, 3 * len(limbs.effectors))))
+                 else np.zeros((0, 3 * len(limbs.effectors) + TRAVEL_COLUMNS)))
     lab_types = np.array([kp.type for kp in kps], dtype=object)
     metric = Dissimilarity(w, up, lab_clouds, lab_feats)
     separation, type_radius = type_separation(metric(lab_clouds, lab_feats, lab_clouds, lab_feats), lab_types)
@@ -252,9 +221,10 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
     # examples: the labelled key poses, their mirror images, the passed-over candidates
     ex_clouds, ex_feats, ex_types, ex_source = [lab_clouds], [lab_feats], [lab_types], [np.arange(len(kps))]
     if mirror and len(kps):
-        perm = mirror_permutation(db.skeleton)
         m_clouds = mirror_clouds(lab_clouds, perm, n_joints, up)
-        m_feats = mirror_features(lab_feats, limbs, perm)
+        # the mirror image travels the same way ahead, the other way sideways
+        m_feats = np.concatenate([mirror_features(_pose_part(lab_feats), limbs, perm),
+                                  _travel_part(lab_feats) * [1.0, -1.0]], axis=1)
         chiral = chiral_types(metric(m_clouds, m_feats, lab_clouds, lab_feats), lab_types)
         # a sidestep's mirror image steps the other way: only key poses that
         # do not travel sideways stand for their mirror image
@@ -279,7 +249,6 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
     examples = (np.concatenate(ex_clouds), np.concatenate(ex_feats), np.concatenate(ex_types),
                 np.concatenate(ex_source))
     # how often each kind of extreme fell on a marked key pose
-    perm = mirror_permutation(db.skeleton)
     canonical = {f"{kind}:{names[j]}": f"{kind}:{names[min(j, int(perm[j]))]}"
                  for kind in ("reach", "height", "turn") for j in limbs.effectors}
     per_clip = []
@@ -323,9 +292,13 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
         return clouds, feats
 
     # typed all together, in blocks: the examples' share of the work is done once per block
-    typed = _blockwise(lambda lo, hi: _type_candidates(
-        metric(*gather(np.arange(lo, hi)), examples[0], examples[1]), examples[2], examples[3], k,
-        separation, type_radius, unknown_at), len(cand_row), examples[0].shape[0])
+    def type_block(lo, hi):
+        clouds, feats = gather(np.arange(lo, hi))
+        return _type_candidates(metric(clouds, feats, examples[0], examples[1]), examples[2], examples[3], k,
+                                separation, type_radius, unknown_at,
+                                _travel_unlike(_travel_part(feats), _travel_part(examples[1])))
+
+    typed = _blockwise(type_block, len(cand_row), examples[0].shape[0])
 
     results, chosen = [], []
     start = 0
@@ -363,23 +336,6 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
                              "feet": [names[j] for j in limbs.feet]})
 
 
-def chiral_types(d_mirror, types) -> set:
-    """Labelled types that are each other's mirror image (a step left and a
-    step right): the mirror images of most of A's key poses (rows of
-    ``d_mirror``, against the key poses as they are) are nearest to a key
-    pose of B, and those of B nearest to A.  These must not stand for their
-    own mirror image."""
-    types = np.asarray(types, dtype=object)
-    if len(types) < 2:
-        return set()
-    nearest = types[np.argmin(d_mirror, axis=1)]
-    major = {}
-    for t in set(types):
-        got, counts = np.unique(nearest[types == t].astype(str), return_counts=True)
-        major[t] = got[np.argmax(counts)]
-    return {a for a, b in major.items() if b != a and major.get(b) == a}
-
-
 def _blockwise(fn, n, width, budget=None):
     """``fn(lo, hi)`` (a dict of arrays over rows lo..hi) over blocks of rows
     whose (rows x ``width``) matrices stay within ``budget`` elements,
@@ -387,53 +343,6 @@ def _blockwise(fn, n, width, budget=None):
     step = max(1, int((BLOCK_ELEMENTS if budget is None else budget) // max(width, 1)))
     parts = [fn(lo, min(lo + step, n)) for lo in range(0, n, step)]
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
-
-
-def _type_candidates(d, ex_types, ex_source, k, separation, type_radius, unknown_at):
-    """k-nearest vote of the examples (columns of ``d``) for each candidate
-    (rows), each neighbour weighted by ``exp(-d / (VOTE_WIDTH * separation))``."""
-    n = d.shape[0]
-    out = {"type": np.full(n, UNKNOWN, dtype=object), "confidence": np.zeros(n), "distance": np.full(n, np.inf),
-           "nearest": np.full(n, -1, np.int64), "score": np.zeros(n)}
-    is_key = ex_types != NOT_KEY
-    if not np.any(is_key) or not n:
-        return out
-    kk = min(k, d.shape[1])
-    near = np.argpartition(d, kk - 1, axis=1)[:, :kk] if kk < d.shape[1] else np.argsort(d, axis=1)
-    dn = np.take_along_axis(d, near, axis=1)
-    type_names = np.array(sorted(set(ex_types)), dtype=object)
-    code = np.searchsorted(type_names, ex_types)
-    nc = code[near]
-    vote = np.exp(-dn / (VOTE_WIDTH * separation))
-    vote = np.where(type_names[nc] == NOT_KEY, NEGATIVE_VOTE * vote, vote)
-    tally = np.zeros((n, len(type_names)))
-    np.add.at(tally, (np.repeat(np.arange(n), kk), nc.ravel()), vote.ravel())
-    win = np.argmax(tally, axis=1)
-    share = tally[np.arange(n), win] / np.maximum(tally.sum(axis=1), 1e-300)
-    # closeness: the nearest example of the winning type
-    masked = np.where(code[None, :] == win[:, None], d, np.inf)
-    arg_win = masked.argmin(axis=1)
-    d_win = masked[np.arange(n), arg_win]
-    closeness = np.exp(-d_win / separation)
-    d_key = np.where(is_key[None, :], d, np.inf)
-    arg_key = d_key.argmin(axis=1)
-    d_key = d_key[np.arange(n), arg_key]
-    # unknown: farther from every labelled pose than a fraction of the way
-    # from that pose's type to its nearest other type
-    # A type known from few examples has not shown its variety yet: be as
-    # much more lenient as the standard error of its spread is larger.
-    counts = np.array([np.count_nonzero(ex_types == t) for t in type_names])
-    lenient = np.sqrt(np.maximum(1.0, WELL_KNOWN / np.maximum(counts, 1)))
-    radius = (np.array([type_radius.get(t, separation) for t in type_names]) * lenient)[code]
-    known = np.min(np.where(is_key[None, :], d / radius[None, :], np.inf), axis=1) <= unknown_at
-    not_key = type_names[win] == NOT_KEY
-    out["type"] = np.where(not_key, NOT_KEY, np.where(known, type_names[win], UNKNOWN))
-    out["confidence"] = np.where(known & ~not_key, share * closeness, 0.0)
-    out["distance"] = d_key
-    out["nearest"] = ex_source[arg_key]
-    # which of two close candidates to keep: the one nearer to labelled poses
-    out["score"] = np.where(not_key, 0.0, share * np.exp(-d_key / separation))
-    return out
 
 
 def _space_out(rows, score, spacing):

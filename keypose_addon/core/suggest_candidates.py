@@ -114,25 +114,39 @@ def mirror_permutation(skeleton) -> np.ndarray:
 
 def lateral_speed(positions, rows, fps, perm, root, up=2, span=None):
     """Sideways speed of the pelvis around ``rows`` (per second, in body
-    heights): the part of travel a mirror image reverses.  Sideways is the
-    line through the first mirrored pair of joints below the pelvis (the
-    hips); without one every direction of travel counts."""
+    heights): the part of travel a mirror image reverses.  Without a
+    mirrored pair of joints every direction of travel counts."""
+    travel = body_travel(positions, fps, perm, root, up, span, rows=rows)
+    return np.abs(travel[:, 1]) if _side_joint(perm) is not None else travel[:, 0]
+
+
+def _side_joint(perm):
+    """The first joint of a mirrored pair (the hips, below the pelvis), or None."""
+    side = [j for j in np.flatnonzero(np.asarray(perm) != np.arange(len(perm))) if j > perm[j]]
+    return int(side[0]) if side else None
+
+
+def body_travel(positions, fps, perm, root, up=2, span=None, rows=None):
+    """Travel of the pelvis in the body's own frame at ``rows`` (default every
+    frame), (n, 2): forward and sideways speed (per second, in body heights),
+    averaged over ``span`` seconds so a strike's shift of weight cancels out.
+    Sideways is the line through the first mirrored pair of joints (the
+    hips); without one the first column is the speed and the second 0."""
     p = np.asarray(positions, dtype=np.float64)
     span = MIRROR_SPAN_S if span is None else span
     floor = [a for a in range(3) if a != up]
     half = max(1, int(round(span * fps / 2)))
-    rows = np.asarray(rows, dtype=np.int64)
+    rows = np.arange(len(p)) if rows is None else np.asarray(rows, dtype=np.int64)
     lo, hi = np.clip(rows - half, 0, len(p) - 1), np.clip(rows + half, 0, len(p) - 1)
     travel = (p[hi, root][:, floor] - p[lo, root][:, floor]) / np.maximum(hi - lo, 1)[:, None] * fps
     height = float(np.median(np.ptp(p[:, :, up], axis=1))) or 1.0
-    children = np.flatnonzero(np.asarray(perm) != np.arange(len(perm)))
-    side = [j for j in children if j > perm[j]]
-    if side:
-        j = int(side[0])
-        axis = p[rows, j][:, floor] - p[rows, perm[j]][:, floor]
-        axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-9)
-        return np.abs(np.sum(travel * axis, axis=1)) / height
-    return np.linalg.norm(travel, axis=1) / height
+    j = _side_joint(perm)
+    if j is None:
+        return np.stack([np.linalg.norm(travel, axis=1), np.zeros(len(rows))], axis=1) / height
+    side = p[rows, j][:, floor] - p[rows, perm[j]][:, floor]
+    side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
+    ahead = np.stack([-side[:, 1], side[:, 0]], axis=1)
+    return np.stack([np.sum(travel * ahead, axis=1), np.sum(travel * side, axis=1)], axis=1) / height
 
 
 def mirror_clouds(clouds, perm, n_joints, up=2):

@@ -119,6 +119,62 @@ def test_unknown_when_far_and_grouped_as_a_new_type():
     assert any(set(g.members) >= {result.suggestions.index(s) for s in at_kicks} for g in result.new_types)
 
 
+def _sliding(clip, speed, axis):
+    """``clip`` with the whole body carried along floor axis ``axis`` (0: X,
+    sideways for this body; 1: Y, ahead is -Y) at ``speed`` per second."""
+    n = clip.n_frames
+    tr = np.zeros((n, len(NAMES), 3))
+    tr[:, 0, axis] = speed * np.arange(n) / clip.fps
+    return Clip(clip.name + "-sliding", clip.rotations, tr, fps=clip.fps)
+
+
+def test_body_travel_ahead_and_sideways():
+    sk = _skeleton()
+    perm = suggest.mirror_permutation(sk)
+    still = _clip("x", 4.0, 30.0, punches=(2.0,))
+    height = float(np.median(np.ptp(_db([still]).positions(0)[:, :, 2], axis=1)))
+    for axis, speed, want in ((1, -1.0, (1.0, 0.0)), (1, 1.0, (-1.0, 0.0)), (0, 1.0, (0.0, -1.0)), (0, -1.0, (0.0, 1.0))):
+        # ahead is where the body faces (-Y); sideways points from the hip of one side to the other's (+X to -X)
+        db = _db([_sliding(still, speed, axis)])
+        travel = suggest.body_travel(db.positions(0), 30.0, perm, 0, up=2, span=1.0)
+        # away from the clip's ends, where the window is cut short
+        assert np.allclose(np.abs(travel[30:-30]) * height, np.abs(want), atol=1e-6)
+        assert np.allclose(np.sign(travel[30:-30].sum(axis=0)) * np.abs(want), want)
+    # the sideways part of a left-right swapped body is reversed: its mirror image
+    assert suggest.lateral_speed(_db([_sliding(still, 1.0, 0)]).positions(0), [60], 30.0, perm, 0, 2, 1.0)[0] * \
+        height == pytest.approx(1.0)
+
+
+def test_a_pose_that_travels_unlike_every_example_of_its_type_is_not_that_type():
+    """The labelled punches are thrown standing; the same punches thrown while
+    the body is carried sideways at a walker's pace are not those key poses
+    (a step to the side is not a step forward, however alike the frames):
+    they are unknown, unless they go no faster than the travel margin."""
+    fps = 30.0
+    db = _labelled_db(fps)
+    moving = _clip("moving", 6.0, fps, punches=(1.5, 4.2))
+    height = float(np.median(np.ptp(db.positions(0)[:, :, 2], axis=1)))
+    for speed, want in ((0.6, suggest.UNKNOWN), (0.3 * suggest.TRAVEL_MARGIN, "punch")):
+        both = _db(db.clips + [_sliding(moving, speed * height, 0)], db.key_poses)
+        got = [s.type for s in suggest.suggest_key_poses(both, clips=[2]).suggestions
+               if min(abs(s.frame - fps * t) for t in (1.5, 4.2)) <= 2]
+        assert got == [want, want], (speed, got)
+
+
+def test_travel_check_takes_the_best_type_that_travels_alike():
+    """The vote's winner travels unlike the candidate: the best-voted type whose
+    examples do travel alike wins instead; with none among the neighbours, unknown."""
+    d = np.array([[0.1, 0.2, 0.3],
+                  [0.1, 0.2, 0.3]])
+    types = np.array(["left", "left", "forward"], dtype=object)
+    unlike = np.array([[True, True, False],
+                       [True, True, True]])
+    out = suggest._type_candidates(d, types, np.arange(3), 3, 1.0, {"left": 1.0, "forward": 1.0}, 0.55, unlike)
+    assert list(out["type"]) == ["forward", suggest.UNKNOWN]
+    out = suggest._type_candidates(d, types, np.arange(3), 3, 1.0, {"left": 1.0, "forward": 1.0}, 0.55)
+    assert list(out["type"]) == ["left", "left"]
+
+
 def test_frame_rate_independent():
     """The same motion captured at 30 and at 60 fps: the same suggestions, in seconds."""
     res = {}
@@ -245,8 +301,20 @@ def test_leave_one_clip_out_precision(loo):
     assert min(r["precision"] for r in rows) >= 0.6
 
 
-@pytest.mark.xfail(strict=True, reason="not met yet: a walking direction no other clip has is mostly typed "
-                                       "as a labelled one (forward: 25% unknown), left jabs as stance (56%)")
+def test_leave_one_clip_out_walking_directions(loo):
+    """A walk whose direction no other clip holds (forward, diagonal left or
+    right) is not typed as one of the others: its steps travel unlike theirs."""
+    rows, _ = loo
+    walks = [r for r in rows if "walk" in r["clip"]]
+    assert all(r["type_accuracy"] >= 0.75 for r in walks), [(r["clip"], r["type_accuracy"]) for r in walks]
+    new = [r for r in walks if r["unlabelled_types"]]
+    assert len(new) == 3
+    right = sum(r["type_accuracy"] * r["found"] for r in new)
+    assert right / sum(r["found"] for r in new) >= 0.85
+
+
+@pytest.mark.xfail(strict=True, reason="not met yet: the left jabs of punch_001 are unlike punch_002's punches "
+                                       "(typed stance: 56%); a diagonal walk left, a slash while advancing 75%")
 def test_leave_one_clip_out_type_accuracy(loo):
     rows, _ = loo
     assert min(r["type_accuracy"] for r in rows) >= 0.8
