@@ -161,6 +161,25 @@ def test_a_pose_that_travels_unlike_every_example_of_its_type_is_not_that_type()
         assert got == [want, want], (speed, got)
 
 
+def test_a_hold_after_the_walk_stops_is_still_a_stance():
+    """One long take: carried at a walker's pace for 3 s, then still, a punch
+    at 4.2 s.  Travel is averaged over TRAVEL_SPAN_S, so the holds from half a
+    span after the stop on are typed from the standing examples again."""
+    fps = 30.0
+    db = _labelled_db(fps)
+    height = float(np.median(np.ptp(db.positions(0)[:, :, 2], axis=1)))
+    take = _clip("take", 6.0, fps, punches=(4.2,))
+    t = np.arange(take.n_frames) / fps
+    tr = np.zeros((take.n_frames, len(NAMES), 3))
+    tr[:, 0, 0] = np.minimum(t, 3.0) * 0.6 * height
+    both = _db(db.clips + [Clip("take", take.rotations, tr, fps=fps)], db.key_poses)
+    got = suggest.suggest_key_poses(both, clips=[2]).suggestions
+    after = [(round(s.frame / fps, 2), s.type) for s in got if s.frame / fps >= 3.0 + suggest.TRAVEL_SPAN_S / 2]
+    assert any(ty == "punch" for _, ty in after) and len(after) >= 3, after
+    assert all(ty in ("stance", "punch") for _, ty in after), after
+    assert all(ty == suggest.UNKNOWN for sec, ty in ((s.frame / fps, s.type) for s in got) if sec < 2.5)
+
+
 def test_travel_check_takes_the_best_type_that_travels_alike():
     """The vote's winner travels unlike the candidate: the best-voted type whose
     examples do travel alike wins instead; with none among the neighbours, unknown."""
