@@ -140,6 +140,10 @@ def test_body_travel_ahead_and_sideways():
         # away from the clip's ends, where the window is cut short
         assert np.allclose(np.abs(travel[30:-30]) * height, np.abs(want), atol=1e-6)
         assert np.allclose(np.sign(travel[30:-30].sum(axis=0)) * np.abs(want), want)
+    # a body with no mirrored pair of joints (no sideways to tell): the speed alone
+    travel = suggest.body_travel(_db([_sliding(still, 1.0, 0)]).positions(0), 30.0, np.arange(len(NAMES)), 0,
+                                 up=2, span=1.0)
+    assert np.allclose(travel[30:-30] * height, [1.0, 0.0], atol=1e-6)
     # the sideways part of a left-right swapped body is reversed: its mirror image
     assert suggest.lateral_speed(_db([_sliding(still, 1.0, 0)]).positions(0), [60], 30.0, perm, 0, 2, 1.0)[0] * \
         height == pytest.approx(1.0)
