@@ -44,9 +44,9 @@ that travels alike, or else the candidate is unknown.
 The confidence is the winning share of the vote times the closeness of the
 nearest example of that type.  A candidate farther from every labelled
 pose than about half the way from that pose's type to its nearest other
-type is ``"unknown"``; unknown candidates that resemble each other are
-grouped (average linkage on the square root of the dissimilarity) and
-offered as possible new types.
+type is ``"unknown"``; unknown candidates that resemble each other and
+travel alike are grouped (average linkage on the square root of the
+dissimilarity) and offered as possible new types.
 
 Of the candidates closer together than the minimum spacing one is kept: the
 best scored (vote, closeness, and how often its kind of extreme fell on a
@@ -370,7 +370,14 @@ def _group_unknown(results, idx, cand, metric, cut):
     unknown ones among ``results``; ``cand``: their (clouds, features)."""
     clouds, feats = cand
     sample = np.unique(np.linspace(0, len(idx) - 1, min(len(idx), MAX_GROUPED)).astype(np.int64))
-    d = metric(clouds[sample], feats[sample], clouds[sample], feats[sample])
+
+    def apart(a, b):
+        # poses that travel unlike each other are not one new type (a step
+        # forward and a diagonal step); far beyond the cut so no average merges them
+        d = metric(clouds[a], feats[a], clouds[b], feats[b])
+        return np.where(_travel_unlike(_travel_part(feats[a]), _travel_part(feats[b])), d + 1e3 * cut, d)
+
+    d = apart(sample, sample)
     d = 0.5 * (d + d.T)
     np.fill_diagonal(d, 0.0)
     root = np.sqrt(np.maximum(d, 0.0))
@@ -379,8 +386,7 @@ def _group_unknown(results, idx, cand, metric, cut):
                               criterion="distance")
     rest = np.setdiff1d(np.arange(len(idx)), sample)
     if len(rest):
-        near = _blockwise(lambda lo, hi: _nearest(metric(clouds[rest[lo:hi]], feats[rest[lo:hi]], clouds[sample],
-                                                         feats[sample])), len(rest), len(sample))
+        near = _blockwise(lambda lo, hi: _nearest(apart(rest[lo:hi], sample)), len(rest), len(sample))
         labels[rest] = np.where(near["distance"] <= cut, labels[sample][near["index"]], 0)
     groups = []
     for lab in np.unique(labels[labels > 0]):

@@ -184,6 +184,24 @@ def test_a_hold_after_the_walk_stops_is_still_a_stance():
     assert all(ty == suggest.UNKNOWN for sec, ty in ((s.frame / fps, s.type) for s in got) if sec < 2.5)
 
 
+def test_unknown_poses_that_travel_apart_are_not_one_new_type():
+    """The same unlabelled kicks, standing in one take and carried sideways in
+    another: two possible new types, not one."""
+    fps = 30.0
+    db = _labelled_db(fps)
+    height = float(np.median(np.ptp(db.positions(0)[:, :, 2], axis=1)))
+    times = (1.0, 2.5, 4.0, 5.2)
+    kicks = _clip("kicks", 6.0, fps, kicks=times)
+    both = _db(db.clips + [kicks, _sliding(kicks, 0.6 * height, 0)], db.key_poses)
+    result = suggest.suggest_key_poses(both, clips=[2, 3])
+    at_kicks = {c: [s for s in result.suggestions if s.clip == c and min(abs(s.frame - fps * t) for t in times) <= 2]
+                for c in (2, 3)}
+    assert all(len(v) == 4 and {s.type for s in v} == {suggest.UNKNOWN} for v in at_kicks.values()), at_kicks
+    groups = {c: {s.group for s in v} for c, v in at_kicks.items()}
+    assert all(len(g) == 1 and -1 not in g for g in groups.values()), groups
+    assert groups[2] != groups[3]
+
+
 def test_travel_check_takes_the_best_type_that_travels_alike():
     """The vote's winner travels unlike the candidate: the best-voted type whose
     examples do travel alike wins instead; with none among the neighbours, unknown."""
