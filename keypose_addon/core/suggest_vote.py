@@ -17,6 +17,19 @@ TRAVEL_MARGIN = 0.25     # body heights per second: travel unlike every example 
 NEGATIVE_VOTE = 0.1      # a passed-over candidate's vote against a labelled key pose's
 
 
+# The features of a frame: the pose features of clip_signals, then the
+# travel (forward, sideways) that types a step by its direction.
+TRAVEL_COLUMNS = 2
+
+
+def _pose_part(features):
+    return features[:, :-TRAVEL_COLUMNS]
+
+
+def _travel_part(features):
+    return features[:, -TRAVEL_COLUMNS:]
+
+
 def _sq_distances(a, b):
     """Squared Euclidean distances between the rows of ``a`` and ``b`` (GEMM)."""
     a = np.asarray(a, dtype=np.float64)
@@ -32,7 +45,9 @@ class Dissimilarity:
     the labelled key poses so neither unit dominates.  The posture distance
     tells a crouched guard from an upright one; the features say which
     effector is out, whatever the rest of the body does (a punch thrown from
-    a crouch is still a punch)."""
+    a crouch is still a punch).  The travel columns of the features are not
+    part of it: travel is a check of the vote (``_type_candidates``), not a
+    distance, so a fast and a slow walk forward stay alike."""
 
     def __init__(self, weights, up, clouds=None, features=None):
         self.w = np.asarray(weights, dtype=np.float64)
@@ -56,19 +71,6 @@ class Dissimilarity:
     def __call__(self, clouds_a, feats_a, clouds_b, feats_b):
         return (self.posture(clouds_a, clouds_b) / self.posture_scale
                 + FEATURE_WEIGHT * _sq_distances(_pose_part(feats_a), _pose_part(feats_b)) / self.feature_scale)
-
-
-# The features of a frame: the pose features of clip_signals, then the
-# travel (forward, sideways) that types a step by its direction.
-TRAVEL_COLUMNS = 2
-
-
-def _pose_part(features):
-    return features[:, :-TRAVEL_COLUMNS]
-
-
-def _travel_part(features):
-    return features[:, -TRAVEL_COLUMNS:]
 
 
 def type_separation(d, types) -> float:
