@@ -60,9 +60,10 @@ def shape_fit(entry_cost, own, same_v):
     return np.asarray(entry_cost) + EXIT_OWN * own + EXIT_SAME * same_v
 
 
-def shape_score(entry_cost, own, same_v, detail):
-    """The score the candidates are ranked by (lower is better)."""
-    return shape_fit(entry_cost, own, same_v) + DETAIL * detail
+def shape_score(fit, detail):
+    """The score the candidates are ranked by (lower is better), from their
+    ``shape_fit`` and detail."""
+    return fit + DETAIL * detail
 
 
 def walk_scores(db, context, target, placed, *, same: bool = True):
@@ -76,7 +77,8 @@ def walk_scores(db, context, target, placed, *, same: bool = True):
     diff = placed[:, :k] - np.asarray(context, dtype=np.float64)[None]
     ent = np.sum(np.sum(diff * diff, axis=-1) * w, axis=(-1, -2)) / (k * w.sum())
     own, same_v, detail = shape_terms(placed[:, k - 1:], target, w, db.up, same=same)
-    return shape_score(ent, own, same_v, detail), shape_fit(ent, own, same_v)
+    fit = shape_fit(ent, own, same_v)
+    return shape_score(fit, detail), fit
 
 
 def _run_detail(p, w, rows: int) -> np.ndarray:
@@ -139,7 +141,7 @@ def contiguous_candidates(db, context, target, rows: int, keep: int, *, same: bo
             else:
                 same_v = np.zeros(len(e))
             fit = shape_fit(ent, own, same_v)
-            score = shape_score(ent, own, same_v, detail[e])
+            score = shape_score(fit, detail[e])
             best = np.argsort(score, kind="stable")[:keep]
             found += [(float(score[i]), float(fit[i]), c, int(e[i]), float(ent[i]), float(th[i]), float(x0[i]),
                        float(z0[i])) for i in best]
