@@ -138,11 +138,11 @@ def _type_candidates(d, ex_types, ex_source, k, separation, type_radius, unknown
     win = np.argmax(tally, axis=1)
     moving_apart = np.zeros(n, dtype=bool)
     if unlike is not None:
-        # per type: does any of its examples travel like the candidate
+        # per type: does any of its examples travel like the candidate (the
+        # "not a key pose" vote is never moved: a dropped candidate stays dropped)
         like = np.zeros((n, len(type_names)), dtype=bool)
         for t in range(len(type_names)):
             like[:, t] = ~np.all(unlike[:, code == t], axis=1)
-        like[:, type_names == NOT_KEY] = True
         was_key = type_names[win] != NOT_KEY
         masked_tally = np.where(like & (type_names != NOT_KEY)[None, :], tally, 0.0)
         alt = np.argmax(masked_tally, axis=1)
