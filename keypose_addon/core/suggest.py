@@ -51,7 +51,9 @@ dissimilarity) and offered as possible new types.
 Of the candidates closer together than the minimum spacing one is kept: the
 best scored (vote, closeness, and how often its kind of extreme fell on a
 marked key pose); of the suggestions of one type closer than a share of how
-far apart the user marks that type, the stillest (suggest_spacing.py).
+far apart the user marks that type, the stillest; and of those in one hold
+(the body never leaving the pose between them), the stillest, or none
+beside a marked key pose of that type (suggest_spacing.py).
 """
 from __future__ import annotations
 
@@ -79,7 +81,8 @@ from .suggest_vote import (  # noqa: F401 - re-exported: the typing is part of t
     _travel_unlike,
     _type_candidates,
 )
-from .suggest_spacing import TYPE_SPACING_SHARE, body_motion, suppress_per_type, type_spacing
+from .suggest_spacing import (HOLD_SHARE, TYPE_SPACING_SHARE, body_motion, hold_excursion, suppress_holds,
+                              suppress_per_type, type_spacing)
 from .suggest_candidates import (  # noqa: F401 - re-exported: the candidates are part of this module's API
     find_limbs,
     mirror_permutation,
@@ -166,7 +169,8 @@ def _context_weights(weights, context=None):
 def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing: float = MIN_SPACING_S,
                       unknown_at: float = UNKNOWN_AT, skip_marked: bool = True, mirror: bool = True,
                       negatives: bool = True, weigh_kinds: bool = True,
-                      type_spacing_share: float = TYPE_SPACING_SHARE) -> SuggestionResult:
+                      type_spacing_share: float = TYPE_SPACING_SHARE,
+                      hold_share: float = HOLD_SHARE) -> SuggestionResult:
     """Suggested key poses for the clips ``clips`` (default all) of ``db``,
     typed from the key poses ``labelled`` (indices into ``db.key_poses``,
     default all).  ``min_spacing`` is in seconds.  With ``skip_marked`` no
@@ -183,7 +187,10 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
     extreme fell on marked key poses more often wins (``kind_reliability``).
     Of two suggestions of one type closer than ``type_spacing_share`` of the
     time between two marks of that type the stiller is kept (see
-    suggest_spacing.py; 0: off)."""
+    suggest_spacing.py; 0: off).  Of two suggestions of one type in one hold
+    (no frame between them farther from both than ``hold_share`` of the
+    typical posture distance between key poses) the stiller is kept, and none
+    in the hold of a marked key pose of that type (0: off)."""
     # Over 80 lines: the stages share the per-clip arrays (signals, clouds, features) built once here;
     # each stage is one vectorised pass, split further it would pass a dozen arrays around.
     clips = list(range(len(db.clips))) if clips is None else [int(c) for c in clips]
@@ -316,15 +323,25 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
                                       distance=float(typed["distance"][g]),
                                       nearest=int(labelled[src]) if src >= 0 else -1))
             chosen.append(g)
-    if type_spacing_share > 0 and results:
+    if (type_spacing_share > 0 or hold_share > 0) and results:
+        # one suggestion of a type where the user would mark one: the stillest
         fps_of = lambda c: db.clips[c].fps  # noqa: E731
         clip_of, row_of = np.array([s.clip for s in results]), np.array([s.frame for s in results])
+        types_of, spacing = [s.type for s in results], type_spacing(kps, fps_of)
         motion = np.zeros(len(results))
         for c in np.unique(clip_of):
             motion[clip_of == c] = body_motion(db.positions(c), fps_of(c), db.joint_weights, db.root,
                                                row_of[clip_of == c])
-        kept = suppress_per_type(clip_of, row_of, [s.type for s in results], -motion, type_spacing(kps, fps_of),
-                                 fps_of, type_spacing_share)
+        kept = np.arange(len(results))
+        if type_spacing_share > 0:
+            kept = suppress_per_type(clip_of, row_of, types_of, -motion, spacing, fps_of, type_spacing_share)
+        if hold_share > 0:
+            def excursion(c, a, b):
+                return hold_excursion(db.positions(c), a, b, db.joint_weights, up)
+
+            kept = kept[suppress_holds(clip_of[kept], row_of[kept], [types_of[n] for n in kept], -motion[kept],
+                                       spacing, fps_of, excursion, hold_share * metric.posture_scale,
+                                       marked=[(kp.clip, kp.row, kp.type) for kp in kps])]
         results, chosen = [results[n] for n in kept], [chosen[n] for n in kept]
     unknown = np.array([n for n, s in enumerate(results) if s.type == UNKNOWN], dtype=np.int64)
     new_types = (_group_unknown(results, unknown, gather(np.asarray(chosen, dtype=np.int64)[unknown]), metric,

@@ -10,15 +10,27 @@ key pose is where the motion pauses: the guard, the end of a reach, the top
 of a kick).  Types marked in quick succession (a kick's chamber, top and
 recoil) keep a short spacing; "unknown" suggestions, whose spacing nobody
 has shown, are left as they are.
+
+Whatever the type, a hold is one key pose: of the suggestions of one type
+between which the body never leaves the pose (every frame between them
+within ``HOLD_SHARE`` of the typical distance between key poses of one of
+them) the stillest is kept, and none is kept beside a marked key pose of
+that type in the same hold.  A guard held for two seconds is often several
+minima of speed more than a type's spacing apart; a guard on each side of
+a strike is two.
 """
 from __future__ import annotations
 
 import numpy as np
 from scipy import ndimage
 
+from .alignment import pairwise_posture_distance
 from .suggest_candidates import SMOOTH_S
 
 TYPE_SPACING_SHARE = 0.2     # suppress within this share of the type's typical spacing
+HOLD_SHARE = 0.05            # one hold: no frame between two poses farther from both than this share
+                             # of the typical posture distance between key poses
+HOLD_SPACING_SHARE = 0.4     # ... and closer than this share of the type's typical spacing
 BLOCK_ELEMENTS = 1_000_000   # window entries smoothed at once (rows x frames x joints x 3)
 
 
@@ -88,4 +100,50 @@ def suppress_per_type(clips, rows, types, stillness, spacing, fps_of, share=TYPE
             if alive[i]:
                 alive[i + 1:] &= np.abs(rows[members[i + 1:]] - rows[members[i]]) >= reach
         keep[members[~alive]] = False
+    return np.flatnonzero(keep)
+
+
+def hold_excursion(positions, a, b, weights, up) -> float:
+    """How far the body leaves the poses at rows ``a`` < ``b`` of ``positions``
+    on its way between them: the largest, over the frames between, of the
+    posture distance (per unit weight) to the nearer of the two.  Near 0 for
+    one hold; a strike between them makes it as large as the strike."""
+    w = np.asarray(weights, dtype=np.float64)
+    seg = np.asarray(positions[a:b + 1])
+    ends = np.asarray(positions)[[a, b]]
+    d = pairwise_posture_distance(seg, ends, w, up=up, dtype=np.float32)
+    return float(d.min(axis=1).max()) / max(float(w.sum()), 1e-12)
+
+
+def suppress_holds(clips, rows, types, stillness, spacing, fps_of, excursion, limit, share=None,
+                   marked=()):
+    """Indices of the suggestions to keep (``clips``, ``rows``, ``types``: one
+    entry each) so that no two kept suggestions of one type in one clip that
+    are closer than ``share`` of that type's ``spacing`` (seconds) are in one
+    hold (``excursion(clip, row_a, row_b)`` at most ``limit``), the stiller
+    (higher ``stillness``) first; a ``marked`` key pose ((clip, row, type)
+    each) counts as kept before any of them."""
+    share = HOLD_SPACING_SHARE if share is None else share
+    clips = np.asarray(clips, dtype=np.int64)
+    rows = np.asarray(rows, dtype=np.int64)
+    stillness = np.asarray(stillness, dtype=np.float64)
+    keep = np.ones(len(rows), bool)
+    groups = {}
+    for n, key in enumerate(zip(clips.tolist(), list(types))):
+        groups.setdefault(key, []).append(n)
+    marks = {}
+    for c, r, t in marked:
+        marks.setdefault((int(c), t), []).append(int(r))
+    for (c, t), members in groups.items():
+        reach = share * spacing.get(t, 0.0) * fps_of(int(c))
+        if reach <= 0:
+            continue
+        kept = np.asarray(marks.get((c, t), []), dtype=np.int64)
+        for n in sorted(members, key=lambda n: -stillness[n]):     # one pass per suggestion of this type
+            r = int(rows[n])
+            near = kept[(np.abs(kept - r) < reach) & (kept != r)]
+            if any(excursion(c, min(r, int(k)), max(r, int(k))) <= limit for k in near):
+                keep[n] = False
+            else:
+                kept = np.append(kept, r)
     return np.flatnonzero(keep)

@@ -270,6 +270,49 @@ def test_suppress_per_type_keeps_the_stillest():
     assert kept.tolist() == [0, 1, 2, 3, 4, 5]                 # 9 frames apart, 6 allowed
 
 
+def test_hold_excursion_small_in_a_hold_large_across_a_strike():
+    """Between two frames of one guard the body stays near both; between two
+    guards with a punch thrown between them it does not."""
+    from keypose_addon.core.suggest_spacing import hold_excursion
+
+    fps = 30.0
+    db = _db([_clip("take", 4.0, fps, punches=(2.0,))])
+    p, w = db.positions(0), db.joint_weights
+    hold = hold_excursion(p, 10, 40, w, db.up)
+    across = hold_excursion(p, 30, 90, w, db.up)
+    reach_out = float(suggest.Dissimilarity(np.asarray(w), db.up).posture(p[[30]], p[[60]])[0, 0])
+    assert hold < 1e-3 * reach_out, (hold, reach_out)
+    assert across > 0.2 * reach_out, (across, reach_out)
+    assert hold_excursion(p, 30, 30, w, db.up) == 0.0
+
+
+def test_suppress_holds_keeps_one_per_hold():
+    """Suggestions of one type within 0.4 of its spacing and in one hold: the
+    stillest stays; across a strike both stay; one in the hold of a marked key
+    pose of its type goes; other types, other clips and types without a
+    spacing are left alone."""
+    from keypose_addon.core.suggest_spacing import suppress_holds
+
+    strike = (150, 170)                      # the body leaves the guard between these frames
+    def excursion(c, a, b):
+        return 1.0 if a < strike[1] and b > strike[0] else 0.01
+
+    clips = [0, 0, 0, 0, 1, 0, 0, 0]
+    rows = [100, 125, 145, 180, 110, 120, 300, 330]
+    types = ["stance", "stance", "stance", "stance", "stance", "punch", suggest.UNKNOWN, suggest.UNKNOWN]
+    still = [-3.0, -1.0, -2.0, -5.0, -5.0, -9.0, -9.0, -9.0]
+    spacing, fps = {"stance": 4.0, "punch": 4.0}, lambda c: 30.0     # 0.4 of 4 s: 48 frames
+    kept = suppress_holds(clips, rows, types, still, spacing, fps, excursion, 0.05, share=0.4)
+    assert kept.tolist() == [1, 3, 4, 5, 6, 7]
+    # a stance marked at 140: the hold's suggestions within reach of it go, the one across the strike stays
+    kept = suppress_holds(clips, rows, types, still, spacing, fps, excursion, 0.05, share=0.4,
+                          marked=[(0, 140, "stance")])
+    assert kept.tolist() == [3, 4, 5, 6, 7]
+    # beyond the reach they are two key poses, held or not
+    kept = suppress_holds(clips, rows, types, still, spacing, fps, excursion, 0.05, share=0.1)
+    assert kept.tolist() == list(range(8))
+
+
 def test_body_motion_at_rows_matches_the_whole_clip(monkeypatch):
     """Smoothing only a window around each row, a few rows at a time, gives
     what smoothing the whole clip gives, at the clip's ends too; a still
@@ -335,7 +378,7 @@ def test_leave_one_clip_out_types_learnt_elsewhere(loo):
     assert right / sum(r["found"] for r in full) >= 0.8
 
 
-@pytest.mark.xfail(strict=True, reason="not met yet: kick and slash takes get 34-46% precision (unknown "
+@pytest.mark.xfail(strict=True, reason="not met yet: kick and slash takes get 40-52% precision (unknown "
                                        "wind-ups and recoveries, stances between strikes); punches 69-90%, walks 100%")
 def test_leave_one_clip_out_precision(loo):
     rows, _ = loo
@@ -352,6 +395,18 @@ def test_leave_one_clip_out_walking_directions(loo):
     assert len(new) == 3
     right = sum(r["type_accuracy"] * r["found"] for r in new)
     assert right / sum(r["found"] for r in new) >= 0.85
+
+
+def test_leave_one_clip_out_one_stance_per_hold(fight_db):
+    """The kick take opens with a guard held for 1.5 s (several shallow minima
+    of speed): one stance is suggested there, at the marked one."""
+    c = next(i for i, clip in enumerate(fight_db.clips) if "kick" in clip.name)
+    labelled = [i for i, kp in enumerate(fight_db.key_poses) if kp.clip != c]
+    got = suggest.suggest_key_poses(fight_db, clips=[c], labelled=labelled).suggestions
+    first_kick = min(kp.row for kp in fight_db.key_poses if kp.clip == c and kp.type == "kick")
+    guard = [kp.row for kp in fight_db.key_poses if kp.clip == c and kp.type == "stance" and kp.row < first_kick]
+    opening = [s.frame for s in got if s.type == "stance" and s.frame < first_kick - 10]
+    assert len(guard) == 1 and len(opening) == 1 and abs(opening[0] - guard[0]) <= 5, (opening, guard)
 
 
 @pytest.mark.xfail(strict=True, reason="not met yet: the left jabs of punch_001 are unlike punch_002's punches "
