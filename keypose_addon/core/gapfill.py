@@ -38,7 +38,11 @@ world transform).  To a target pose both differences are spread linearly
 over the whole gap (the fill is the straight blend of the two poses plus
 the played rows' own detail around their straight line); to a key pose,
 reached as played, the start difference is faded out with a smoothstep over
-the transition window.
+the transition window.  Last, the fill moves off the start pose at the
+speed the frames before it had (``gapfill_frames.carry_velocity``: the
+difference of the two first steps decays to zero over ``CARRY_S``), unless
+that would step further than the source ever does: a straight blend or a
+mean of candidates otherwise stops a flying fist dead at the start.
 """
 from __future__ import annotations
 
@@ -51,7 +55,8 @@ from scipy.spatial.transform import Rotation
 from .alignment import apply_floor_transform, pairwise_posture_distance, posture_distance
 from .database import forward_kinematics
 from .gapfill_frames import (BLOCK, PoseFrames, _end_row, _fade, _interpolated, _placed_onto, _play,  # noqa: F401
-                             _pose_run, _root_local_cloud, _row, clip_pose, smoothstep, window_row)
+                             _pose_run, _root_local_cloud, _row, carry_velocity, clip_pose, smoothstep,
+                             window_row)
 from .gapfill_consensus import CONSENSUS
 from .gapfill_consensus import consensus as mixed_consensus
 from .gapfill_shape import contiguous_candidates, played_positions, walk_scores
@@ -59,7 +64,7 @@ from .graph import TRANSITION_EDGE
 from .quality import frame_jumps, motion_quality, source_stats
 from .paths import PathError, Segment
 from .search import _resolve, checked_transition_cost, edge_segments, merge_segments, whole_frames
-from .walks import MAX_TIMING_CELLS, UNREACHED, length_table, walk_back
+from .walks import MAX_TIMING_CELLS, UNREACHED, exit_tails, length_table, walk_back
 from .walks import edge_index as _index
 from .walks import unspecified_mask as _unspecified_mask
 from .synthesis import Motion, _blend, _continuous, _Frames, _Placement, _retime, _Rig, blend_weights
@@ -83,6 +88,9 @@ DETAIL_CANDIDATES = 4
 SHAPED_TRIES = 8
 # shares of the played motion tried, largest first, when a fill would pop (the rest: the straight blend)
 SHARES = (0.75, 0.5, 0.25, 0.0)
+# the start pose's own velocity is carried into the fill, the difference decaying over this long
+# (fight set, leave one clip out, L2P gain over interpolation at 5 / 15 / 30 / 45 frames: see README)
+CARRY_S = 0.4
 # ends fitting better than this (m^2 per weighted point, ~30 um RMS) are the gap's own take
 EXACT_FIT = 1e-9
 # the foreign key-pose count weighs more than any exit distance (lexicographic)
@@ -140,31 +148,6 @@ def _entries(db, graph, idx, start_pos, window, count):
                                                                      float(z0[0])),
                           None if nxt is None else nxt[0], 0 if nxt is None else nxt[1] - f - 1))
     return out
-
-
-def _tail_best(db, graph, exit_cost, frame_cost):
-    """Per graph node: the best exit among the rows from the node to the next
-    node of its clip (or the clip's end), with ``frame_cost`` per row played:
-    (value, rows t) -- the walk's last piece when the length is free."""
-    offsets = db.clip_offsets
-    n = len(exit_cost)
-    node_global = offsets[graph.node_clip] + graph.node_frame
-    starts = np.unique(np.concatenate([node_global, offsets[:-1]]))
-    starts = starts[starts < n]
-    local = np.arange(n) - np.repeat(starts, np.diff(np.append(starts, n)))
-    val = exit_cost + frame_cost * (local + 1)
-    seg_min = np.minimum.reduceat(val, starts)
-    seg = np.searchsorted(starts, node_global)
-    ok = seg < len(starts)
-    best = np.full(graph.n_nodes, np.inf)
-    best[ok] = seg_min[seg[ok]]
-    # rows of the minimum: the first row of its segment reaching it
-    seg_of_row = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, n)))
-    order = np.lexsort((val, seg_of_row))
-    arg = order[np.searchsorted(seg_of_row[order], np.arange(len(starts)))]
-    t = np.zeros(graph.n_nodes, dtype=np.int64)
-    t[ok] = arg[seg[ok]] - starts[seg[ok]] + 1
-    return best, t
 
 
 def _walk_candidates(db, graph, e: _Entry, key, exit_cost, total, frame_cost, tail_best, keep):
@@ -282,7 +265,7 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
     def search(total):
         lmax = total - 1 if total is not None else n_max
         lmax = max(0, min(lmax, MAX_TIMING_CELLS // max(graph.n_nodes, 1) - 1))
-        tail_best = _tail_best(db, graph, exit_cost, fc) if total is None else None
+        tail_best = exit_tails(db, graph, exit_cost, fc) if total is None else None
         cands = []
         for e in ents:
             if e.src is None:        # no graph after this entry: its clip plays on
@@ -435,10 +418,16 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
                 break
         run = mixed
     e = cand.entry
+    fps = float(db.clips[e.clip].fps)
+    if len(start) > 1 and CARRY_S > 0 and not cd_fit.get(id(cand), np.inf) < EXACT_FIT:
+        # leave the start as the motion before it was moving (a take holding the gap itself already
+        # does); not where that steps past the source
+        carried = carry_velocity(run, _row(start_run, len(start) - 2), start_row, int(round(CARRY_S * fps)))
+        if not steps_over(_root_local_cloud(rig, carried)):
+            run = carried
     rotations, translations = rig.solve_root(run)
     rotations = _continuous(rotations)
     positions = forward_kinematics(db.skeleton, rotations, translations)
-    fps = float(db.clips[e.clip].fps)
 
     # report: what was played, continuity at both ends
     jumps = frame_jumps(np.concatenate([start_pos[-1:, body], positions[:, body]]))

@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from .alignment import pairwise_posture_distance, posture_distance
 from .database import forward_kinematics
+from .inertialize import decay
 from .paths import PathError
 from .synthesis import _blend, _Frames, _Placement, blend_weights
 
@@ -141,6 +142,43 @@ def _add_offset(frames: _Frames, frm: _Frames, to: _Frames, w_local, w_root):
     dr = (Rotation.from_quat(to.root_rot[0]) * Rotation.from_quat(frm.root_rot[0]).inv()).as_rotvec()
     root_rot = (Rotation.from_rotvec(w_root[:, None] * dr[None]) * Rotation.from_quat(frames.root_rot)).as_quat()
     root_pos = frames.root_pos + w_root[:, None] * (to.root_pos[0] - frm.root_pos[0])[None]
+    return _Frames(rot, trans, root_rot, root_pos)
+
+
+def carry_velocity(run: _Frames, before: _Frames, start: _Frames, span: int) -> _Frames:
+    """``run`` (the frames after ``start``) moving off at the start pose's own
+    velocity (``before``: the frame before it): the difference between that
+    velocity and the run's first step is carried as an offset that starts at
+    zero with that rate and decays to zero (``inertialize.decay``) over
+    ``span`` frames.  A fill of the straight blend, or of a few candidates'
+    mean, otherwise leaves the start at its own average speed: a fist that
+    was flying stops dead, then drifts.  Frames from ``span`` on, and the end
+    end pose (the last frame) always, are left as they are."""
+    n = len(run)
+    span = int(min(span, n - 1))
+    if span < 1:
+        return run
+    # rates per frame (rotations as rotation vectors, left-multiplied as in _add_offset)
+    def turn(a, b):           # rotation vectors of a * b^-1 over (..., 4)
+        shape = a.shape[:-1]
+        return (Rotation.from_quat(a.reshape(-1, 4)) * Rotation.from_quat(b.reshape(-1, 4)).inv()).as_rotvec() \
+            .reshape(shape + (3,))
+
+    d_rot = turn(start.rot[0], before.rot[0]) - turn(run.rot[0], start.rot[0])
+    d_root = turn(start.root_rot[:1], before.root_rot[:1])[0] - turn(run.root_rot[:1], start.root_rot[:1])[0]
+    d_trans = (start.trans[0] - before.trans[0]) - (run.trans[0] - start.trans[0])
+    d_pos = (start.root_pos[0] - before.root_pos[0]) - (run.root_pos[0] - start.root_pos[0])
+    zero = np.zeros(1)
+    # decay over span + 1 steps from the start pose (t = 0, offset 0): frames t = 1 .. span of the run
+    w = decay(span + 1, zero, np.ones(1))[1:, 0]                     # (span,)
+    rot, trans = run.rot.copy(), run.trans.copy()
+    root_rot, root_pos = run.root_rot.copy(), run.root_pos.copy()
+    J = rot.shape[1]
+    step = Rotation.from_rotvec((w[:, None, None] * d_rot[None]).reshape(-1, 3))
+    rot[:span] = (step * Rotation.from_quat(rot[:span].reshape(-1, 4))).as_quat().reshape(span, J, 4)
+    trans[:span] += w[:, None, None] * d_trans[None]
+    root_rot[:span] = (Rotation.from_rotvec(w[:, None] * d_root[None]) * Rotation.from_quat(root_rot[:span])).as_quat()
+    root_pos[:span] += w[:, None] * d_pos[None]
     return _Frames(rot, trans, root_rot, root_pos)
 
 

@@ -5,7 +5,8 @@ plays; ``Query`` holds the edge weights of one request (unspecified key
 poses, transition cost); ``shortest_walk`` / ``timed_walk`` find the walk
 between the query's end edges (Dijkstra, or the exact-length dynamic
 programme of timed segments); ``best_walk`` minimises the unrequested types
-first.  See ``search.py`` for the rules.
+first.  ``exit_tails`` gives, per node, the best exit a walk can end on
+by playing on in that node's clip (gap filling).  See ``search.py`` for the rules.
 """
 from __future__ import annotations
 
@@ -394,3 +395,28 @@ def walk_types(q, edges):
         return set()
     present = np.any(q.idx.edge_types[np.asarray(edges)] > 0, axis=0)
     return {t for t, p in zip(q.idx.type_names, present) if p and q.mask_type(t)}
+
+
+def exit_tails(db, graph, exit_cost, frame_cost):
+    """Per graph node: the best exit among the rows from the node to the next
+    node of its clip (or the clip's end), with ``frame_cost`` per row played:
+    (value, rows t) -- the walk's last piece when the length is free."""
+    offsets = db.clip_offsets
+    n = len(exit_cost)
+    node_global = offsets[graph.node_clip] + graph.node_frame
+    starts = np.unique(np.concatenate([node_global, offsets[:-1]]))
+    starts = starts[starts < n]
+    local = np.arange(n) - np.repeat(starts, np.diff(np.append(starts, n)))
+    val = exit_cost + frame_cost * (local + 1)
+    seg_min = np.minimum.reduceat(val, starts)
+    seg = np.searchsorted(starts, node_global)
+    ok = seg < len(starts)
+    best = np.full(graph.n_nodes, np.inf)
+    best[ok] = seg_min[seg[ok]]
+    # rows of the minimum: the first row of its segment reaching it
+    seg_of_row = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, n)))
+    order = np.lexsort((val, seg_of_row))
+    arg = order[np.searchsorted(seg_of_row[order], np.arange(len(starts)))]
+    t = np.zeros(graph.n_nodes, dtype=np.int64)
+    t[ok] = arg[seg[ok]] - starts[seg[ok]] + 1
+    return best, t

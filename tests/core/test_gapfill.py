@@ -3,13 +3,16 @@ poses: continuity at the start, exact length, the end pose, no pops; on a
 small hand-built graph and on the real fight set (left-out clip)."""
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from keypose_addon.core.alignment import apply_floor_transform, posture_distance
 from keypose_addon.core.database import Clip, KeyPose, MotionDatabase, forward_kinematics
 from keypose_addon.core.gapfill import PoseFrames, clip_pose, fill_gap, window_row
+from keypose_addon.core.gapfill_frames import carry_velocity
 from keypose_addon.core.graph import build_motion_graph
 from keypose_addon.core.quality import frame_jumps, source_stats
 from keypose_addon.core.search import PathError
+from keypose_addon.core.synthesis import _Frames
 from keypose_addon.core.windowed import windowed_distance_reference
 
 from tests.core.test_synthesis import skeleton, walking_clip
@@ -171,3 +174,71 @@ def test_fight_continue_from_any_frame_to_a_punch(fight_left_out):
     check_fill(sub, m, start, m.n_frames)
     assert m.report["to"] == "punch" and m.report["unspecified_types"] == []
     assert m.report["end_error_m"] < 1e-3
+
+
+def test_carried_velocity_leaves_the_start_moving_and_keeps_the_end():
+    """A fill that would leave a moving start at rest (a straight blend, a
+    mean of candidates) moves off at the start's own speed, decays back onto
+    the fill by ``span`` frames and never touches the end pose."""
+    J, n, span = 4, 20, 8
+    ident = np.tile([0.0, 0.0, 0.0, 1.0], (1, J, 1))
+    pose = _Frames(ident.copy(), np.zeros((1, J, 3)), np.array([[0.0, 0.0, 0.0, 1.0]]), np.zeros((1, 3)))
+    # the frame before the start: 2 cm further back and turned 0.05 rad back about z
+    turn = Rotation.from_rotvec([0.0, 0.0, -0.05])
+    before = _Frames(np.tile(turn.as_quat(), (1, J, 1)), np.zeros((1, J, 3)) - [0.02, 0, 0],
+                     turn.as_quat()[None], np.array([[-0.02, 0.0, 0.0]]))
+    still = _Frames(np.repeat(pose.rot, n, 0), np.repeat(pose.trans, n, 0), np.repeat(pose.root_rot, n, 0),
+                    np.repeat(pose.root_pos, n, 0))
+    moved = carry_velocity(still, before, pose, span)
+    first = moved.root_pos[0, 0]
+    assert 0.6 * 0.02 < first <= 0.02 + 1e-12, "the first step goes on at the start's speed"
+    angle = Rotation.from_quat(moved.rot[0]).as_rotvec()[:, 2]
+    assert np.all((angle > 0.6 * 0.05) & (angle <= 0.05 + 1e-12))
+    assert np.all(np.diff(moved.root_pos[:span, 0])[3:] < 0), "then it eases back"
+    for name in ("rot", "trans", "root_rot", "root_pos"):
+        assert np.allclose(getattr(moved, name)[span:], getattr(still, name)[span:]), name
+    # a run already moving at the start's speed is left alone
+    going = _Frames(still.rot, still.trans + 0.0, still.root_rot, still.root_pos + 0.0)
+    going.root_pos[:, 0] = 0.02 * np.arange(1, n + 1)
+    going.trans[:, :, 0] = 0.02 * np.arange(1, n + 1)[:, None]
+    level = _Frames(still.rot, going.trans, still.root_rot, going.root_pos)
+    straight_before = _Frames(pose.rot, before.trans, pose.root_rot, before.root_pos)
+    same = carry_velocity(level, straight_before, pose, span)
+    assert np.allclose(same.root_pos, level.root_pos) and np.allclose(same.trans, level.trans)
+    assert np.allclose(same.rot, level.rot)
+
+
+def test_fight_gaps_leave_the_start_at_its_own_speed(fight_db, monkeypatch):
+    """Gaps cut from a strike take the graph has never seen (the second slash
+    clip, left out): the fill's first step follows the motion before the gap
+    (per joint, the difference of the two steps) closer than without carrying
+    the start's velocity, and the end pose stays exact."""
+    import keypose_addon.core.gapfill as gapfill
+
+    db = fight_db
+    leave = next(c for c, clip in enumerate(db.clips) if "slash_normal_002" in clip.name)
+    keep = [c for c in range(len(db.clips)) if c != leave]
+    remap = {c: i for i, c in enumerate(keep)}
+    sub = MotionDatabase(db.skeleton, [db.clips[c] for c in keep],
+                         [KeyPose(remap[kp.clip], kp.row, kp.type, kp.label) for kp in db.key_poses
+                          if kp.clip in remap], up_axis=db.up_axis, root=db.root, joint_weights=db.joint_weights)
+    g = build_motion_graph(sub)
+    clip, n = db.clips[leave], 15
+
+    def mismatch():
+        out = []
+        for s in range(10, clip.n_frames - n - 1, 30):
+            start = PoseFrames(clip.rotations[s - 10:s], clip.translations[s - 10:s])
+            end = PoseFrames(clip.rotations[s + n:s + n + 1], clip.translations[s + n:s + n + 1])
+            m = fill_gap(sub, g, start, end, frames=n)
+            check_fill(sub, m, start, n + 1, fk(sub, end.rotations, end.translations)[0])
+            ctx = fk(sub, start.rotations[-2:], start.translations[-2:])
+            first = fk(sub, m.rotations[:1], m.translations[:1])[0]
+            out.append(np.linalg.norm((first - ctx[1]) - (ctx[1] - ctx[0]), axis=-1).mean())
+        return float(np.mean(out))
+
+    carried = mismatch()
+    monkeypatch.setattr(gapfill, "CARRY_S", 0.0)
+    plain = mismatch()
+    print("first-step mismatch (m), carried / not:", carried, plain)
+    assert carried < 0.6 * plain, (carried, plain)
