@@ -38,11 +38,12 @@ world transform).  To a target pose both differences are spread linearly
 over the whole gap (the fill is the straight blend of the two poses plus
 the played rows' own detail around their straight line); to a key pose,
 reached as played, the start difference is faded out with a smoothstep over
-the transition window.  Last, the fill moves off the start pose at the
-speed the frames before it had (``gapfill_frames.carry_velocity``: the
-difference of the two first steps decays to zero over ``CARRY_S``), unless
-that would step further than the source ever does: a straight blend or a
-mean of candidates otherwise stops a flying fist dead at the start.
+the transition window.  Last, the fill moves off the start pose the way
+the frames before it were moving (``gapfill_frames.carry_velocity``: their
+last step and half its change; the difference from the fill's first step
+decays to zero over ``CARRY_S``), unless that would step further than the
+source ever does: a straight blend or a mean of candidates otherwise stops
+a flying fist dead at the start.
 """
 from __future__ import annotations
 
@@ -91,6 +92,8 @@ SHARES = (0.75, 0.5, 0.25, 0.0)
 # the start pose's own velocity is carried into the fill, the difference decaying over this long
 # (fight set, leave one clip out, L2P gain over interpolation at 5 / 15 / 30 / 45 frames: see README)
 CARRY_S = 0.4
+# and its acceleration, this share of the last change of step (1.0: 49 / 31 / 18 / 13%, 0: 44 / 28 / 17 / 12%)
+CARRY_ACCELERATION = 0.5
 # ends fitting better than this (m^2 per weighted point, ~30 um RMS) are the gap's own take
 EXACT_FIT = 1e-9
 # the foreign key-pose count weighs more than any exit distance (lexicographic)
@@ -422,7 +425,7 @@ def fill_gap(db, graph, start: PoseFrames, end, *, frames=None, avoid_unspecifie
     if len(start) > 1 and CARRY_S > 0 and not cd_fit.get(id(cand), np.inf) < EXACT_FIT:
         # leave the start as the motion before it was moving (a take holding the gap itself already
         # does); not where that steps past the source
-        carried = carry_velocity(run, _row(start_run, len(start) - 2), start_row, int(round(CARRY_S * fps)))
+        carried = carry_velocity(run, start_run, int(round(CARRY_S * fps)), CARRY_ACCELERATION)
         if not steps_over(_root_local_cloud(rig, carried)):
             run = carried
     rotations, translations = rig.solve_root(run)

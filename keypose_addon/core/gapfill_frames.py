@@ -145,32 +145,44 @@ def _add_offset(frames: _Frames, frm: _Frames, to: _Frames, w_local, w_root):
     return _Frames(rot, trans, root_rot, root_pos)
 
 
-def carry_velocity(run: _Frames, before: _Frames, start: _Frames, span: int) -> _Frames:
-    """``run`` (the frames after ``start``) moving off at the start pose's own
-    velocity (``before``: the frame before it): the difference between that
-    velocity and the run's first step is carried as an offset that starts at
-    zero with that rate and decays to zero (``inertialize.decay``) over
-    ``span`` frames.  A fill of the straight blend, or of a few candidates'
-    mean, otherwise leaves the start at its own average speed: a fist that
-    was flying stops dead, then drifts.  Frames from ``span`` on, and the end
-    end pose (the last frame) always, are left as they are."""
-    n = len(run)
-    span = int(min(span, n - 1))
-    if span < 1:
-        return run
-    # rates per frame (rotations as rotation vectors, left-multiplied as in _add_offset)
-    def turn(a, b):           # rotation vectors of a * b^-1 over (..., 4)
-        shape = a.shape[:-1]
-        return (Rotation.from_quat(a.reshape(-1, 4)) * Rotation.from_quat(b.reshape(-1, 4)).inv()).as_rotvec() \
-            .reshape(shape + (3,))
+def _steps(frames: _Frames) -> tuple:
+    """Per-frame steps of a run (k-1, ...) per channel: rotations as rotation
+    vectors of q[t] * q[t-1]^-1 (left-multiplied, as in _add_offset),
+    translations as differences."""
+    def turn(q):
+        a, b = q[1:], q[:-1]
+        rel = Rotation.from_quat(a.reshape(-1, 4)) * Rotation.from_quat(b.reshape(-1, 4)).inv()
+        return rel.as_rotvec().reshape(a.shape[:-1] + (3,))
 
-    d_rot = turn(start.rot[0], before.rot[0]) - turn(run.rot[0], start.rot[0])
-    d_root = turn(start.root_rot[:1], before.root_rot[:1])[0] - turn(run.root_rot[:1], start.root_rot[:1])[0]
-    d_trans = (start.trans[0] - before.trans[0]) - (run.trans[0] - start.trans[0])
-    d_pos = (start.root_pos[0] - before.root_pos[0]) - (run.root_pos[0] - start.root_pos[0])
-    zero = np.zeros(1)
+    return turn(frames.rot), np.diff(frames.trans, axis=0), turn(frames.root_rot), np.diff(frames.root_pos, axis=0)
+
+
+def carry_velocity(run: _Frames, context: _Frames, span: int, acceleration: float = 0.0) -> _Frames:
+    """``run`` (the frames after the start pose) moving off the way the
+    ``context`` (frames up to and including the start pose, at least two)
+    was moving: its last step, plus ``acceleration`` times its last change
+    of step when it holds three frames.  The difference between that step
+    and the run's own first one is carried as an offset that starts at zero
+    at that rate and decays to zero (``inertialize.decay``) over ``span``
+    frames.  A straight blend, or a mean of candidates, otherwise leaves the
+    start at its average speed: a fist that was flying stops dead, then
+    drifts.  Frames from ``span`` on, and the end pose (the last frame)
+    always, are left as they are."""
+    n, k = len(run), len(context)
+    span = int(min(span, n - 1))
+    if span < 1 or k < 2:
+        return run
+    tail = _Frames(*(getattr(context, f)[-3:] for f in ("rot", "trans", "root_rot", "root_pos")))
+    before = _steps(tail)
+    first = _steps(_Frames(*(np.concatenate([getattr(context, f)[-1:], getattr(run, f)[:1]])
+                             for f in ("rot", "trans", "root_rot", "root_pos"))))
+    gap = []
+    for b, f in zip(before, first):
+        want = b[-1] + (acceleration * (b[-1] - b[-2]) if len(b) > 1 else 0.0)
+        gap.append(want - f[0])
+    d_rot, d_trans, d_root, d_pos = gap
     # decay over span + 1 steps from the start pose (t = 0, offset 0): frames t = 1 .. span of the run
-    w = decay(span + 1, zero, np.ones(1))[1:, 0]                     # (span,)
+    w = decay(span + 1, np.zeros(1), np.ones(1))[1:, 0]                     # (span,)
     rot, trans = run.rot.copy(), run.trans.copy()
     root_rot, root_pos = run.root_rot.copy(), run.root_pos.copy()
     J = rot.shape[1]

@@ -178,34 +178,39 @@ def test_fight_continue_from_any_frame_to_a_punch(fight_left_out):
 
 def test_carried_velocity_leaves_the_start_moving_and_keeps_the_end():
     """A fill that would leave a moving start at rest (a straight blend, a
-    mean of candidates) moves off at the start's own speed, decays back onto
-    the fill by ``span`` frames and never touches the end pose."""
+    mean of candidates) moves off at the start's own speed (and, asked to,
+    its acceleration), decays back onto the fill by ``span`` frames and never
+    touches the end pose."""
     J, n, span = 4, 20, 8
-    ident = np.tile([0.0, 0.0, 0.0, 1.0], (1, J, 1))
-    pose = _Frames(ident.copy(), np.zeros((1, J, 3)), np.array([[0.0, 0.0, 0.0, 1.0]]), np.zeros((1, 3)))
-    # the frame before the start: 2 cm further back and turned 0.05 rad back about z
-    turn = Rotation.from_rotvec([0.0, 0.0, -0.05])
-    before = _Frames(np.tile(turn.as_quat(), (1, J, 1)), np.zeros((1, J, 3)) - [0.02, 0, 0],
-                     turn.as_quat()[None], np.array([[-0.02, 0.0, 0.0]]))
-    still = _Frames(np.repeat(pose.rot, n, 0), np.repeat(pose.trans, n, 0), np.repeat(pose.root_rot, n, 0),
-                    np.repeat(pose.root_pos, n, 0))
-    moved = carry_velocity(still, before, pose, span)
-    first = moved.root_pos[0, 0]
-    assert 0.6 * 0.02 < first <= 0.02 + 1e-12, "the first step goes on at the start's speed"
+
+    def frames(x, angle):
+        """Frames at root positions x (m, along x) turned ``angle`` (rad) about z, every joint alike."""
+        q = Rotation.from_rotvec(np.outer(angle, [0.0, 0.0, 1.0])).as_quat()
+        x = np.asarray(x, dtype=np.float64)
+        trans = np.zeros((len(x), J, 3))
+        trans[:, :, 0] = x[:, None]
+        return _Frames(np.repeat(q[:, None], J, axis=1), trans, q, np.stack([x, 0 * x, 0 * x], axis=1))
+
+    context = frames([-0.02, 0.0], [-0.05, 0.0])          # 2 cm and 0.05 rad per frame up to the start
+    still = frames(np.zeros(n), np.zeros(n))
+    moved = carry_velocity(still, context, span)
+    assert 0.6 * 0.02 < moved.root_pos[0, 0] <= 0.02 + 1e-12, "the first step goes on at the start's speed"
     angle = Rotation.from_quat(moved.rot[0]).as_rotvec()[:, 2]
     assert np.all((angle > 0.6 * 0.05) & (angle <= 0.05 + 1e-12))
     assert np.all(np.diff(moved.root_pos[:span, 0])[3:] < 0), "then it eases back"
     for name in ("rot", "trans", "root_rot", "root_pos"):
         assert np.allclose(getattr(moved, name)[span:], getattr(still, name)[span:]), name
-    # a run already moving at the start's speed is left alone
-    going = _Frames(still.rot, still.trans + 0.0, still.root_rot, still.root_pos + 0.0)
-    going.root_pos[:, 0] = 0.02 * np.arange(1, n + 1)
-    going.trans[:, :, 0] = 0.02 * np.arange(1, n + 1)[:, None]
-    level = _Frames(still.rot, going.trans, still.root_rot, going.root_pos)
-    straight_before = _Frames(pose.rot, before.trans, pose.root_rot, before.root_pos)
-    same = carry_velocity(level, straight_before, pose, span)
-    assert np.allclose(same.root_pos, level.root_pos) and np.allclose(same.trans, level.trans)
-    assert np.allclose(same.rot, level.rot)
+    # a run already moving on at the start's speed is left alone
+    going = frames(0.02 * np.arange(1, n + 1), 0.05 * np.arange(1, n + 1))
+    same = carry_velocity(going, context, span)
+    for name in ("rot", "trans", "root_rot", "root_pos"):
+        assert np.allclose(getattr(same, name), getattr(going, name)), name
+    # speeding up (1 then 2 cm per frame): with the acceleration the run is expected to step 3 cm
+    faster = frames([-0.03, -0.02, 0.0], np.zeros(3))
+    steady = frames(0.02 * np.arange(1, n + 1), np.zeros(n))
+    assert np.allclose(carry_velocity(steady, faster, span).root_pos, steady.root_pos)
+    ahead = carry_velocity(steady, faster, span, acceleration=1.0).root_pos[:, 0] - steady.root_pos[:, 0]
+    assert ahead[0] > 0.6 * 0.01 and np.allclose(ahead[span:], 0.0)
 
 
 def test_fight_gaps_leave_the_start_at_its_own_speed(fight_db, monkeypatch):
