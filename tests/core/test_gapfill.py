@@ -145,16 +145,20 @@ def test_requests_that_cannot_be_answered_say_why(small):
 
 # ---------------------------------------------------------------------------
 # real data: the graph of the fight set without one clip, windows of that clip
-@pytest.fixture(scope="module")
-def fight_left_out(fight_db):
-    db = fight_db
-    leave = next(c for c, clip in enumerate(db.clips) if "walk-back_active" in clip.name)
+def left_out(db, name):
+    """(database without the clip named ``name``, its graph, that clip)."""
+    leave = next(c for c, clip in enumerate(db.clips) if name in clip.name)
     keep = [c for c in range(len(db.clips)) if c != leave]
     remap = {c: i for i, c in enumerate(keep)}
     sub = MotionDatabase(db.skeleton, [db.clips[c] for c in keep],
                          [KeyPose(remap[kp.clip], kp.row, kp.type, kp.label) for kp in db.key_poses
                           if kp.clip in remap], up_axis=db.up_axis, root=db.root, joint_weights=db.joint_weights)
     return sub, build_motion_graph(sub), db.clips[leave]
+
+
+@pytest.fixture(scope="module")
+def fight_left_out(fight_db):
+    return left_out(fight_db, "walk-back_active")
 
 
 @pytest.mark.parametrize("n", [5, 15, 30, 45])
@@ -220,15 +224,8 @@ def test_fight_gaps_leave_the_start_at_its_own_speed(fight_db, monkeypatch):
     the start's velocity, and the end pose stays exact."""
     import keypose_addon.core.gapfill as gapfill
 
-    db = fight_db
-    leave = next(c for c, clip in enumerate(db.clips) if "slash_normal_002" in clip.name)
-    keep = [c for c in range(len(db.clips)) if c != leave]
-    remap = {c: i for i, c in enumerate(keep)}
-    sub = MotionDatabase(db.skeleton, [db.clips[c] for c in keep],
-                         [KeyPose(remap[kp.clip], kp.row, kp.type, kp.label) for kp in db.key_poses
-                          if kp.clip in remap], up_axis=db.up_axis, root=db.root, joint_weights=db.joint_weights)
-    g = build_motion_graph(sub)
-    clip, n = db.clips[leave], 15
+    sub, g, clip = left_out(fight_db, "slash_normal_002")
+    n = 15
 
     def mismatch():
         out = []
