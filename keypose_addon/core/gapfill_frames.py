@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from .alignment import pairwise_posture_distance, posture_distance
 from .database import forward_kinematics
-from .inertialize import decay
+from .inertialize import _apply_rotation_offset, _rotation_offset, decay
 from .paths import PathError
 from .synthesis import _blend, _Frames, _Placement, blend_weights
 
@@ -149,12 +149,8 @@ def _steps(frames: _Frames) -> tuple:
     """Per-frame steps of a run (k-1, ...) per channel: rotations as rotation
     vectors of q[t] * q[t-1]^-1 (left-multiplied, as in _add_offset),
     translations as differences."""
-    def turn(q):
-        a, b = q[1:], q[:-1]
-        rel = Rotation.from_quat(a.reshape(-1, 4)) * Rotation.from_quat(b.reshape(-1, 4)).inv()
-        return rel.as_rotvec().reshape(a.shape[:-1] + (3,))
-
-    return turn(frames.rot), np.diff(frames.trans, axis=0), turn(frames.root_rot), np.diff(frames.root_pos, axis=0)
+    return (_rotation_offset(frames.rot[1:], frames.rot[:-1]), np.diff(frames.trans, axis=0),
+            _rotation_offset(frames.root_rot[1:], frames.root_rot[:-1]), np.diff(frames.root_pos, axis=0))
 
 
 def carry_velocity(run: _Frames, context: _Frames, span: int, acceleration: float = 0.0) -> _Frames:
@@ -168,28 +164,25 @@ def carry_velocity(run: _Frames, context: _Frames, span: int, acceleration: floa
     start at its average speed: a fist that was flying stops dead, then
     drifts.  Frames from ``span`` on, and the end pose (the last frame)
     always, are left as they are."""
-    n, k = len(run), len(context)
+    n = len(run)
     span = int(min(span, n - 1))
-    if span < 1 or k < 2:
+    if span < 1 or len(context) < 2:
         return run
-    tail = _Frames(*(getattr(context, f)[-3:] for f in ("rot", "trans", "root_rot", "root_pos")))
-    before = _steps(tail)
-    first = _steps(_Frames(*(np.concatenate([getattr(context, f)[-1:], getattr(run, f)[:1]])
-                             for f in ("rot", "trans", "root_rot", "root_pos"))))
+    fields = ("rot", "trans", "root_rot", "root_pos")
+    # the context's last two steps (one with a two-frame context), then the run's first
+    steps = _steps(_Frames(*(np.concatenate([getattr(context, f)[-3:], getattr(run, f)[:1]]) for f in fields)))
     gap = []
-    for b, f in zip(before, first):
-        want = b[-1] + (acceleration * (b[-1] - b[-2]) if len(b) > 1 else 0.0)
-        gap.append(want - f[0])
+    for s in steps:
+        want = s[-2] + (acceleration * (s[-2] - s[-3]) if len(s) > 2 else 0.0)
+        gap.append(want - s[-1])
     d_rot, d_trans, d_root, d_pos = gap
     # decay over span + 1 steps from the start pose (t = 0, offset 0): frames t = 1 .. span of the run
     w = decay(span + 1, np.zeros(1), np.ones(1))[1:, 0]                     # (span,)
     rot, trans = run.rot.copy(), run.trans.copy()
     root_rot, root_pos = run.root_rot.copy(), run.root_pos.copy()
-    J = rot.shape[1]
-    step = Rotation.from_rotvec((w[:, None, None] * d_rot[None]).reshape(-1, 3))
-    rot[:span] = (step * Rotation.from_quat(rot[:span].reshape(-1, 4))).as_quat().reshape(span, J, 4)
+    rot[:span] = _apply_rotation_offset(w[:, None, None] * d_rot[None], rot[:span])
     trans[:span] += w[:, None, None] * d_trans[None]
-    root_rot[:span] = (Rotation.from_rotvec(w[:, None] * d_root[None]) * Rotation.from_quat(root_rot[:span])).as_quat()
+    root_rot[:span] = _apply_rotation_offset(w[:, None] * d_root[None], root_rot[:span])
     root_pos[:span] += w[:, None] * d_pos[None]
     return _Frames(rot, trans, root_rot, root_pos)
 
