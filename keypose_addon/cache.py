@@ -23,6 +23,7 @@ from .core import timebase
 from .core.graph import build_motion_graph
 from .core.latent import build_latent_map
 from .core.lost import coverage_warnings
+from .core.mirror import MirrorError, with_mirrored_clips
 from .core.progress import advance, drain, scaled, scaled_steps, stage
 
 # A build without key poses makes the graph only (no map, nothing to generate)
@@ -42,10 +43,29 @@ class Entry:
     maps: dict = field(default_factory=dict)
     last_paths: list | None = None
     last_motion: object = None
+    derived: dict = field(default_factory=dict)     # derived sources (the mirrored fill graph)
 
     @property
     def db(self):
         return self.data.db
+
+    def fill_source(self, mirror: bool):
+        """``(database, graph, note)`` Continue and Fill search: the scene's, or
+        with ``mirror`` the scene's takes and their mirror images (built once,
+        on the same graph settings; key poses keep their indices).  ``note``
+        says why the mirror could not be used ("" when it is or was not asked)."""
+        if not mirror:
+            return self.db, self.graph, ""
+        if "mirror" not in self.derived:
+            try:
+                db = with_mirrored_clips(self.db)
+            except MirrorError as exc:
+                self.derived["mirror"] = (self.db, self.graph, f"no mirrored motion: {exc}")
+            else:
+                gs = self.settings
+                graph = build_motion_graph(db, window=gs["window"], threshold=gs["threshold"], part=gs["part"])
+                self.derived["mirror"] = (db, graph, "")
+        return self.derived["mirror"]
 
     @property
     def warnings(self):

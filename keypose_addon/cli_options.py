@@ -1,11 +1,12 @@
-"""The CLI's options that are durations and frame rates, and the fill style.
+"""The CLI's options that are durations and frame rates, and the fill's.
 
 Durations are given in seconds (``--window-s``, ``--transition-cost-s``,
 ``--blend-s``) and turned into frames at the scene's rate
 (``core.timebase``); the former frame options (``--window``,
 ``--transition-cost``) keep working.  ``--fps`` chooses the rate of an
 import (``bvh_import.import_bvh``), ``--fill`` how an exact gap is filled
-(the scene's ``keypose_continue.fill_style``).  Errors are ValueErrors with the
+(the scene's ``keypose_continue.fill_style``), ``--mirror`` whether it also
+uses the takes' mirror images (``keypose_continue.use_mirror``).  Errors are ValueErrors with the
 option's name: the CLI prints them as one line and exits with 2.
 """
 from __future__ import annotations
@@ -44,6 +45,9 @@ def add_generation_time_arguments(parser):
     parser.add_argument("--fill", choices=("agreed", "played"), default=None,
                         help="a gap of exact length between two frames: the motion the best candidates agree "
                              "on (agreed, the default) or the best one as captured (played)")
+    parser.add_argument("--mirror", choices=("on", "off"), default=None,
+                        help="a continuation or gap fill also uses the mirror image of every take (left and "
+                             "right swapped; default on)")
 
 
 def parse_fps(text):
@@ -99,3 +103,6 @@ def apply_fill_setting(args, scene):
     fill = getattr(args, "fill", None)
     if fill is not None:
         scene.keypose_continue.fill_style = 'AGREED' if fill == "agreed" else 'PLAYED'
+    mirror = getattr(args, "mirror", None)
+    if mirror is not None:
+        scene.keypose_continue.use_mirror = mirror == "on"

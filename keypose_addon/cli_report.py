@@ -26,7 +26,8 @@ def motion_entry(report):
     out["key_poses_passed"] = [p["label"] if isinstance(p, dict) else p for p in report.get("key_poses_passed", [])]
     for k in ("action", "start_frame", "natural_frames", "transition_jump_max_m", "transition_cost",
               "transition_cost_s", "foot_lock_warning", "rig_warning", "placement",
-              "gap_frames", "end_error_m", "graph_share", "consensus"):       # the last four: fills
+              "gap_frames", "end_error_m", "graph_share", "consensus", "mirrored_motion",
+              "warnings"):       # from gap_frames on: fills
         if k in report:
             out[k] = report[k]
     return out

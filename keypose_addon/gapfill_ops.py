@@ -126,9 +126,14 @@ def generate_between(scene, obj, start: PoseFrames, end, *, frames=None, place_e
     if not isinstance(end, PoseFrames):
         end = pipeline.resolve_key(entry, end)
     settings = scene.keypose
-    motion = fill_gap(entry.db, entry.graph, start, end, frames=frames, place_end=place_end,
+    cs = scene.keypose_continue
+    db, graph, note = entry.fill_source(cs.use_mirror)
+    motion = fill_gap(db, graph, start, end, frames=frames, place_end=place_end,
                       avoid_unspecified=settings.avoid_unspecified, transition_cost=settings.transition_cost,
-                      consensus=CONSENSUS if scene.keypose_continue.fill_style == 'AGREED' else 1)
+                      consensus=CONSENSUS if cs.fill_style == 'AGREED' else 1)
+    motion.report["mirrored_motion"] = bool(cs.use_mirror and not note)
+    if note:
+        motion.report["warnings"] = list(motion.report.get("warnings", [])) + [note]
     label = entry.db.key_poses[end].label if isinstance(end, (int, np.integer)) else end.label
     return _write(scene, obj, entry, motion, name=name or f"KeyPose {start.label} > {label}", mode=mode,
                   start_frame=scene.frame_current + 1 if start_frame is None else start_frame,
@@ -265,6 +270,10 @@ class KEYPOSE_PG_continue(bpy.types.PropertyGroup):
         ('PLAYED', "One Take", "The best candidate as it was captured (every detail of one take; a guess "
                                "where the two poses say little)"),
     ), description="How a gap of exact length to a pose is filled")
+    use_mirror: BoolProperty(name="Mirrored Motion", default=True,
+                             description="Also fill from the mirror image of every take (left and right "
+                                         "swapped: a walk to the left for a walk to the right; the source "
+                                         "actions are not changed)")
 
 
 def _armature(context):
@@ -279,6 +288,8 @@ def _run(op, work, message):
     except Exception as exc:  # noqa: BLE001 - every failure becomes a report
         return operators._fail(op, exc)
     op.report({'INFO'}, message(action, report))
+    for warning in report.get("warnings", []):
+        op.report({'WARNING'}, warning)
     return {'FINISHED'}
 
 
@@ -363,6 +374,7 @@ class KEYPOSE_PT_continue(gui.Sidebar, bpy.types.Panel):
         a, b = _gap(scene)
         box.label(text=f"Fills frames {a + 1}..{b - 1} ({max(b - a - 1, 0)} frames)")
         box.prop(cs, "fill_style", expand=True)
+        layout.prop(cs, "use_mirror")
         box.operator(KEYPOSE_OT_fill_gap.bl_idname, icon='IPO_BEZIER')
 
 

@@ -1,7 +1,8 @@
 """Gap-filling benchmark on the fight set: the motion graph against interpolation.
 
-Leave one clip out at a time; the graph is built from the other clips
-(automatic threshold).  From the left-out clip, windows of 5, 15, 30 and 45
+Leave one clip out at a time; the graph is built from the other clips and
+their mirror images (automatic threshold; ``run(mirror=False)``: the clips
+alone).  From the left-out clip, windows of 5, 15, 30 and 45
 frames start every 10 frames after its first 10; each is filled given the
 10 frames before it and the target frame after it:
 
@@ -106,13 +107,17 @@ def position_std(db, axis):
     return np.maximum(allp.std(axis=0), 1e-6)
 
 
-def _sub_database(db, leave):
+def _sub_database(db, leave, mirror=True):
+    """The other clips, and with ``mirror`` (the add-on's default, Continue and
+    Fill > Mirrored Motion) their mirror images: never the left-out clip's."""
     from keypose_addon.core.database import KeyPose, MotionDatabase
+    from keypose_addon.core.mirror import with_mirrored_clips
     keep = [c for c in range(len(db.clips)) if c != leave]
     remap = {c: i for i, c in enumerate(keep)}
     kps = [KeyPose(remap[kp.clip], kp.row, kp.type, kp.label) for kp in db.key_poses if kp.clip in remap]
-    return MotionDatabase(db.skeleton, [db.clips[c] for c in keep], kps, up_axis=db.up_axis, root=db.root,
-                          joint_weights=db.joint_weights)
+    sub = MotionDatabase(db.skeleton, [db.clips[c] for c in keep], kps, up_axis=db.up_axis, root=db.root,
+                         joint_weights=db.joint_weights)
+    return with_mirrored_clips(sub) if mirror else sub
 
 
 def _interpolate(clip, s, n):
@@ -137,8 +142,9 @@ def _errors(db, std, axis, pred_rot, pred_trans, true_pos, true_quat, yaw, origi
     return l2p, l2q
 
 
-def run(lengths=LENGTHS, clips=None, progress=None) -> dict:
-    """The benchmark; ``clips``: left-out clip indices (default all)."""
+def run(lengths=LENGTHS, clips=None, progress=None, mirror=True) -> dict:
+    """The benchmark; ``clips``: left-out clip indices (default all);
+    ``mirror``: the other clips' mirror images join the graph."""
     from keypose_addon.core.bvh import load_motion_set
     from keypose_addon.core.gapfill import PoseFrames, fill_gap
     from keypose_addon.core.graph import build_motion_graph
@@ -165,7 +171,7 @@ def run(lengths=LENGTHS, clips=None, progress=None) -> dict:
     folds = range(len(db.clips)) if clips is None else clips
     build_s = []
     for leave in folds:
-        sub = _sub_database(db, leave)
+        sub = _sub_database(db, leave, mirror)
         t0 = time.perf_counter()
         graph = build_motion_graph(sub)
         build_s.append(time.perf_counter() - t0)
@@ -228,7 +234,8 @@ def run(lengths=LENGTHS, clips=None, progress=None) -> dict:
             row["max_start_jump_m"] = float(np.max(checks[n]["start_jump_m"]))
             row["fill_median_ms"] = 1000.0 * float(np.median(checks[n]["seconds"]))
         table.append(row)
-    return {"table": table, "folds": len(list(folds)), "context_frames": CONTEXT, "stride": STRIDE,
+    return {"table": table, "folds": len(list(folds)), "mirror": bool(mirror), "context_frames": CONTEXT,
+            "stride": STRIDE,
             "graph_build_median_s": float(np.median(build_s)), "source_jump_max_m": source_stats(db)["source_jump_max_m"],
             "acceptance": acceptance(table)}
 

@@ -164,6 +164,16 @@ def test_fill_a_30_frame_gap_between_two_frames(mods, fight_blend):
     played = obj.animation_data.action
     assert played not in (hand, result) and json.loads(played[mods["scene_read"].REPORT_PROP])["consensus"] is None
     assert np.abs(heads(scene, obj, names, b)[body] - want_b[body]).max() < MM
+    # the takes' mirror images join the search by default (Blender's imported rig has rolled bones);
+    # switched off, the fill comes from the takes as they are, and ends as exactly
+    assert report["mirrored_motion"] is True and "warnings" not in report
+    obj.animation_data.action = hand
+    cs.fill_style, cs.use_mirror = 'AGREED', False
+    assert bpy.ops.keypose.fill_gap() == {'FINISHED'}
+    plain = json.loads(obj.animation_data.action[mods["scene_read"].REPORT_PROP])
+    assert plain["mirrored_motion"] is False
+    assert all("(mirrored)" not in s["clip"] for s in plain["segments"])
+    assert np.abs(heads(scene, obj, names, b)[body] - want_b[body]).max() < MM
 
 
 def test_fill_gap_errors_are_reported(mods, fight_blend):
@@ -192,6 +202,11 @@ def test_cli_fills_between_two_frames_of_an_action(tmp_path):
                    "--to-frame", "Fighter_take02:81", "--fill", "played", "--report", report, "--quiet")
     assert proc.returncode == 0, proc.stderr
     assert json.loads(report.read_text())["motions"][0]["consensus"] is None
+    assert motion["mirrored_motion"] is True
+    proc = run_cli("generate", "--blend", blend, "--from-frame", "Fighter_take02:50",
+                   "--to-frame", "Fighter_take02:81", "--mirror", "off", "--report", report, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(report.read_text())["motions"][0]["mirrored_motion"] is False
     proc = run_cli("generate", "--blend", blend, "--from-frame", "Fighter_take02:50", "--to", "punch",
                    "--frames", "24", "--report", report, "--quiet")
     assert proc.returncode == 0, proc.stderr
@@ -218,5 +233,6 @@ def test_continue_panel_hangs_under_the_main_panel_and_offers_both_buttons(clean
     assert "keypose.generate_from_playhead" in [e[1] for e in log if e[0] == "operator"]
     assert "keypose.fill_gap" in [e[1] for e in log if e[0] == "operator"]
     assert "Fills frames 11..40 (30 frames)" in labels(log)
+    assert "use_mirror" in [e[2] for e in log if e[0] == "prop"]
     # without an armature the operators say what to do instead of running
     assert not bpy.ops.keypose.fill_gap.poll()
