@@ -1,29 +1,31 @@
 """Mirrored motion: every clip played as its left/right mirror image.
 
 A left jab mirrored is a right jab, walking left mirrored is walking right:
-mirrored takes double what a small capture set holds, for gap filling and
-for voting on suggested key poses.
+mirrored takes double what a small capture set holds (Continue and Fill
+search them too).
 
-The mirror of a pose puts joint ``m(j)`` (the joint's left/right partner by
-name, itself on the spine) where ``j`` was, reflected across a vertical
-plane: ``p'_m(j) = M p_j``.  Its world rotation is ``G'_m(j) = M G_j S_j``
-with ``S_j`` a fixed reflection in the joint's own frame.  Rigs do not share
-a convention for their bones' local axes (a BVH whose rest pose is a straight
-line has left arm offsets along +x and right arm offsets along -x; a Blender
-rig built with X-mirror has rolled bones), so ``S_j`` is solved per joint, not
-assumed:
+The mirror of a pose puts joint ``m(j)`` (the joint's left/right partner,
+itself on the spine) where ``j`` was, reflected across a vertical plane:
+``p'_m(j) = M p_j``.  Its world rotation is ``G'_m(j) = M G_j S_j`` with ``S_j``
+a fixed reflection in the joint's own frame.  Rigs do not share a convention
+for their bones' local axes (the fight set's BVH has its left arm's offsets
+along +x and its right arm's along -x, a Blender rig built with X-mirror has
+rolled bones), so ``S_j`` is solved per joint, not assumed:
 
 - it maps the offsets of ``m(j)``'s children onto those of ``j``'s, which makes
-  the mirrored skeleton's positions the reflected positions exactly;
+  the mirrored skeleton's positions the reflected positions;
 - the twist this leaves free about a single child's bone is the one under
-  which the mirrored joint is, over all frames, turned most like its partner
-  (``sum_f ||M_f G_j S - G_m(j)||^2`` least, ``M_f`` the reflection across the
-  character's own sagittal plane at frame f: orthogonal Procrustes with the
-  determinant fixed at -1).
+  which the mirrored joint's rotation relative to its parent is on average
+  its partner's (orthogonal Procrustes, determinant -1; the pelvis is matched
+  in the character's own mirrored frame instead), snapped to the nearest
+  axis-aligned reflection within ``SNAP_DEGREES``: rigs are built with
+  partners' axes mirrored or flipped, and an asymmetric fighting guard would
+  otherwise tilt the twist by a few degrees.
 
 Partners are found from the hierarchy (twin child chains of the same
-lengths), not from names.  A skeleton without them is not mirrored:
-``MirrorError`` says why.
+lengths), not from names.  A skeleton without them, or whose mirrored takes
+miss their reflection (sides that differ), is not mirrored: ``MirrorError``
+says why.
 """
 from __future__ import annotations
 
@@ -33,7 +35,7 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .database import Clip, KeyPose, MotionDatabase, forward_kinematics
+from .database import Clip, MotionDatabase, forward_kinematics
 from .suggest_candidates import mirror_permutation
 
 # A mirrored take may miss its reflection by this share of the body's height
@@ -45,6 +47,10 @@ _OFFSET_WEIGHT = 100.0
 SUFFIX = " (mirrored)"
 # A solved reflection this close to an axis-aligned one is taken to be it.
 SNAP_DEGREES = 25.0
+# Takes longer than this in all are not mirrored for a search: twice the
+# takes is four times the windowed distance (an hour of capture: about a
+# minute more per build).
+MAX_SECONDS = 1800.0
 
 
 class MirrorError(ValueError):
@@ -177,10 +183,7 @@ _AXIS_ALIGNED = _signed_permutations()
 
 
 def _snap(s):
-    """``s``, or the axis-aligned reflection within ``SNAP_DEGREES`` of it.
-    Rigs are built with partners' axes mirrored or flipped (a BVH's left arm
-    along +x, its right along -x; Blender's X-mirror rolls): the fight takes'
-    asymmetric guard would otherwise tilt the twist by some degrees."""
+    """``s``, or the axis-aligned reflection within ``SNAP_DEGREES`` of it."""
     near = _AXIS_ALIGNED[np.argmax(np.einsum("kab,ab->k", _AXIS_ALIGNED, s))]
     angle = np.degrees(Rotation.from_matrix(near.T @ s).magnitude())
     return near if angle <= SNAP_DEGREES else s
@@ -247,12 +250,20 @@ def mirror_clip(db, clip: int, perm, reflections, plane=None):
     return out, error
 
 
+def _duration(seconds) -> str:
+    return f"{seconds / 60:.0f} min" if seconds >= 120 else f"{seconds:.0f} s"
+
+
 def with_mirrored_clips(db, *, key_poses: bool = False):
     """``db`` with the mirror image of every clip appended (clip ``i`` of the
     original is mirrored as clip ``len(db.clips) + i``), a new database.  Its
     key poses are those of ``db``, same indices; with ``key_poses`` their
     mirror images follow (same type and row).  Raises ``MirrorError`` when
     the skeleton cannot be mirrored."""
+    seconds = sum(c.n_frames / c.fps for c in db.clips)
+    if seconds > MAX_SECONDS:
+        raise MirrorError(f"the takes last {_duration(seconds)}, over the {_duration(MAX_SECONDS)} that "
+                          "are mirrored (twice the takes would make every search four times slower)")
     perm = mirror_map(db.skeleton)
     reflections = local_reflections(db, perm)
     mirrored = []

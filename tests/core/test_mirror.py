@@ -105,7 +105,7 @@ def test_mirrored_take_is_the_reflection(flip):
     np.testing.assert_allclose(same, 1.0, atol=1e-9)
 
 
-def test_rigs_that_cannot_be_mirrored_say_why():
+def test_rigs_that_cannot_be_mirrored_say_why(monkeypatch):
     # a longer right shin: the legs are not partners, and no turn of the
     # pelvis puts two legs that stay on their own sides where the mirror wants them
     skel = symmetric_skeleton(-np.eye(3))
@@ -117,6 +117,12 @@ def test_rigs_that_cannot_be_mirrored_say_why():
     # a single arm may swap sides: the mirror turns the chest it hangs from
     one_armed = MotionDatabase(one_armed_skeleton(), [walking_clip("walk", 40, 0.0, 0.0, 0.01)])
     assert len(with_mirrored_clips(one_armed).clips) == 2
+    # long capture is not doubled for a search
+    from keypose_addon.core import mirror
+    monkeypatch.setattr(mirror, "MAX_SECONDS", 1.0)
+    with pytest.raises(MirrorError, match="the takes last 1 s, over the 1 s"):
+        with_mirrored_clips(one_armed)
+    monkeypatch.undo()
     chain = Skeleton(["a", "b", "c"], [-1, 0, 1], [[0, 0, 0], [0, 1, 0], [0, 1, 0]])
     db = MotionDatabase(chain, [Clip("c", np.tile([0, 0, 0, 1.0], (5, 3, 1)))], up_axis="Y")
     with pytest.raises(MirrorError, match="no left/right limbs"):
