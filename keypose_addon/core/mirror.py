@@ -36,6 +36,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .database import Clip, MotionDatabase, forward_kinematics
+from .postures import _lr_pairs
 from .suggest_candidates import mirror_permutation
 
 # A mirrored take may miss its reflection by this share of the body's height
@@ -60,8 +61,18 @@ class MirrorError(ValueError):
 def mirror_map(skeleton) -> np.ndarray:
     """(J,) the left/right partner of every joint (itself on the midline),
     from the hierarchy (``suggest_candidates.mirror_permutation``: twin
-    subtrees of one joint with the same bone lengths); names do not matter."""
+    subtrees of one joint with the same bone lengths), names not needed.
+    Where the hierarchy cannot tell (four alike chains of one joint: a
+    face's lip corners), joints named as partners (``lip.T.L`` / ``lip.T.R``)
+    hanging from partners with bones of the same length are paired too."""
     perm = mirror_permutation(skeleton)
+    lengths = np.linalg.norm(skeleton.offsets, axis=1)
+    tol = 0.02 * max(float(lengths.max()), 1e-12)
+    for a, b in sorted(_lr_pairs(skeleton.names)):          # parents come first
+        pa, pb = skeleton.parents[a], skeleton.parents[b]
+        parents_partner = (pa < 0 and pb < 0) or (pa >= 0 and pb >= 0 and perm[pa] == pb)
+        if perm[a] == a and perm[b] == b and parents_partner and abs(lengths[a] - lengths[b]) <= tol:
+            perm[a], perm[b] = b, a
     if np.all(perm == np.arange(len(perm))):
         raise MirrorError("no left/right limbs found: no joint has two child chains of the same shape and lengths")
     return perm

@@ -106,12 +106,12 @@ def test_mirrored_take_is_the_reflection(flip):
 
 
 def test_rigs_that_cannot_be_mirrored_say_why(monkeypatch):
-    # a longer right shin: the legs are not partners, and no turn of the
-    # pelvis puts two legs that stay on their own sides where the mirror wants them
+    # a longer right shin: the feet are not partners, and no turn of the
+    # shins puts two feet that stay on their own sides where the mirror wants them
     skel = symmetric_skeleton(-np.eye(3))
     skel.offsets[skel.names.index("foot.R")] *= 1.15
     db = MotionDatabase(skel, [random_take(skel)])
-    assert mirror_map(skel)[skel.names.index("leg.L")] == skel.names.index("leg.L")
+    assert mirror_map(skel)[skel.names.index("foot.L")] == skel.names.index("foot.L")
     with pytest.raises(MirrorError, match="left and right sides differ"):
         with_mirrored_clips(db)
     # a single arm may swap sides: the mirror turns the chest it hangs from
@@ -169,3 +169,15 @@ def test_fight_mirrored_arms_turn_like_the_partner(fight_db):
         real = Rotation.from_quat(fight_db.clips[walk].rotations[:, j]).mean()
         mirrored = Rotation.from_quat(out.clips[len(fight_db.clips) + walk].rotations[:, j]).mean()
         assert np.degrees((real.inv() * mirrored).magnitude()) < 15.0, name
+
+
+def test_alike_chains_are_paired_by_name():
+    # four lip corners of one length under the head: the hierarchy cannot tell
+    # which two are partners, their names can
+    names = ["hips", "head", "lip.T.L", "lip.B.L", "lip.T.R", "lip.B.R", "leg.L", "leg.R"]
+    parents = [-1, 0, 1, 1, 1, 1, 0, 0]
+    offsets = [[0, 1, 0], [0, 0.7, 0], [0.03, 0, 0.1], [0.03, -0.02, 0.1], [-0.03, 0, 0.1], [-0.03, -0.02, 0.1],
+               [0.1, -0.1, 0], [-0.1, -0.1, 0]]
+    perm = mirror_map(Skeleton(names, parents, offsets))
+    assert [names[p] for p in perm] == ["hips", "head", "lip.T.R", "lip.B.R", "lip.T.L", "lip.B.L", "leg.R",
+                                        "leg.L"]
