@@ -52,13 +52,16 @@ class Entry:
     def fill_source(self, mirror: bool):
         """``(database, graph, note)`` Continue and Fill search: the scene's, or
         with ``mirror`` the scene's takes and their mirror images (built once,
-        on the same graph settings; key poses keep their indices).  ``note``
+        on the same graph settings; the scene's key poses keep their indices,
+        their mirror images follow).  ``note``
         says why the mirror could not be used ("" when it is or was not asked)."""
         if not mirror:
             return self.db, self.graph, ""
         if "mirror" not in self.derived:
             try:
-                db = with_mirrored_clips(self.db)
+                # the mirrored key poses come along: a walk to a punch that passes a
+                # mirrored kick has passed a kick (Avoid Unspecified Types)
+                db = with_mirrored_clips(self.db, key_poses=True)
             except MirrorError as exc:
                 self.derived["mirror"] = (self.db, self.graph, f"no mirrored motion: {exc}")
             else:
