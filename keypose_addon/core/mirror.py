@@ -49,9 +49,10 @@ SUFFIX = " (mirrored)"
 # A solved reflection this close to an axis-aligned one is taken to be it.
 SNAP_DEGREES = 25.0
 # Takes longer than this in all are not mirrored for a search: twice the
-# takes is four times the windowed distance (an hour of capture: about a
-# minute more per build).
-MAX_SECONDS = 1800.0
+# takes is about three to four times the build, done when the first fill asks
+# (the 12-minute locomotion set: 2.1 s to build, 1.5 + 6.3 s mirrored; 20
+# minutes would wait about 20 s), and so much capture holds its own variety.
+MAX_SECONDS = 1200.0
 
 
 class MirrorError(ValueError):
