@@ -86,6 +86,14 @@ def parse_action_frame(text: str):
 
 # ---------------------------------------------------------------------------
 # the one code path of the operators and the CLI
+def _check_writable(obj, entry):
+    if entry.data.evaluated:
+        # its deform bones are driven by the rig: keys on them would not play
+        raise ValueError(f"{obj.name!r} is read as Blender evaluates it ({'; '.join(entry.data.evaluated)}): "
+                         "Continue and Fill cannot write its controls yet; use Generate, or press Bake for "
+                         "KeyPose (Source Actions) and work on the baked copy")
+
+
 def _write(scene, obj, entry, motion, *, name, mode, start_frame, before=None, after=None):
     """Write ``motion`` at ``start_frame``: ``'NLA'`` as a new strip there,
     ``'APPEND'`` as a new active action holding ``before`` (rows keyed up to
@@ -93,11 +101,7 @@ def _write(scene, obj, entry, motion, *, name, mode, start_frame, before=None, a
     alone as the active action."""
     report = dict(motion.report)
     names = entry.db.skeleton.names
-    if entry.data.evaluated:
-        # its deform bones are driven by the rig: keys on them would not play
-        raise ValueError(f"{obj.name!r} is read as Blender evaluates it ({'; '.join(entry.data.evaluated)}): "
-                         "Continue and Fill cannot write its controls yet; use Generate, or press Bake for "
-                         "KeyPose (Source Actions) and work on the baked copy")
+    _check_writable(obj, entry)
     if mode == 'APPEND' and before is not None:
         parts = [before] + [motion] + ([after] if after is not None and len(after.rotations) else [])
         whole = Motion(np.concatenate([p.rotations for p in parts]), np.concatenate([p.translations for p in parts]),
@@ -127,6 +131,7 @@ def generate_between(scene, obj, start: PoseFrames, end, *, frames=None, place_e
         end = pipeline.resolve_key(entry, end)
     settings = scene.keypose
     cs = scene.keypose_continue
+    _check_writable(obj, entry)         # before the search: nothing is built for a fill that cannot be written
     db, graph, note = entry.fill_source(cs.use_mirror)
     motion = fill_gap(db, graph, start, end, frames=frames, place_end=place_end,
                       avoid_unspecified=settings.avoid_unspecified, transition_cost=settings.transition_cost,
@@ -356,6 +361,7 @@ class KEYPOSE_PT_continue(gui.Sidebar, bpy.types.Panel):
         scene = context.scene
         cs = scene.keypose_continue
         layout.prop(cs, "output")
+        layout.prop(cs, "use_mirror")
         box = layout.box()
         box.prop(cs, "end_kind", expand=True)
         if cs.end_kind == 'KEY_POSE':
@@ -374,7 +380,6 @@ class KEYPOSE_PT_continue(gui.Sidebar, bpy.types.Panel):
         a, b = _gap(scene)
         box.label(text=f"Fills frames {a + 1}..{b - 1} ({max(b - a - 1, 0)} frames)")
         box.prop(cs, "fill_style", expand=True)
-        layout.prop(cs, "use_mirror")
         box.operator(KEYPOSE_OT_fill_gap.bl_idname, icon='IPO_BEZIER')
 
 

@@ -217,3 +217,17 @@ def test_transition_between_takes_that_switch_the_rig_differently_is_told(clean_
     crossing = [s for s in report["segments"] if s.get("transition") and s["clip"] != s["to_clip"]]
     assert crossing, report["segments"]
     assert "Bake for KeyPose" in report.get("rig_warning", ""), report.get("rig_warning")
+
+
+def test_continue_and_fill_refuse_an_evaluated_rig_before_searching(clean_scene, mods):
+    # keys on deform bones that IK drives would not play: said before anything is built for the fill
+    obj, action = rigs.ik_walker(mods["compat"])
+    _markers(clean_scene, [("stance", 8), ("step", 23), ("stance.001", 38)])
+    clean_scene.keypose.armature = obj
+    cs = clean_scene.keypose_continue
+    cs.use_preview_range, cs.gap_start, cs.gap_end = False, 10, 41
+    with pytest.raises(RuntimeError, match="Continue and Fill cannot write its controls yet"):
+        bpy.ops.keypose.fill_gap()
+    entry = mods["cache"].get(obj)
+    assert entry is not None and entry.derived == {}        # no mirrored graph was built for it
+    assert obj.animation_data.action == action
