@@ -25,7 +25,8 @@ Sections (``--only a,b``; ``--quick`` for a fast smoke run):
   suggest    suggested key poses: leave one clip out and 3 labelled per type on the
              fight set, suggesting for 12 min of locomotion (tools/bench_suggest.py)
   gapfill    fight set, leave one clip out: gaps of 5/15/30/45 frames filled by
-             the graph vs interpolation and zero velocity, L2P / L2Q
+             the graph of the other clips and their mirror images vs interpolation
+             and zero velocity, L2P / L2Q, overall and per left-out clip
              (tools/bench_gapfill.py)
   rigs       12 min of bandai_locomotion read on the plain F-curve path and, after one bone
              gets a constraint, on the evaluated path (Blender's depsgraph; tools/bench_rigs.py)

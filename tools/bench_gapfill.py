@@ -170,6 +170,7 @@ def run(lengths=LENGTHS, clips=None, progress=None, mirror=True) -> dict:
         j = int(db.skeleton.parents[j])
     folds = range(len(db.clips)) if clips is None else clips
     build_s = []
+    per_clip = {}
     for leave in folds:
         sub = _sub_database(db, leave, mirror)
         t0 = time.perf_counter()
@@ -182,6 +183,8 @@ def run(lengths=LENGTHS, clips=None, progress=None, mirror=True) -> dict:
         src_max = max(source_stats(sub)["source_jump_max_m"], float(frame_jumps(pos[:, body]).max()))
         quat = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat().reshape(rot.shape[:2] + (4,))
         for n in lengths:
+            mark = {m: len(acc[n][m]["l2p"]) for m in ("interpolation", "graph")}
+            unfilled = []
             for s in range(CONTEXT, clip.n_frames - n, STRIDE):
                 rows = slice(s, s + n)
                 yaw, origin = _facing(db, pos[s - 1], rot[s - 1, db.root], axis)
@@ -205,6 +208,7 @@ def run(lengths=LENGTHS, clips=None, progress=None, mirror=True) -> dict:
                     motion = fill_gap(sub, graph, start, end, frames=n)
                 except PathError:
                     checks[n]["failed"] += 1
+                    unfilled.append(len(acc[n]["interpolation"]["l2p"]) - 1 - mark["interpolation"])
                     continue
                 checks[n]["seconds"].append(time.perf_counter() - t1)
                 checks[n]["share"].append(motion.report["graph_share"])
@@ -216,6 +220,14 @@ def run(lengths=LENGTHS, clips=None, progress=None, mirror=True) -> dict:
                 checks[n]["step_ratio"].append(float(steps.max() / src_max))
                 checks[n]["end_error_m"].append(motion.report["end_error_m"])
                 checks[n]["start_jump_m"].append(motion.report["start_jump_m"])
+            # this clip's windows (one the graph could not fill counts for neither)
+            interp = np.array(acc[n]["interpolation"]["l2p"][mark["interpolation"]:])
+            filled = np.array(acc[n]["graph"]["l2p"][mark["graph"]:])
+            both = interp[~np.isin(np.arange(len(interp)), unfilled)]
+            if len(filled):
+                per_clip.setdefault(clip.name, {})[str(n)] = {
+                    "windows": len(filled), "interpolation_l2p": float(both.mean()),
+                    "graph_l2p": float(filled.mean()), "gain": 1.0 - float(filled.mean()) / float(both.mean())}
         if progress:
             progress(leave)
     table = []
@@ -234,7 +246,8 @@ def run(lengths=LENGTHS, clips=None, progress=None, mirror=True) -> dict:
             row["max_start_jump_m"] = float(np.max(checks[n]["start_jump_m"]))
             row["fill_median_ms"] = 1000.0 * float(np.median(checks[n]["seconds"]))
         table.append(row)
-    return {"table": table, "folds": len(list(folds)), "mirror": bool(mirror), "context_frames": CONTEXT,
+    return {"table": table, "per_clip": per_clip, "folds": len(list(folds)), "mirror": bool(mirror),
+            "context_frames": CONTEXT,
             "stride": STRIDE,
             "graph_build_median_s": float(np.median(build_s)), "source_jump_max_m": source_stats(db)["source_jump_max_m"],
             "acceptance": acceptance(table)}
@@ -286,6 +299,13 @@ def print_table(result):
               f"{f(r['played_l2q']):>7} | {f(r.get('graph_share_mean'), 2):>5} "
               f"{f(r.get('max_step_over_source_max'), 2):>8} {f(1000 * r.get('max_end_error_m', float('nan')), 4):>7} "
               f"{f(r.get('fill_median_ms'), 0):>6}")
+    per_clip = result.get("per_clip", {})
+    if per_clip:
+        lengths = [str(r["frames"]) for r in result["table"]]
+        print("L2P gain over interpolation per left-out clip: " + "  ".join(f"{n:>5}" for n in lengths))
+        for name, rows in per_clip.items():
+            gains = [f"{100 * rows[n]['gain']:4.0f}%" if n in rows else "    -" for n in lengths]
+            print(f"  {name[:44]:44s} " + "  ".join(gains))
     print("acceptance:", result["acceptance"])
 
 
