@@ -429,9 +429,8 @@ def section_reference(report, reps, frames=100):
     if folder is None:
         out["skipped"] = f"real mocap not found at {FIGHT}"
         return
-    import inspect
     db = load_motion_set(folder, folder / "keyposes.json")
-    k = int(inspect.signature(graph_mod.build_motion_graph).parameters["window"].default)
+    k = int(graph_mod.GraphOptions().window)       # the default window (the options moved into GraphOptions)
     w = db.joint_weights
     pa = db.positions(0)[:frames]
     pb = db.positions(1)[:frames]
