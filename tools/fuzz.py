@@ -10,7 +10,8 @@ Three kinds of cases:
   ``BVHError`` (a ValueError) may come out.
 * ``core``: random small databases, key-pose layouts, thresholds (also 0, negative, NaN, inf,
   tiny, huge), windows, path requests and frame counts through ``build_motion_graph``,
-  ``find_path`` / ``plan_sequence``, ``synthesize``, ``build_latent_map``: only ValueError
+  ``find_path`` / ``plan_sequence``, ``synthesize``, ``build_latent_map``,
+  ``mirror.with_mirrored_clips`` (a refusal is a MirrorError): only ValueError
   subclasses (GraphError, PathError) may come out, and the database's arrays are unchanged.
 * ``cli`` (needs bpy): ``cli.main(argv)`` in-process on a small synthetic .blend and on
   garbled BVH folders with random options; SystemExit is caught.  The exit code must be
@@ -199,6 +200,7 @@ def _db_digest(db):
 def fuzz_core(fz, n):
     from keypose_addon.core.graph import build_motion_graph
     from keypose_addon.core.latent import build_latent_map
+    from keypose_addon.core.mirror import MirrorError, with_mirrored_clips
     from keypose_addon.core.search import find_path, plan_sequence
     from keypose_addon.core.synthesis import synthesize
 
@@ -222,6 +224,15 @@ def fuzz_core(fz, n):
             stage = "latent"
             if db.key_poses:
                 build_latent_map(db, seed=int(rng.integers(100)))
+            stage = "mirror"
+            try:
+                mirrored = with_mirrored_clips(db, key_poses=bool(rng.random() < 0.5))
+                if len(mirrored.clips) != 2 * len(db.clips):
+                    fz.finding("core", case, f"mirroring {len(db.clips)} clips gave {len(mirrored.clips)}")
+            except MirrorError as exc:         # refused with a reason: the case goes on
+                fz.outcomes["core:mirror:refused"] = fz.outcomes.get("core:mirror:refused", 0) + 1
+                if not str(exc).strip():
+                    fz.finding("core", case, "MirrorError without a message", exc)
             stage = "search"
             k = max(len(db.key_poses), 1)
             lo, hi = (-1, k + 1) if rng.random() < 0.15 else (0, k)
