@@ -65,9 +65,7 @@ class Entry:
             except MirrorError as exc:
                 self.derived["mirror"] = (self.db, self.graph, f"no mirrored motion: {exc}")
             else:
-                gs = self.settings
-                graph = build_motion_graph(db, window=gs["window"], threshold=gs["threshold"], part=gs["part"])
-                self.derived["mirror"] = (db, graph, "")
+                self.derived["mirror"] = (db, _graph(db, self.settings), "")
         return self.derived["mirror"]
 
     @property
@@ -261,11 +259,15 @@ def _build_steps(scene, obj, settings, progress, force, actions, threaded, keyed
     return entry
 
 
+def _graph(db, gs, progress=None):
+    """The motion graph of ``db`` on the entry's graph settings ``gs``."""
+    return build_motion_graph(db, window=gs["window"], threshold=gs["threshold"], part=gs["part"], progress=progress)
+
+
 def _compute(db, gs, report, timings):
     """The bpy-free part: motion graph and full latent map (thread-safe)."""
     t = time.perf_counter()
-    graph = build_motion_graph(db, window=gs["window"], threshold=gs["threshold"], part=gs["part"],
-                               progress=scaled(report, 0.1, 0.9))
+    graph = _graph(db, gs, progress=scaled(report, 0.1, 0.9))
     total = time.perf_counter() - t
     timings["distance"] = float(graph.stats.get("seconds_distance", 0.0))
     timings["graph"] = total - timings["distance"]

@@ -101,7 +101,6 @@ def _write(scene, obj, entry, motion, *, name, mode, start_frame, before=None, a
     alone as the active action."""
     report = dict(motion.report)
     names = entry.db.skeleton.names
-    _check_writable(obj, entry)
     if mode == 'APPEND' and before is not None:
         parts = [before] + [motion] + ([after] if after is not None and len(after.rotations) else [])
         whole = Motion(np.concatenate([p.rotations for p in parts]), np.concatenate([p.translations for p in parts]),

@@ -146,6 +146,7 @@ def run(lengths=LENGTHS, clips=None, progress=None, mirror=True) -> dict:
     """The benchmark; ``clips``: left-out clip indices (default all);
     ``mirror``: the other clips' mirror images join the graph."""
     from keypose_addon.core.bvh import load_motion_set
+    from keypose_addon.core.database import ancestors
     from keypose_addon.core.gapfill import PoseFrames, fill_gap
     from keypose_addon.core.graph import build_motion_graph
     from keypose_addon.core.quality import frame_jumps, source_stats
@@ -164,10 +165,7 @@ def run(lengths=LENGTHS, clips=None, progress=None, mirror=True) -> dict:
     # steps are measured on the body: the joints above the pelvis (a static joint_Root,
     # where the take was shot) are written at rest by every fill
     body = np.ones(db.skeleton.n_joints, dtype=bool)
-    j = int(db.skeleton.parents[db.root])
-    while j >= 0:
-        body[j] = False
-        j = int(db.skeleton.parents[j])
+    body[ancestors(db.skeleton, db.root)] = False
     folds = range(len(db.clips)) if clips is None else clips
     build_s = []
     per_clip = {}
@@ -183,8 +181,7 @@ def run(lengths=LENGTHS, clips=None, progress=None, mirror=True) -> dict:
         src_max = max(source_stats(sub)["source_jump_max_m"], float(frame_jumps(pos[:, body]).max()))
         quat = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat().reshape(rot.shape[:2] + (4,))
         for n in lengths:
-            mark = {m: len(acc[n][m]["l2p"]) for m in ("interpolation", "graph")}
-            unfilled = []
+            pairs = []          # (interpolation, graph) L2P of this clip's filled windows
             for s in range(CONTEXT, clip.n_frames - n, STRIDE):
                 rows = slice(s, s + n)
                 yaw, origin = _facing(db, pos[s - 1], rot[s - 1, db.root], axis)
@@ -208,26 +205,23 @@ def run(lengths=LENGTHS, clips=None, progress=None, mirror=True) -> dict:
                     motion = fill_gap(sub, graph, start, end, frames=n)
                 except PathError:
                     checks[n]["failed"] += 1
-                    unfilled.append(len(acc[n]["interpolation"]["l2p"]) - 1 - mark["interpolation"])
                     continue
                 checks[n]["seconds"].append(time.perf_counter() - t1)
                 checks[n]["share"].append(motion.report["graph_share"])
                 l2p, l2q = _errors(db, std, axis, motion.rotations[:n], motion.translations[:n], *truth)
                 acc[n]["graph"]["l2p"].append(l2p)
                 acc[n]["graph"]["l2q"].append(l2q)
+                pairs.append((acc[n]["interpolation"]["l2p"][-1], l2p))
                 fpos, _ = _world(db, motion.rotations, motion.translations)
                 steps = frame_jumps(np.concatenate([pos[s - 1:s], fpos])[:, body])
                 checks[n]["step_ratio"].append(float(steps.max() / src_max))
                 checks[n]["end_error_m"].append(motion.report["end_error_m"])
                 checks[n]["start_jump_m"].append(motion.report["start_jump_m"])
-            # this clip's windows (one the graph could not fill counts for neither)
-            interp = np.array(acc[n]["interpolation"]["l2p"][mark["interpolation"]:])
-            filled = np.array(acc[n]["graph"]["l2p"][mark["graph"]:])
-            both = interp[~np.isin(np.arange(len(interp)), unfilled)]
-            if len(filled):
+            if pairs:           # a window the graph could not fill counts for neither
+                interp, filled = np.mean(pairs, axis=0)
                 per_clip.setdefault(clip.name, {})[str(n)] = {
-                    "windows": len(filled), "interpolation_l2p": float(both.mean()),
-                    "graph_l2p": float(filled.mean()), "gain": 1.0 - float(filled.mean()) / float(both.mean())}
+                    "windows": len(pairs), "interpolation_l2p": float(interp), "graph_l2p": float(filled),
+                    "gain": 1.0 - float(filled) / float(interp)}
         if progress:
             progress(leave)
     table = []

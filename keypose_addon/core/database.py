@@ -326,6 +326,16 @@ class MotionDatabase:
         return estimate_database_bytes(self.n_frames, self.skeleton.n_joints, window)
 
 
+def ancestors(skeleton, joint: int) -> list:
+    """The joints above ``joint``, nearest first (for the pelvis: a static
+    ``joint_Root`` where the take was shot)."""
+    out, j = [], int(skeleton.parents[joint])
+    while j >= 0:
+        out.append(j)
+        j = int(skeleton.parents[j])
+    return out
+
+
 def estimate_database_bytes(n_frames: int, n_joints: int, window: int = 1) -> int:
     """``MotionDatabase.estimate_bytes`` from sizes alone, so the glue can
     refuse oversized input before reading it."""

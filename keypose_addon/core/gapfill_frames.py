@@ -134,13 +134,11 @@ def _add_offset(frames: _Frames, frm: _Frames, to: _Frames, w_local, w_root):
     rotation from ``frm`` to ``to`` (left-multiplied), translations linearly.
     ``frm``/``to``: one frame each; ``w_local`` (n,) for the joints' local
     channels, ``w_root`` (n,) for the root's world transform."""
-    n, J = frames.rot.shape[:2]
-    d = (Rotation.from_quat(to.rot[0]) * Rotation.from_quat(frm.rot[0]).inv()).as_rotvec()    # (J, 3)
-    step = Rotation.from_rotvec((w_local[:, None, None] * d[None]).reshape(-1, 3))
-    rot = (step * Rotation.from_quat(frames.rot.reshape(-1, 4))).as_quat().reshape(n, J, 4)
+    d = _rotation_offset(to.rot[0], frm.rot[0])                                 # (J, 3)
+    rot = _apply_rotation_offset(w_local[:, None, None] * d[None], frames.rot)
     trans = frames.trans + w_local[:, None, None] * (to.trans[0] - frm.trans[0])[None]
-    dr = (Rotation.from_quat(to.root_rot[0]) * Rotation.from_quat(frm.root_rot[0]).inv()).as_rotvec()
-    root_rot = (Rotation.from_rotvec(w_root[:, None] * dr[None]) * Rotation.from_quat(frames.root_rot)).as_quat()
+    dr = _rotation_offset(to.root_rot[:1], frm.root_rot[:1])[0]
+    root_rot = _apply_rotation_offset(w_root[:, None] * dr[None], frames.root_rot)
     root_pos = frames.root_pos + w_root[:, None] * (to.root_pos[0] - frm.root_pos[0])[None]
     return _Frames(rot, trans, root_rot, root_pos)
 

@@ -35,7 +35,7 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .database import Clip, MotionDatabase, forward_kinematics
+from .database import Clip, MotionDatabase, ancestors, forward_kinematics
 from .postures import _lr_pairs
 from .suggest_candidates import mirror_permutation
 
@@ -121,15 +121,6 @@ def _improper_procrustes(h):
     return (u * d[..., None, :]) @ vt
 
 
-def _above(skel, root) -> list:
-    """The joints above the pelvis (a static joint_Root), which a mirror keeps."""
-    out, j = [], int(skel.parents[root])
-    while j >= 0:
-        out.append(j)
-        j = int(skel.parents[j])
-    return out
-
-
 def _offset_term(skel, perm, j):
     """The constraint part of ``S_j``'s objective: ``S_j`` maps the offset of
     ``m(c)`` onto the offset of ``c`` for every child ``c`` (offsets are
@@ -142,9 +133,17 @@ def _offset_term(skel, perm, j):
     return h
 
 
-def local_reflections(db, perm) -> np.ndarray:
+def _armature_rotations(db, clip):
+    """(F, J, 3, 3) the pose rotations of every joint of clip ``clip`` (the
+    armature's frame, before its world matrix)."""
+    c = db.clips[clip]
+    return forward_kinematics(db.skeleton, c.rotations, c.translations, return_rotations=True)[1]
+
+
+def local_reflections(db, perm, rotations=None) -> np.ndarray:
     """(J, 3, 3) the per-joint reflection ``S_j`` of the module doc, from
-    every clip of ``db``.
+    every clip of ``db`` (``rotations``: each clip's ``_armature_rotations``,
+    when the caller has them).
 
     Below the pelvis the twist is chosen on the joints' local rotations: the
     mirrored joint's rotation relative to its parent, ``S_p^T Q_j S_j``, should
@@ -155,13 +154,13 @@ def local_reflections(db, perm) -> np.ndarray:
     skel = db.skeleton
     n = skel.n_joints
     wr = _world_rotation_part(skel)
-    above = _above(skel, db.root)
+    above = ancestors(skel, db.root)
     top = (skel.parents < 0) | np.isin(skel.parents, above)     # the pelvis and joints without a mirrored parent
     h_world = np.zeros((n, 3, 3))
     mean_local = np.zeros((n, 3, 3))
     frames = 0
-    for c, clip in enumerate(db.clips):
-        _, rot = forward_kinematics(skel, clip.rotations, clip.translations, return_rotations=True)
+    for c in range(len(db.clips)):
+        rot = _armature_rotations(db, c) if rotations is None else rotations[c]
         g = wr @ rot[:, top]                                # world rotations of the top joints
         mf = _reflections(_lateral(db, db.positions(c), perm))[:, None]
         h_world[top] += np.einsum("fjba,fjbc->jac", g, mf @ (wr @ rot[:, perm[top]]))
@@ -201,20 +200,21 @@ def _snap(s):
     return near if angle <= SNAP_DEGREES else s
 
 
-def mirror_clip(db, clip: int, perm, reflections, plane=None):
+def mirror_clip(db, clip: int, perm, reflections, plane=None, rotations=None):
     """The mirror image of clip ``clip``: ``(Clip, error)``, a new clip on the
     same skeleton and the largest distance (m) of its joints from where the
     reflection puts them (a skeleton whose sides differ cannot follow).
 
     ``plane`` = (point, normal) in world coordinates, the normal horizontal;
     by default the character's sagittal plane at the clip's first frame, so
-    the mirrored take starts where the take starts, facing the same way."""
+    the mirrored take starts where the take starts, facing the same way.
+    ``rotations``: the clip's ``_armature_rotations``, when the caller has them."""
     skel = db.skeleton
     src = db.clips[clip]
     world = skel.world_matrix
     wr = _world_rotation_part(skel)
     pos = db.positions(clip)
-    _, rot = forward_kinematics(skel, src.rotations, src.translations, return_rotations=True)
+    rot = _armature_rotations(db, clip) if rotations is None else rotations
     if plane is None:
         plane = (pos[0, db.root], _lateral(db, pos[:1], perm)[0])
     centre = np.asarray(plane[0], dtype=np.float64)
@@ -230,7 +230,7 @@ def mirror_clip(db, clip: int, perm, reflections, plane=None):
     # stay as they are, the pelvis's own channels take the mirror: every clip
     # of the database keeps one convention above the root, the one the
     # synthesis and the gap fill's averaging of channels expect.
-    above = _above(skel, db.root)
+    above = ancestors(skel, db.root)
     if above:
         ga[:, above] = rot[:, above]
         pa[:, above] = (pos[:, above] @ inv[:3, :3].T + inv[:3, 3])
@@ -277,10 +277,11 @@ def with_mirrored_clips(db, *, key_poses: bool = False):
         raise MirrorError(f"the takes last {_duration(seconds)}, over the {_duration(MAX_SECONDS)} that "
                           "are mirrored (twice the takes would make every search four times slower)")
     perm = mirror_map(db.skeleton)
-    reflections = local_reflections(db, perm)
+    rotations = [_armature_rotations(db, c) for c in range(len(db.clips))]     # once: both passes need them
+    reflections = local_reflections(db, perm, rotations)
     mirrored = []
     for c in range(len(db.clips)):
-        clip, error = mirror_clip(db, c, perm, reflections)
+        clip, error = mirror_clip(db, c, perm, reflections, rotations=rotations[c])
         height = float(np.ptp(db.positions(c)[..., db.up]))
         if error > SYMMETRY_TOLERANCE * max(height, 1e-9):
             worst = db.skeleton.names[int(np.argmax(np.abs(np.linalg.norm(db.skeleton.offsets, axis=1)

@@ -38,7 +38,7 @@ from scipy.spatial.transform import Rotation
 
 from .alignment import floor_rotation_matrix, floor_axes
 from .contacts import blend_contacts, close_gaps, foot_contacts
-from .database import _quat_matrices, forward_kinematics
+from .database import _quat_matrices, ancestors, forward_kinematics
 from .footik import lock_feet
 from .inertialize import inertialize
 from .placement import key_pose_floor_pose, warp_root
@@ -186,12 +186,7 @@ class _Rig:
         sk = db.skeleton
         self.db = db
         self.root = int(db.root)
-        chain = []
-        j = int(sk.parents[self.root])
-        while j >= 0:
-            chain.append(j)
-            j = int(sk.parents[j])
-        self.ancestors = chain[::-1]
+        self.ancestors = ancestors(sk, self.root)[::-1]
         w = sk.world_matrix
         det = np.linalg.det(w[:3, :3])
         self.scale = float(np.cbrt(det)) if det > 0 else 1.0
