@@ -7,12 +7,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
+from scipy.signal import find_peaks
 
 UNKNOWN = "unknown"      # the type of a suggestion like nothing labelled
 SMOOTH_S = 0.05          # Gaussian sigma of the position smoothing (mocap jitter)
 MIN_SPACING_S = 0.25     # default minimum time between two suggestions in a clip
 PROMINENCE_WINDOW_S = 0.6   # an extreme must stand out within this window
 PROMINENCE = 0.10        # ... by this fraction of the signal's spread over the clip
+DEEP_HOLD = 0.5          # a hold too: whole-body speed this share of its spread below the motion on both sides
 CONTEXT_S = (-0.15, 0.0, 0.15)   # frames compared around a pose (Kovar's window)
 MIRROR_MAX_SIDEWAYS = 0.2    # body heights per second, over MIRROR_SPAN_S
 MIRROR_SPAN_S = 1.2          # long enough that a punch's weight shift and back cancels out
@@ -188,10 +190,30 @@ def _extremes(signal, fps, spacing_s, *, maximum=True):
     keep = peak & (strength >= PROMINENCE)
     # plateaus: keep the first row of a run of equal values
     keep[1:] &= ~(keep[:-1] & (x[1:] == x[:-1]))
-    # the first and last rows are extremes only of the recording
-    keep[0] = keep[-1] = False
+    # near the clip's ends the window is cut short: an extreme there is
+    # only one of the recording (the take starts or stops mid-motion)
+    edge = min(size // 2, n)
+    keep[:edge] = keep[n - edge:] = False
     rows, which = np.nonzero(keep)
     return rows.astype(np.int64), which.astype(np.int64), strength[rows, which]
+
+
+def _deep_minima(signal, fps, spacing_s):
+    """Rows where the 1-D ``signal`` dips below the higher ground on both
+    sides (its topographic prominence, scipy.signal.find_peaks) by
+    ``DEEP_HOLD`` of its spread over the clip, at least spacing/2 apart.  A
+    fighter's guard between two strikes is a long, shallow-bottomed lull:
+    within ``PROMINENCE_WINDOW_S`` it does not stand out, between the two
+    strikes it does.  Returns (rows, strength) as ``_extremes``."""
+    x = -np.asarray(signal, dtype=np.float64).ravel()
+    if len(x) < 3:
+        return np.zeros(0, np.int64), np.zeros(0)
+    low, high = np.percentile(x, [5, 95])
+    spread = max(float(high - low), 1e-9)
+    half = _frames(spacing_s / 2, fps)
+    rows, props = find_peaks(x, prominence=DEEP_HOLD * spread, distance=half)
+    inside = (rows >= half) & (rows < len(x) - half)      # as _extremes: not where the window is cut short
+    return rows[inside].astype(np.int64), props["prominences"][inside] / spread
 
 
 def body_height(skeleton, limbs: Limbs) -> float:
@@ -286,6 +308,12 @@ def clip_candidates(positions, fps, limbs: Limbs, weights, root: int, names, *, 
     signals, features = clip_signals(positions, fps, limbs, weights, root, up, height)
     for kind, sig, maximum in signals:
         r, which, s = _extremes(sig, fps, min_spacing, maximum=maximum)
+        if kind == "hold":
+            deep, deep_s = _deep_minima(sig, fps, min_spacing)
+            new = ~np.isin(deep, r)
+            r = np.concatenate([r, deep[new]])
+            which = np.concatenate([which, np.zeros(np.count_nonzero(new), np.int64)])
+            s = np.concatenate([s, deep_s[new]])
         rows.append(r)
         strength.append(s)
         if sig.shape[1] == len(limbs.effectors) and kind != "hold":

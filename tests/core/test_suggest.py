@@ -165,6 +165,38 @@ def test_a_pose_that_travels_unlike_every_example_of_its_type_is_not_that_type()
         assert got == [want, want], (speed, got)
 
 
+def _candidates(db, c):
+    limbs = suggest.find_limbs(db.skeleton, db.positions(c), db.up)
+    return suggest.clip_candidates(db.positions(c), db.clips[c].fps, limbs, db.joint_weights, db.root,
+                                   db.skeleton.names, up=db.up, height=suggest.body_height(db.skeleton, limbs))
+
+
+def test_a_long_guard_between_two_strikes_is_a_hold():
+    """Two punches 2.4 s apart and a slow sway between: the lull between them
+    is broad and shallow, so its least speed does not stand out within
+    PROMINENCE_WINDOW_S, but between the two punches it is the hold."""
+    fps = 30.0
+    db = _db([_clip("guard", 5.0, fps, punches=(1.0, 3.4))])
+    rows, kinds, _, _ = _candidates(db, 0)
+    between = slice(int(1.5 * fps), int(2.9 * fps))
+    positions = db.positions(0)
+    speed = np.linalg.norm(np.gradient(positions - positions[:, :1], axis=0), axis=2) @ db.joint_weights
+    stillest = between.start + int(np.argmin(speed[between]))
+    holds = [int(r) for r, k in zip(rows, kinds) if k == "hold" and between.start <= r < between.stop]
+    assert holds and min(abs(r - stillest) for r in holds) <= 3, (holds, stillest)
+
+
+@pytest.mark.parametrize("fps", [24.0, 60.0])
+def test_no_candidates_where_the_take_starts_or_stops(fps):
+    """A take cut mid-motion (punches peaking 2 frames after it starts and 3
+    before it stops): an extreme within half the minimum spacing of either
+    end is the cut, not a pose."""
+    db = _db([_clip("cut", 3.0, fps, punches=(2.0 / fps, 1.5, 3.0 - 4.0 / fps))])
+    rows = _candidates(db, 0)[0]
+    n, half = db.clips[0].n_frames, int(round(suggest.MIN_SPACING_S / 2 * fps))
+    assert len(rows) and rows.min() >= half and rows.max() < n - half, (rows.min(), rows.max(), n)
+
+
 def test_a_hold_after_the_walk_stops_is_still_a_stance():
     """One long take: carried at a walker's pace for 3 s, then still, a punch
     at 4.2 s.  Travel is averaged over TRAVEL_SPAN_S, so the holds from half a
@@ -378,7 +410,7 @@ def test_leave_one_clip_out_types_learnt_elsewhere(loo):
     assert right / sum(r["found"] for r in full) >= 0.8
 
 
-@pytest.mark.xfail(strict=True, reason="not met yet: kick and slash takes get 40-52% precision (unknown "
+@pytest.mark.xfail(strict=True, reason="not met yet: kick and slash takes get 40-55% precision (unknown "
                                        "wind-ups and recoveries, stances between strikes); punches 69-90%, walks 100%")
 def test_leave_one_clip_out_precision(loo):
     rows, _ = loo
@@ -409,8 +441,20 @@ def test_leave_one_clip_out_one_stance_per_hold(fight_db):
     assert len(guard) == 1 and len(opening) == 1 and abs(opening[0] - guard[0]) <= 5, (opening, guard)
 
 
+def test_leave_one_clip_out_the_guard_between_two_slashes(fight_db):
+    """slash_normal_002 holds its guard for about a second between the slashes
+    at frames 100 and 177 (marked stance at 151, the least whole-body speed):
+    the stance is suggested there, not at the steps in and out of the lull."""
+    c = next(i for i, clip in enumerate(fight_db.clips) if "slash_normal_002" in clip.name)
+    labelled = [i for i, kp in enumerate(fight_db.key_poses) if kp.clip != c]
+    got = suggest.suggest_key_poses(fight_db, clips=[c], labelled=labelled).suggestions
+    marked = [kp.row for kp in fight_db.key_poses if kp.clip == c and kp.type == "stance" and 110 < kp.row < 170]
+    lull = [(s.frame, s.type) for s in got if 110 < s.frame < 170 and s.type == "stance"]
+    assert len(marked) == 1 and len(lull) == 1 and abs(lull[0][0] - marked[0]) <= 5, (lull, marked)
+
+
 @pytest.mark.xfail(strict=True, reason="not met yet: the left jabs of punch_001 are unlike punch_002's punches "
-                                       "(typed stance: 56%); a diagonal walk left, a slash while advancing 75%")
+                                       "(typed stance: 56%); a diagonal walk left 75%, a slash while advancing 79%")
 def test_leave_one_clip_out_type_accuracy(loo):
     rows, _ = loo
     assert min(r["type_accuracy"] for r in rows) >= 0.8
