@@ -54,19 +54,55 @@ class Entry:
         with ``mirror`` the scene's takes and their mirror images (built once,
         on the same graph settings; the scene's key poses keep their indices,
         their mirror images follow).  ``note``
-        says why the mirror could not be used ("" when it is or was not asked)."""
+        says why the mirror could not be used ("" when it is or was not asked).
+        A build already under way in a worker thread (``start_mirror``) is
+        waited for, not repeated."""
         if not mirror:
             return self.db, self.graph, ""
+        worker, _ = self.derived.get("mirror_worker", (None, None))
+        if worker is not None and "mirror" not in self.derived:
+            worker.join()
         if "mirror" not in self.derived:
-            try:
-                # the mirrored key poses come along: a walk to a punch that passes a
-                # mirrored kick has passed a kick (Avoid Unspecified Types)
-                db = with_mirrored_clips(self.db, key_poses=True)
-            except MirrorError as exc:
-                self.derived["mirror"] = (self.db, self.graph, f"no mirrored motion: {exc}")
-            else:
-                self.derived["mirror"] = (db, _graph(db, self.settings), "")
+            self.derived["mirror"] = self._mirrored()
         return self.derived["mirror"]
+
+    def _mirrored(self, progress=None):
+        """The mirrored fill source (bpy-free: reads only this entry)."""
+        try:
+            # the mirrored key poses come along: a walk to a punch that passes a
+            # mirrored kick has passed a kick (Avoid Unspecified Types)
+            db = with_mirrored_clips(self.db, key_poses=True)
+        except MirrorError as exc:
+            return self.db, self.graph, f"no mirrored motion: {exc}"
+        return db, _graph(db, self.settings, progress=progress), ""
+
+    def start_mirror(self, progress=None):
+        """Build the mirrored fill source in a worker thread (the panel's
+        first fill waits for it with a progress bar instead of freezing the
+        window).  Returns the thread, or None when it is built already.
+        ``progress``: a ``core.progress.Progress`` (its ``cancel()`` stops the
+        build, nothing is stored).  A build that fails for any other reason
+        stores nothing either: ``fill_source`` then builds it again and the
+        operator reports the error."""
+        if "mirror" in self.derived:
+            return None
+        worker, running = self.derived.get("mirror_worker", (None, None))
+        if worker is not None and worker.is_alive():
+            if running is None or not running.cancelled:
+                return worker
+            worker.join()                  # cancelled: it stops at its next block of work
+
+        def run():
+            try:
+                self.derived["mirror"] = self._mirrored(progress)
+            except BaseException:  # noqa: BLE001 - Cancelled, or fill_source raises it again on the main thread
+                pass
+
+        worker = threading.Thread(target=run, name="KeyPose mirror", daemon=True)
+        self.derived["mirror_worker"] = (worker, progress)
+        _THREADS.append(worker)        # a new build waits for it (build_job), file loads join it
+        worker.start()
+        return worker
 
     @property
     def warnings(self):

@@ -21,6 +21,7 @@ from . import compat, gui, operators, pipeline, scene_read, scene_write
 from .core import timebase
 from .core.gapfill import PoseFrames, clip_pose, fill_gap
 from .core.gapfill_consensus import CONSENSUS
+from .core.progress import Progress
 from .core.synthesis import Motion
 
 def context_frames(scene) -> int:
@@ -297,6 +298,70 @@ def _run(op, work, message):
     return {'FINISHED'}
 
 
+class _MirrorFirst:
+    """From the panel, a fill that searches the mirrored takes (Mirrored
+    Motion) when they are not built yet builds them first in a worker thread,
+    with progress in the status bar, the window still answering, and Esc to
+    cancel (nothing changes); then it runs ``execute``.  Scripts, the CLI
+    and background mode run ``execute`` directly, which builds them in place."""
+
+    POLL_SECONDS = 0.05
+
+    def invoke(self, context, event):
+        scene = context.scene
+        if bpy.app.background or context.window is None or not scene.keypose_continue.use_mirror:
+            return self.execute(context)
+        try:
+            entry = pipeline.build_for_scene(scene, _armature(context))
+            _check_writable(bpy.data.objects[entry.armature], entry)
+        except Exception:  # noqa: BLE001 - execute runs the same and reports it
+            return self.execute(context)
+        self._progress = Progress()
+        self._worker = entry.start_mirror(self._progress)
+        if self._worker is None:
+            return self.execute(context)
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(self.POLL_SECONDS, window=context.window)
+        wm.modal_handler_add(self)
+        wm.progress_begin(0, 100)
+        self._status(context, "KeyPose: mirroring the takes for Continue and Fill (Esc: cancel)")
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        if event.type == 'ESC' and event.value == 'PRESS':
+            self.cancel(context)
+            self.report({'INFO'}, "Cancelled while mirroring the takes; nothing changed")
+            return {'CANCELLED'}
+        if event.type != 'TIMER':
+            return {'PASS_THROUGH'}
+        if self._worker.is_alive():
+            p = self._progress
+            context.window_manager.progress_update(int(100 * p.fraction))
+            self._status(context, f"KeyPose: mirroring the takes for Continue and Fill: {p.name or 'mirror'} "
+                                  f"{100 * p.fraction:.0f}% (Esc: cancel)")
+            return {'PASS_THROUGH'}
+        self._end(context)
+        return self.execute(context)
+
+    def cancel(self, context):
+        """Esc, or Blender ends the operator (file loaded, window closed)."""
+        self._progress.cancel()
+        self._end(context)
+
+    def _status(self, context, text):
+        workspace = getattr(context, "workspace", None)
+        if workspace is not None:
+            workspace.status_text_set(text)
+
+    def _end(self, context):
+        timer = getattr(self, "_timer", None)
+        if timer is not None:
+            context.window_manager.event_timer_remove(timer)
+            self._timer = None
+            context.window_manager.progress_end()
+            self._status(context, None)
+
+
 def _gap(scene):
     cs = scene.keypose_continue
     if cs.use_preview_range and scene.use_preview_range:
@@ -304,7 +369,7 @@ def _gap(scene):
     return cs.gap_start, cs.gap_end
 
 
-class KEYPOSE_OT_generate_from_playhead(bpy.types.Operator):
+class KEYPOSE_OT_generate_from_playhead(_MirrorFirst, bpy.types.Operator):
     """Continue the armature's animation from the pose at the playhead to the chosen pose, through the motion graph"""
     bl_idname = "keypose.generate_from_playhead"
     bl_label = "From Playhead"
@@ -326,7 +391,7 @@ class KEYPOSE_OT_generate_from_playhead(bpy.types.Operator):
                                       f"{r['transitions']} transitions")
 
 
-class KEYPOSE_OT_fill_gap(bpy.types.Operator):
+class KEYPOSE_OT_fill_gap(_MirrorFirst, bpy.types.Operator):
     """Fill the frames between two frames of the armature's animation with motion from the graph, exactly that many"""
     bl_idname = "keypose.fill_gap"
     bl_label = "Fill Gap"

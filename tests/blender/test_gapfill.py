@@ -176,6 +176,34 @@ def test_fill_a_30_frame_gap_between_two_frames(mods, fight_blend):
     assert np.abs(heads(scene, obj, names, b)[body] - want_b[body]).max() < MM
 
 
+def test_mirrored_takes_built_in_a_worker_thread_once(mods, fight_blend):
+    """The panel's first fill builds the mirrored takes in a worker thread
+    (Entry.start_mirror); the fill then uses that build instead of repeating
+    it, a new Build waits for it, and a cancelled one leaves nothing behind."""
+    from importlib import import_module
+    Progress = import_module(mods["cache"].__name__.rsplit(".", 1)[0] + ".core.progress").Progress
+    scene, obj = open_fight(fight_blend)
+    assert bpy.ops.keypose.build_graph() == {'FINISHED'}
+    cache = mods["cache"]
+    entry = cache.get(obj)
+    stopped = Progress()
+    stopped.cancel()                       # Esc before the first block of work
+    worker = entry.start_mirror(stopped)
+    worker.join(60)
+    assert not worker.is_alive() and "mirror" not in entry.derived
+    progress = Progress()
+    worker = entry.start_mirror(progress)
+    assert worker is not None and entry.start_mirror(progress) is worker    # one build at a time
+    assert not cache.wait_for_workers(0) or "mirror" in entry.derived      # a Build waits for it
+    worker.join(120)
+    assert "mirror" in entry.derived and progress.fraction > 0.0
+    db, graph, note = entry.derived["mirror"]
+    assert note == "" and len(db.clips) == 2 * len(entry.db.clips) and graph.n_nodes > entry.graph.n_nodes
+    assert entry.start_mirror(progress) is None
+    assert entry.fill_source(True)[1] is graph                             # used, not built again
+    assert cache.wait_for_workers(0)
+
+
 def test_fill_gap_errors_are_reported(mods, fight_blend):
     scene, obj = open_fight(fight_blend)
     cs = scene.keypose_continue

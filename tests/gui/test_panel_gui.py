@@ -22,6 +22,10 @@ Checked from Blender's state:
 * Generate writes a new action whose first and last frames are postures A
   and B (nearest key pose by the posture distance);
 * the detail query draws its ghosts;
+* the first mirrored Fill Gap from the panel builds the mirrored takes in a
+  worker thread (modal): a real Esc cancels it with nothing written, done
+  again it fills from them, and the next fill starts at once
+  (gui_fill_mirror.py);
 * a build on a large set started as the panel starts it (modal) keeps the
   window handling events, and a real Esc cancels it: the graph built before
   stays, the scene is as it was (gui_build_cancel.py).
@@ -464,7 +468,16 @@ def scenario():
 
     check("no draw errors at the end", not STATE["draw_errors"], "\n".join(STATE["draw_errors"][:2]))
 
+    yield from fill_mirror()
     yield from build_cancel()
+
+
+def fill_mirror():
+    """The panel's first mirrored Fill Gap: cancelled with Esc, then done (gui_fill_mirror.py)."""
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+    import types
+    import gui_fill_mirror
+    yield from gui_fill_mirror.scenario(types.SimpleNamespace(**globals()))
 
 
 def build_cancel():
