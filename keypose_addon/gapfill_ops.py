@@ -298,7 +298,7 @@ def _run(op, work, message):
     return {'FINISHED'}
 
 
-class _MirrorFirst:
+class _MirrorFirst(operators.ModalProgress):
     """From the panel, a fill that searches the mirrored takes (Mirrored
     Motion) when they are not built yet builds them first in a worker thread,
     with progress in the status bar, the window still answering, and Esc to
@@ -320,11 +320,7 @@ class _MirrorFirst:
         self._worker = entry.start_mirror(self._progress)
         if self._worker is None:
             return self.execute(context)
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(self.POLL_SECONDS, window=context.window)
-        wm.modal_handler_add(self)
-        wm.progress_begin(0, 100)
-        self._status(context, "KeyPose: mirroring the takes for Continue and Fill (Esc: cancel)")
+        self._begin(context, self.POLL_SECONDS, "KeyPose: mirroring the takes for Continue and Fill (Esc: cancel)")
         return {'RUNNING_MODAL'}
 
     def modal(self, context, event):
@@ -347,19 +343,6 @@ class _MirrorFirst:
         """Esc, or Blender ends the operator (file loaded, window closed)."""
         self._progress.cancel()
         self._end(context)
-
-    def _status(self, context, text):
-        workspace = getattr(context, "workspace", None)
-        if workspace is not None:
-            workspace.status_text_set(text)
-
-    def _end(self, context):
-        timer = getattr(self, "_timer", None)
-        if timer is not None:
-            context.window_manager.event_timer_remove(timer)
-            self._timer = None
-            context.window_manager.progress_end()
-            self._status(context, None)
 
 
 def _gap(scene):

@@ -122,7 +122,35 @@ class KEYPOSE_OT_sync_actions(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class KEYPOSE_OT_build_graph(bpy.types.Operator):
+class ModalProgress:
+    """A modal operator's timer, progress bar and status-bar line (the
+    panel's Build, the first mirrored fill)."""
+
+    def _begin(self, context, seconds, text):
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(seconds, window=context.window)
+        wm.modal_handler_add(self)
+        wm.progress_begin(0, 100)
+        self._status(context, text)
+
+    def _status(self, context, text):
+        workspace = getattr(context, "workspace", None)
+        if workspace is not None:
+            workspace.status_text_set(text)
+
+    def _end(self, context):
+        timer = getattr(self, "_timer", None)
+        if timer is None:
+            return
+        wm = context.window_manager
+        wm.event_timer_remove(timer)
+        self._timer = None
+        wm.progress_end()
+        self._status(context, None)
+        state.tag_redraw(context)
+
+
+class KEYPOSE_OT_build_graph(ModalProgress, bpy.types.Operator):
     """Read the included actions and key-pose markers and build the motion graph and the latent map
 (in the panel: in the background with progress; Esc cancels)"""
     bl_idname = "keypose.build_graph"
@@ -158,11 +186,7 @@ class KEYPOSE_OT_build_graph(bpy.types.Operator):
             self._job = build_job.start(context.scene, force=self.force)
         except ValueError as exc:
             return _fail(self, exc)
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.02, window=context.window)
-        wm.modal_handler_add(self)
-        wm.progress_begin(0, 100)
-        self._status(context, "KeyPose: starting the build (Esc: cancel)")
+        self._begin(context, 0.02, "KeyPose: starting the build (Esc: cancel)")
         return {'RUNNING_MODAL'}
 
     def modal(self, context, event):
@@ -200,21 +224,6 @@ class KEYPOSE_OT_build_graph(bpy.types.Operator):
         if job is not None:
             job.cancel()
         self._end(context)
-
-    def _status(self, context, text):
-        workspace = getattr(context, "workspace", None)
-        if workspace is not None:
-            workspace.status_text_set(text)
-
-    def _end(self, context):
-        wm = context.window_manager
-        timer = getattr(self, "_timer", None)
-        if timer is not None:
-            wm.event_timer_remove(timer)
-            self._timer = None
-        wm.progress_end()
-        self._status(context, None)
-        state.tag_redraw(context)
 
     def _built(self, context, entry, progress):
         _report_warnings(self, entry.warnings)
