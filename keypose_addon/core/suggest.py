@@ -111,6 +111,7 @@ UNKNOWN_AT = 0.55        # unknown beyond this share of the way from every label
 TRAVEL_SPAN_S = 2.0      # travel averaged over this long: a gait keeps it, a strike's step cancels out
 # memory
 BLOCK_ELEMENTS = 1_000_000   # distance-matrix entries per block (candidates x examples)
+NOVEL_SHARE = 0.5        # unknown poses this share of their distance from the labelled ones apart: one new type
 MAX_GROUPED = 2000       # unknown suggestions clustered directly; the rest join their nearest
 
 # ---------------------------------------------------------------------------
@@ -387,11 +388,17 @@ def _group_unknown(results, idx, cand, metric, cut):
     unknown ones among ``results``; ``cand``: their (clouds, features)."""
     clouds, feats = cand
     sample = np.unique(np.linspace(0, len(idx) - 1, min(len(idx), MAX_GROUPED)).astype(np.int64))
+    novelty = np.array([results[i].distance for i in idx], dtype=np.float64)
 
     def apart(a, b):
+        d = metric(clouds[a], feats[a], clouds[b], feats[b])
+        # a move far from everything labelled varies in proportion (three kicks
+        # differ more than three guards): two such poses are measured against
+        # NOVEL_SHARE of the nearer one's distance from the labelled poses
+        near = np.minimum(novelty[a][:, None], novelty[b][None, :])
+        d = d / np.maximum(1.0, NOVEL_SHARE * near / cut)
         # poses that travel unlike each other are not one new type (a step
         # forward and a diagonal step); far beyond the cut so no average merges them
-        d = metric(clouds[a], feats[a], clouds[b], feats[b])
         return np.where(_travel_unlike(_travel_part(feats[a]), _travel_part(feats[b])), d + 1e3 * cut, d)
 
     d = apart(sample, sample)

@@ -453,6 +453,23 @@ def test_leave_one_clip_out_the_guard_between_two_slashes(fight_db):
     assert len(marked) == 1 and len(lull) == 1 and abs(lull[0][0] - marked[0]) <= 5, (lull, marked)
 
 
+def test_leave_one_clip_out_the_kicks_are_one_new_type(fight_db):
+    """With the kick take's key poses hidden no labelled pose is a kick: its
+    three kicks at full height (frames 60, 194, 326) are unknown, and offered
+    together as one possible new type, although they differ from each other
+    far more than the guards do (the grouping cut grows with the distance
+    from the labelled poses)."""
+    c = next(i for i, clip in enumerate(fight_db.clips) if "kick" in clip.name)
+    labelled = [i for i, kp in enumerate(fight_db.key_poses) if kp.clip != c]
+    result = suggest.suggest_key_poses(fight_db, clips=[c], labelled=labelled)
+    apexes = [next((s for s in result.suggestions if abs(s.frame - f) <= 5), None) for f in (60, 194, 326)]
+    assert all(s is not None and s.type == suggest.UNKNOWN for s in apexes), apexes
+    groups = {s.group for s in apexes}
+    assert len(groups) == 1 and -1 not in groups, [(s.frame, s.group) for s in apexes]
+    members = {result.suggestions[i].frame for i in result.new_types[groups.pop()].members}
+    assert {s.frame for s in apexes} <= members and len(members) <= 4, sorted(members)
+
+
 @pytest.mark.xfail(strict=True, reason="not met yet: the left jabs of punch_001 are unlike punch_002's punches "
                                        "(typed stance: 56%); a diagonal walk left 75%, a slash while advancing 79%")
 def test_leave_one_clip_out_type_accuracy(loo):
