@@ -111,6 +111,7 @@ UNKNOWN_AT = 0.55        # unknown beyond this share of the way from every label
 TRAVEL_SPAN_S = 2.0      # travel averaged over this long: a gait keeps it, a strike's step cancels out
 # memory
 BLOCK_ELEMENTS = 1_000_000   # distance-matrix entries per block (candidates x examples)
+LONE_UNKNOWN = 2.0       # see suggest_key_poses: a lone, standing unknown this near a labelled type is an in-between
 NOVEL_SHARE = 0.5        # unknown poses this share of their distance from the labelled ones apart: one new type
 MAX_GROUPED = 2000       # unknown suggestions clustered directly; the rest join their nearest
 
@@ -171,7 +172,7 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
                       unknown_at: float = UNKNOWN_AT, skip_marked: bool = True, mirror: bool = True,
                       negatives: bool = True, weigh_kinds: bool = True,
                       type_spacing_share: float = TYPE_SPACING_SHARE,
-                      hold_share: float = HOLD_SHARE) -> SuggestionResult:
+                      hold_share: float = HOLD_SHARE, lone_unknown: float = LONE_UNKNOWN) -> SuggestionResult:
     """Suggested key poses for the clips ``clips`` (default all) of ``db``,
     typed from the key poses ``labelled`` (indices into ``db.key_poses``,
     default all).  ``min_spacing`` is in seconds.  With ``skip_marked`` no
@@ -191,7 +192,11 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
     suggest_spacing.py; 0: off).  Of two suggestions of one type in one hold
     (no frame between them farther from both than ``hold_share`` of the
     typical posture distance between key poses) the stiller is kept, and none
-    in the hold of a marked key pose of that type (0: off)."""
+    in the hold of a marked key pose of that type (0: off).  An unknown
+    suggestion in no possible new type, of a body standing in place, within
+    ``lone_unknown`` times its nearest labelled type's separation from the
+    other types, is an in-between of moves already labelled (a wind-up, a
+    recovery) and is not offered (0: off)."""
     # Over 80 lines: the stages share the per-clip arrays (signals, clouds, features) built once here;
     # each stage is one vectorised pass, split further it would pass a dozen arrays around.
     clips = list(range(len(db.clips))) if clips is None else [int(c) for c in clips]
@@ -347,6 +352,20 @@ def suggest_key_poses(db, *, clips=None, labelled=None, k: int = 5, min_spacing:
     unknown = np.array([n for n, s in enumerate(results) if s.type == UNKNOWN], dtype=np.int64)
     new_types = (_group_unknown(results, unknown, gather(np.asarray(chosen, dtype=np.int64)[unknown]), metric,
                                 separation * unknown_at) if len(unknown) >= 2 else [])
+    if lone_unknown > 0:
+        def in_between(r):
+            """Unknown, in no possible new type, near its nearest labelled type, standing in place."""
+            if r.type != UNKNOWN or r.group >= 0 or r.nearest < 0:
+                return False
+            if r.distance >= lone_unknown * type_radius.get(db.key_poses[r.nearest].type, separation):
+                return False
+            travel = _travel_part(analyse(r.clip)[3][[r.frame]])
+            return not bool(_travel_unlike(travel, np.zeros_like(travel))[0, 0])
+
+        keep = [n for n, r in enumerate(results) if not in_between(r)]
+        at = {n: i for i, n in enumerate(keep)}
+        results = [results[n] for n in keep]
+        new_types = [NewType([at[m] for m in g.members], at[g.representative]) for g in new_types]
     return SuggestionResult(results, new_types, separation,
                             {"labelled": len(kps), "clips": len(clips), "suggestions": len(results),
                              "unknown": sum(s.type == UNKNOWN for s in results), "passed_over": n_negative,

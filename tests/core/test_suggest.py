@@ -410,7 +410,7 @@ def test_leave_one_clip_out_types_learnt_elsewhere(loo):
     assert right / sum(r["found"] for r in full) >= 0.8
 
 
-@pytest.mark.xfail(strict=True, reason="not met yet: kick and slash takes get 40-55% precision (unknown "
+@pytest.mark.xfail(strict=True, reason="not met yet: kick and slash takes get 50-55% precision (unknown "
                                        "wind-ups and recoveries, stances between strikes); punches 69-90%, walks 100%")
 def test_leave_one_clip_out_precision(loo):
     rows, _ = loo
@@ -468,6 +468,26 @@ def test_leave_one_clip_out_the_kicks_are_one_new_type(fight_db):
     assert len(groups) == 1 and -1 not in groups, [(s.frame, s.group) for s in apexes]
     members = {result.suggestions[i].frame for i in result.new_types[groups.pop()].members}
     assert {s.frame for s in apexes} <= members and len(members) <= 4, sorted(members)
+
+
+def test_leave_one_clip_out_in_betweens_are_not_offered(fight_db):
+    """Between its kicks the kick take shifts its weight in place through
+    poses like no labelled one and like no other suggestion, yet near the
+    guards and strikes (wind-ups, recoveries): they are not offered.  No
+    hidden key pose is lost with them; the possible new types stay."""
+    c = next(i for i, clip in enumerate(fight_db.clips) if "kick" in clip.name)
+    labelled = [i for i, kp in enumerate(fight_db.key_poses) if kp.clip != c]
+    truth = [(kp.clip, kp.row, kp.type) for kp in fight_db.key_poses if kp.clip == c]
+    known = {fight_db.key_poses[i].type for i in labelled}
+    got, every = (suggest.suggest_key_poses(fight_db, clips=[c], labelled=labelled, lone_unknown=lone)
+                  for lone in (suggest.LONE_UNKNOWN, 0.0))
+    dropped = {s.frame for s in every.suggestions} - {s.frame for s in got.suggestions}
+    assert len(dropped) >= 3 and all(
+        s.type == suggest.UNKNOWN and s.group < 0 for s in every.suggestions if s.frame in dropped), sorted(dropped)
+    a, b = (suggest.score_suggestions(r.suggestions, truth, known_types=known) for r in (got, every))
+    assert a["found"] == b["found"] and a["precision"] > b["precision"], (a, b)
+    assert len(got.new_types) == len(every.new_types) and all(
+        got.suggestions[m].group == n for n, g in enumerate(got.new_types) for m in g.members)
 
 
 @pytest.mark.xfail(strict=True, reason="not met yet: the left jabs of punch_001 are unlike punch_002's punches "
