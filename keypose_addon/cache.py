@@ -92,16 +92,12 @@ class Entry:
                 return worker
             worker.join()                  # cancelled: it stops at its next block of work
 
-        def run():
-            try:
-                self.derived["mirror"] = self._mirrored(progress)
-            except BaseException:  # noqa: BLE001 - Cancelled, or fill_source raises it again on the main thread
-                pass
+        def build():
+            self.derived["mirror"] = self._mirrored(progress)
 
-        worker = threading.Thread(target=run, name="KeyPose mirror", daemon=True)
+        # its error (Cancelled, or one fill_source raises again on the main thread) stays in the box
+        worker, _ = _start_worker(build, "KeyPose mirror")
         self.derived["mirror_worker"] = (worker, progress)
-        _THREADS.append(worker)        # a new build waits for it (build_job), file loads join it
-        worker.start()
         return worker
 
     @property
@@ -318,9 +314,10 @@ def _compute(db, gs, report, timings):
     return graph, lm
 
 
-def _in_thread(work):
-    """Run ``work()`` in a worker thread; yields None (waiting) until it ends,
-    then returns its result or raises its exception."""
+def _start_worker(work, name):
+    """Start ``work()`` in a daemon thread listed in ``_THREADS`` (a new build
+    waits for it, ``wait_for_workers`` joins it).  Returns ``(thread, box)``;
+    the box gets ``"value"``, or ``"error"``: the exception, for the main thread."""
     box = {}
 
     def run():
@@ -329,9 +326,16 @@ def _in_thread(work):
         except BaseException as exc:  # noqa: BLE001 - handed to the main thread
             box["error"] = exc
 
-    thread = threading.Thread(target=run, name="KeyPose build", daemon=True)
+    thread = threading.Thread(target=run, name=name, daemon=True)
     thread.start()
     _THREADS.append(thread)
+    return thread, box
+
+
+def _in_thread(work):
+    """Run ``work()`` in a worker thread; yields None (waiting) until it ends,
+    then returns its result or raises its exception."""
+    thread, box = _start_worker(work, "KeyPose build")
     while thread.is_alive():
         yield None
     thread.join()

@@ -120,12 +120,14 @@ def _write(scene, obj, entry, motion, *, name, mode, start_frame, before=None, a
 
 
 def generate_between(scene, obj, start: PoseFrames, end, *, frames=None, place_end=True, mode='NLA',
-                     start_frame=None, name=None, before=None, after=None):
+                     start_frame=None, name=None, before=None, after=None, entry=None):
     """Build (or fetch) the graph of ``obj``, fill from ``start`` to ``end``
     (a key-pose label, or PoseFrames) and write the result.  Returns
-    ``(action, report)``; ValueError with a user-facing message."""
+    ``(action, report)``; ValueError with a user-facing message.  ``entry``:
+    the cache entry the caller fetched for this scene a moment ago."""
 
-    entry = pipeline.build_for_scene(scene, obj)
+    if entry is None:
+        entry = pipeline.build_for_scene(scene, obj)
     obj = bpy.data.objects[entry.armature]
     if not isinstance(end, PoseFrames):
         end = pipeline.resolve_key(entry, end)
@@ -187,7 +189,7 @@ def _action_at(obj, frame):
     return action, af
 
 
-def continue_from_playhead(scene, obj, *, frames=None, mode='NLA'):
+def continue_from_playhead(scene, obj, *, frames=None, mode='NLA', entry=None):
     """From the pose at the playhead to the chosen end (``scene.keypose_continue``)."""
     cs = scene.keypose_continue
     names = scene_read.bone_order(obj)
@@ -212,10 +214,10 @@ def continue_from_playhead(scene, obj, *, frames=None, mode='NLA'):
             rows = slice(0, max(0, min(row + 1, len(rot))))
             before = PoseFrames(rot[rows], trans[rows]) if rows.stop else None
     return generate_between(scene, obj, start, end, frames=frames or None, place_end=place_end, mode=mode,
-                            start_frame=frame + 1, name=f"KeyPose Continue {frame}", before=before)
+                            start_frame=frame + 1, name=f"KeyPose Continue {frame}", before=before, entry=entry)
 
 
-def fill_frames(scene, obj, first: int, last: int, *, mode='NLA'):
+def fill_frames(scene, obj, first: int, last: int, *, mode='NLA', entry=None):
     """Fill the frames strictly between scene frames ``first`` and ``last``
     of the armature's animation with motion from the graph, exactly that many."""
     first, last = int(first), int(last)
@@ -237,7 +239,8 @@ def fill_frames(scene, obj, first: int, last: int, *, mode='NLA'):
         if r1 + 1 < len(rot):
             after = PoseFrames(rot[r1 + 1:], trans[r1 + 1:])
     return generate_between(scene, obj, start, end, frames=last - first - 1, place_end=True, mode=mode,
-                            start_frame=first + 1, name=f"KeyPose Fill {first}-{last}", before=before, after=after)
+                            start_frame=first + 1, name=f"KeyPose Fill {first}-{last}", before=before, after=after,
+                            entry=entry)
 
 
 def _sequence_end(scene):
@@ -319,6 +322,7 @@ class _MirrorFirst(operators.ModalProgress):
         self._progress = Progress()
         self._worker = entry.start_mirror(self._progress)
         if self._worker is None:
+            self._entry = entry        # fetched just now: execute need not read the scene's keys again
             return self.execute(context)
         self._begin(context, self.POLL_SECONDS, "KeyPose: mirroring the takes for Continue and Fill (Esc: cancel)")
         return {'RUNNING_MODAL'}
@@ -343,6 +347,12 @@ class _MirrorFirst(operators.ModalProgress):
         """Esc, or Blender ends the operator (file loaded, window closed)."""
         self._progress.cancel()
         self._end(context)
+
+    def _fetched(self):
+        """The entry invoke fetched right before calling execute, once (after
+        the wait for the mirror the scene may have changed: execute fetches it)."""
+        entry, self._entry = getattr(self, "_entry", None), None
+        return entry
 
 
 def _gap(scene):
@@ -369,7 +379,9 @@ class KEYPOSE_OT_generate_from_playhead(_MirrorFirst, bpy.types.Operator):
         scene = context.scene
         cs = scene.keypose_continue
         frames = cs.frames if self.frames < 0 else self.frames
-        return _run(self, lambda: continue_from_playhead(scene, _armature(context), frames=frames, mode=cs.output),
+        entry = self._fetched()
+        return _run(self, lambda: continue_from_playhead(scene, _armature(context), frames=frames, mode=cs.output,
+                                                         entry=entry),
                     lambda action, r: f"{action.name!r}: {r['frames']} frames from frame {r['start_frame']}, "
                                       f"{r['transitions']} transitions")
 
@@ -392,7 +404,9 @@ class KEYPOSE_OT_fill_gap(_MirrorFirst, bpy.types.Operator):
         a, b = _gap(scene)
         a = a if self.start < 0 else self.start
         b = b if self.end < 0 else self.end
-        return _run(self, lambda: fill_frames(scene, _armature(context), a, b, mode=scene.keypose_continue.output),
+        entry = self._fetched()
+        return _run(self, lambda: fill_frames(scene, _armature(context), a, b, mode=scene.keypose_continue.output,
+                                              entry=entry),
                     lambda action, r: f"{action.name!r}: frames {a + 1}..{b - 1} filled "
                                       f"({r['transitions']} transitions)")
 

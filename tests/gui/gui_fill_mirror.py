@@ -80,9 +80,21 @@ def scenario(h):
     h.check("it filled from the mirrored takes", report["mirrored_motion"] is True
             and report["gap_frames"] == GAP[1] - GAP[0] - 1, json.dumps(report)[:200])
     h.check("the mirrored takes are kept for the next fill", "mirror" in entry.derived)
-    with h.override():
-        res = bpy.ops.keypose.fill_gap('INVOKE_DEFAULT')
+    pipeline = importlib.import_module(base + ".pipeline")
+    fetch, fetches = pipeline.build_for_scene, []
+
+    def counted(*args, **kwargs):
+        fetches.append(1)
+        return fetch(*args, **kwargs)
+
+    pipeline.build_for_scene = counted
+    try:
+        with h.override():
+            res = bpy.ops.keypose.fill_gap('INVOKE_DEFAULT')
+    finally:
+        pipeline.build_for_scene = fetch
     h.check("the next fill starts at once", res == {'FINISHED'}, str(res))
+    h.check("it reads the scene once", len(fetches) == 1, f"{len(fetches)} fetches")
     h.RESULT["fill_mirror"] = {"ticks_before_esc": ticks, "ticks_while_building": waited,
                                "seconds": round(time.time() - t0, 2)}
     yield from h.redraw(2)
